@@ -1,0 +1,150 @@
+"""The one interface every backend implements: simulator, CAN driver, serial driver.
+
+A fixed-rate controller's cycle (as ros2_control's read / update / write): ``read()`` returns
+the next :class:`Sample`, the supervisor computes, ``write()`` sends a :class:`Command`.
+Backends are looked up by name in :data:`BACKENDS` and imported lazily, so the supervisor and
+the procedures never know which one they talk to.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from rig.errors import BackendError
+
+if TYPE_CHECKING:
+    from rig.config import RigConfig
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One set of measurements, as the I/O node sampled it (SI units).
+
+    ``seq`` increases by one per control period at the source; a repeated ``seq`` means no
+    fresh data arrived. ``t_s`` is the source's own monotonic time stamp.
+    """
+
+    seq: int
+    t_s: float
+    p1_Pa: float
+    p2_Pa: float
+    velocity_m_s: float          # relative velocity bogie - car body (velocity transducer)
+    position_m: float            # driving-actuator position (bogie displacement)
+    supply_pressure_Pa: float    # supply pressure downstream of the shutoff valve
+    valve_command: float         # valve command as echoed by the servo amplifier (-1..1)
+    solenoid_energised: bool     # shutoff valve solenoid state as read back
+    bypass_open: bool            # bypass valves' position switch
+    status: int = 0              # I/O node status bits (see STATUS_*)
+
+
+STATUS_OK = 0
+STATUS_WATCHDOG = 1 << 0        # node de-energised the shutoff valve: commands stopped arriving
+STATUS_SENSOR_FAULT = 1 << 1    # node flagged a transducer fault
+STATUS_OUTPUTS_DISABLED = 1 << 2  # node outputs disabled (not armed at backend level)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What the supervisor asks of the rig for one period."""
+
+    seq: int
+    valve_command: float          # normalised servovalve command, -1..1 (D/A full scale)
+    solenoid_energise: bool       # shutoff valve solenoid
+    position_setpoint_m: float    # driving-actuator position setpoint
+
+
+@dataclass(frozen=True, slots=True)
+class BackendHealth:
+    """What a backend knows of its own link; counters only grow."""
+
+    ok: bool
+    message: str = ""
+    frames_rx: int = 0
+    frames_tx: int = 0
+    dropped: int = 0              # frames dropped: bad checksum, counter, length
+    resyncs: int = 0              # serial resynchronisations after garbage
+    errors: int = 0               # bus error frames, port errors
+    details: Mapping[str, float] = field(default_factory=dict)
+
+
+class Backend(ABC):
+    """A connection to the rig, real or simulated.
+
+    ``paced`` backends deliver samples at the wall-clock rate (hardware); lockstep backends
+    compute the next sample when ``read()`` is called (in-process simulator, stepped virtual
+    rig), so a run is deterministic and as fast as the machine allows.
+    """
+
+    name: str = "backend"
+    paced: bool = False
+    rate_Hz: float = 1000.0
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect. Raises TransportError with the port or channel in the message."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Disconnect, leaving the rig safe (outputs disabled). Safe to call twice."""
+
+    @abstractmethod
+    def read(self) -> Sample:
+        """The next sample. A paced backend may return the previous one (same seq) if none came."""
+
+    @abstractmethod
+    def write(self, command: Command) -> None:
+        """Send the command for this period."""
+
+    @abstractmethod
+    def arm(self) -> None:
+        """Enable the I/O node's outputs (solenoid and valve drive follow commands)."""
+
+    @abstractmethod
+    def disarm(self) -> None:
+        """Disable the outputs: solenoid off, valve drive zero, whatever is commanded."""
+
+    @abstractmethod
+    def health(self) -> BackendHealth:
+        """Link health and counters."""
+
+    def truth(self) -> Mapping[str, float] | None:
+        """True plant values (simulators only), never to be mistaken for measurements."""
+        return None
+
+    def __enter__(self) -> Backend:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+BackendFactory = Callable[..., Backend]
+
+# name -> "module:callable(config, **options) -> Backend"; imported only when chosen.
+BACKENDS: dict[str, str] = {
+    "sim": "sim_backend.backend:SimBackend",
+    "can-virtual": "drivers.can_backend:virtual_rig_backend",
+    "can": "drivers.can_backend:CanBackend",
+    "serial": "drivers.serial_backend:SerialBackend",
+}
+
+
+def backend_names() -> list[str]:
+    return sorted(BACKENDS)
+
+
+def make_backend(name: str, config: RigConfig, **options: object) -> Backend:
+    """Build the backend registered under ``name``."""
+    try:
+        target = BACKENDS[name]
+    except KeyError:
+        raise BackendError(f"unknown backend {name!r} (known: {', '.join(backend_names())})") from None
+    module_name, _, attr = target.partition(":")
+    module = importlib.import_module(module_name)
+    factory: BackendFactory = getattr(module, attr)
+    return factory(config, **options)
