@@ -149,6 +149,7 @@ class SpeedCompensation:
     enabled: bool = q("", "Speed compensation on at start")
     gain_s_m: float = q("s/m", "H_s = A / G_Q, equation (4)", 0.0)
     lead_time_constant_s: float = q("s", "tau_z5, equation (5)", 0.0)
+    velocity_filter_s: float = q("s", "Low-pass on the velocity signal (keeps the structure's resonance out)", **POS)
     acceleration_filter_s: float = q("s", "Filter on the derivative of the velocity signal", **POS)
     y_delta_Pa: float = q("Pa", "Pressure term Delta in Y, equation (6) as read here", 0.0)
     y_coefficient: float = q("", "Coefficient of the load term in Y", 0.0)

@@ -1,0 +1,276 @@
+"""Loop design from the linearised model: margins of the three nested loops, and default gains.
+
+The plant is linearised numerically about an operating point of the digital twin itself (the same
+``derivatives`` the simulator integrates, so Figure 3's blocks — servovalve dynamics, flow and
+pressure gains, line capacitance, bypass leakage, piston mass, transducer filters — all appear with
+the twin's values). The controller blocks enter as their exact discrete (Tustin) responses, and
+the 1 kHz sampling as a zero-order hold plus one period of computation delay.
+
+Loops of Figure 6, each broken at its feedback signal with the loops inside it closed (section 5):
+  derivative  L_D = X P D             D = H_D s / (tau_d s + 1)
+  proportional L_P = X P H_p(s) / (1 + X P D)
+  external    L_E = (G_p / s) X P / (1 + X P (D + H_p(s)))
+Section 5's procedure: each loop's gain is set for a 60 degree phase margin; if its gain margin is
+then below 8 dB the gain is lowered until it has 8 dB (accepting a larger phase margin).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.backend import Command
+from rig.config import RigConfig
+from rig.control.law import AdaptiveForceLaw, LawParams
+
+TARGET_PM_DEG = 60.0
+MIN_GM_DB = 8.0
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Margins of one loop: gain margin (dB) at the phase crossover, phase margin (deg) at the gain
+    crossover; a loop that never crosses 0 dB has an infinite phase margin (crossover None)."""
+
+    gain_margin_dB: float
+    phase_crossover_Hz: float | None
+    phase_margin_deg: float
+    gain_crossover_Hz: float | None
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    derivative: Margins
+    proportional: Margins
+    external: Margins
+    bandwidth_Hz: float | None      # -3 dB of the closed external loop F / F_c
+    phase_10Hz_deg: float
+    operating_force_N: float
+
+
+def operating_point(cfg: RigConfig, force_N: float = 0.0, settle_s: float = 3.0) -> np.ndarray:
+    """The twin's state after holding ``force_N`` armed for ``settle_s`` (rig mode, no disturbance)."""
+    from sim_backend.backend import SimBackend
+
+    cfg = cfg.replace(sensors={"pressure_noise_Pa": 0.0, "velocity_noise_m_s": 0.0, "position_noise_m": 0.0})
+    backend = SimBackend(cfg)
+    backend.open()
+    backend.arm()
+    law = AdaptiveForceLaw.from_config(cfg)
+    n = int(settle_s * cfg.control.rate_Hz)
+    for k in range(n):
+        s = backend.read()
+        fc = force_N * min(1.0, k / (0.5 * n))
+        out = law.step_array(fc, s.p1_Pa, s.p2_Pa, s.velocity_m_s, False)
+        backend.write(Command(k, out[0], True, 0.0))
+    return backend.rig.x.copy()
+
+
+def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, b, c): dx/dt = A dx + b d(valve), measured force = c dx, by central differences."""
+    from sim_backend.params import P_A, plant_params
+    from sim_backend.physics import (
+        N_INPUTS,
+        S_SP1,
+        S_SP2,
+        U_BYPASS_FORCE,
+        U_SOLENOID,
+        U_SPOOL_JAM,
+        U_SUPPLY_ON,
+        U_VALVE,
+        derivatives,
+    )
+
+    p = plant_params(cfg)
+    u0 = np.zeros(N_INPUTS)
+    u0[U_SOLENOID] = 1.0
+    u0[U_SUPPLY_ON] = 1.0
+    u0[U_SPOOL_JAM] = math.nan
+    u0[U_BYPASS_FORCE] = -1.0
+    u0[U_VALVE] = valve0
+    n = x0.shape[0]
+
+    def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        dx = np.zeros(n)
+        derivatives(x, u, p, dx)
+        return dx
+
+    a = np.zeros((n, n))
+    for i in range(n):
+        h = 1e-6 * max(abs(x0[i]), 1.0)
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        a[:, i] = (f(xp, u0) - f(xm, u0)) / (2 * h)
+    up, um = u0.copy(), u0.copy()
+    up[U_VALVE] += 1e-6
+    um[U_VALVE] -= 1e-6
+    b = (f(x0, up) - f(x0, um)) / 2e-6
+    c = np.zeros(n)
+    c[S_SP1] = p[P_A]
+    c[S_SP2] = -p[P_A]
+    return a, b, c
+
+
+def plant_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, w: np.ndarray, period_s: float) -> np.ndarray:
+    """Measured force per valve command at angular frequencies w, with hold and one-period delay."""
+    n = a.shape[0]
+    eye = np.eye(n)
+    resp = np.array([c @ np.linalg.solve(1j * wi * eye - a, b) for wi in w])
+    zoh = (1 - np.exp(-1j * w * period_s)) / (1j * w * period_s)
+    return resp * zoh * np.exp(-1j * w * period_s)
+
+
+def _tustin(b1: float, b0: float, a1: float, a0: float, w: np.ndarray, period_s: float) -> np.ndarray:
+    z = np.exp(1j * w * period_s)
+    s = 2.0 / period_s * (z - 1) / (z + 1)
+    return (b1 * s + b0) / (a1 * s + a0)
+
+
+def controller_blocks(lp: LawParams, w: np.ndarray) -> dict[str, np.ndarray]:
+    t = lp.period_s
+    z = np.exp(1j * w * t)
+    return {
+        "D": _tustin(lp.derivative_gain_s_N, 0.0, lp.derivative_filter_s, 1.0, w, t),
+        "Hp": _tustin(lp.proportional_gain_1_N * lp.lag_zero_s, lp.proportional_gain_1_N, lp.lag_pole_s, 1.0, w, t),
+        "I": lp.integrator_gain_1_N_s * t * z / (z - 1),  # forward-Euler accumulator, as law_step
+    }
+
+
+def margins(w: np.ndarray, loop: np.ndarray) -> Margins:
+    """Margins read off a loop's frequency response sampled densely on w (rad/s, increasing)."""
+    mag = np.abs(loop)
+    if not np.all(mag > 0.0):
+        return Margins(math.inf, None, math.inf, None)
+    phase = np.unwrap(np.angle(loop))
+    # Gain crossover: first downward crossing of 0 dB.
+    gc_hz, pm = None, math.inf
+    idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
+    if idx.size:
+        i = idx[0]
+        fr = (math.log(mag[i])) / (math.log(mag[i]) - math.log(mag[i + 1]))
+        wc = w[i] * (w[i + 1] / w[i]) ** fr
+        ph = phase[i] + fr * (phase[i + 1] - phase[i])
+        gc_hz = wc / (2 * math.pi)
+        pm = math.degrees(ph) + 180.0
+        pm = (pm + 180.0) % 360.0 - 180.0
+    # Phase crossover: first crossing of -180 deg (modulo 360) above the gain crossover region.
+    pc_hz, gm = None, math.inf
+    ph_deg = np.degrees(phase)
+    k = np.floor((ph_deg + 180.0) / 360.0)
+    jdx = np.nonzero(k[1:] < k[:-1])[0]
+    if jdx.size:
+        j = jdx[0]
+        target = 360.0 * k[j] - 180.0
+        fr = (ph_deg[j] - target) / (ph_deg[j] - ph_deg[j + 1])
+        wp = w[j] * (w[j + 1] / w[j]) ** fr
+        m = mag[j] * (mag[j + 1] / mag[j]) ** fr
+        pc_hz = wp / (2 * math.pi)
+        gm = -20.0 * math.log10(m)
+    return Margins(gm, pc_hz, pm, gc_hz)
+
+
+def frequency_grid(period_s: float, n: int = 1500) -> np.ndarray:
+    nyquist = math.pi / period_s
+    return np.logspace(math.log10(2 * math.pi * 0.05), math.log10(0.98 * nyquist), n)
+
+
+def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.ndarray | None = None,
+                   w: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
+    if x0 is None:
+        x0 = operating_point(cfg, force_N)
+    w = frequency_grid(lp.period_s) if w is None else w
+    a, b, c = linearise(cfg, x0)
+    p = plant_response(a, b, c, w, lp.period_s)
+    blk = controller_blocks(lp, w)
+    from rig.control.blocks import load_adaptive_gain
+
+    x_gain = float(load_adaptive_gain(force_N, lp.area_m2, lp.supply_Pa, lp.x_delta_Pa, lp.x_load_coefficient))
+    xp = x_gain * p
+    loops = {
+        "derivative": xp * blk["D"],
+        "proportional": xp * blk["Hp"] / (1 + xp * blk["D"]),
+        "external": blk["I"] * xp / (1 + xp * (blk["D"] + blk["Hp"])),
+    }
+    return w, loops, x_gain
+
+
+def analyse(cfg: RigConfig, lp: LawParams | None = None, force_N: float = 0.0,
+            x0: np.ndarray | None = None) -> LoopReport:
+    """Margins of the three loops and the closed-loop bandwidth for a parameter set."""
+    lp = LawParams.from_config(cfg) if lp is None else lp
+    w, loops, _ = loop_responses(cfg, lp, force_N, x0)
+    ext = loops["external"]
+    closed = ext / (1 + ext)
+    mag_db = 20 * np.log10(np.abs(closed))
+    ref = mag_db[0]
+    below = np.nonzero(mag_db < ref - 3.0)[0]
+    bw = None
+    if below.size:
+        i = below[0]
+        fr = (ref - 3.0 - mag_db[i - 1]) / (mag_db[i] - mag_db[i - 1])
+        bw = float(w[i - 1] * (w[i] / w[i - 1]) ** fr / (2 * math.pi))
+    ph10 = float(np.degrees(np.interp(2 * math.pi * 10.0, w, np.unwrap(np.angle(closed)))))
+    return LoopReport(margins(w, loops["derivative"]), margins(w, loops["proportional"]), margins(w, ext), bw,
+                      ph10, force_N)
+
+
+@dataclass(frozen=True)
+class DesignStep:
+    loop: str
+    parameter: str
+    value: float
+    margins: Margins
+    limited_by: str   # "phase margin" or "gain margin"
+
+
+def _loop_of(cfg: RigConfig, lp: LawParams, name: str, x0: np.ndarray, w: np.ndarray) -> Margins:
+    _, loops, _ = loop_responses(cfg, lp, 0.0, x0, w)
+    return margins(w, loops[name])
+
+
+def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, x0: np.ndarray, w: np.ndarray,
+                lo: float, hi: float) -> tuple[LawParams, DesignStep]:
+    """Largest gain in [lo, hi] with phase margin >= 60 deg and gain margin >= 8 dB (bisection, log scale)."""
+    import dataclasses
+
+    def ok(g: float) -> tuple[bool, Margins]:
+        m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, x0, w)
+        return (m.phase_margin_deg >= TARGET_PM_DEG and m.gain_margin_dB >= MIN_GM_DB), m
+
+    good, _ = ok(lo)
+    if not good:
+        lo_m = _loop_of(cfg, dataclasses.replace(lp, **{param: lo}), loop, x0, w)
+        return dataclasses.replace(lp, **{param: lo}), DesignStep(loop, param, lo, lo_m, "lower bound")
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(40):
+        mid = 0.5 * (a + b)
+        if ok(math.exp(mid))[0]:
+            a = mid
+        else:
+            b = mid
+    g = math.exp(a)
+    m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, x0, w)
+    limited = "phase margin" if abs(m.phase_margin_deg - TARGET_PM_DEG) < 1.0 else "gain margin"
+    return dataclasses.replace(lp, **{param: g}), DesignStep(loop, param, g, m, limited)
+
+
+def design_gains(cfg: RigConfig, include_derivative: bool = True) -> tuple[LawParams, list[DesignStep]]:
+    """Section 5's procedure: derivative loop first, then proportional, then external."""
+    import dataclasses
+
+    x0 = operating_point(cfg, 0.0)
+    w = frequency_grid(1.0 / cfg.control.rate_Hz, 900)
+    lp = LawParams.from_config(cfg)
+    lp = dataclasses.replace(lp, derivative_gain_s_N=0.0, proportional_gain_1_N=0.0, integrator_gain_1_N_s=1e-12)
+    steps = []
+    if include_derivative:
+        lp, st = _solve_gain(cfg, lp, "derivative", "derivative_gain_s_N", x0, w, 1e-12, 1e-5)
+        steps.append(st)
+    lp, st = _solve_gain(cfg, lp, "proportional", "proportional_gain_1_N", x0, w, 1e-9, 1e-3)
+    steps.append(st)
+    lp, st = _solve_gain(cfg, lp, "external", "integrator_gain_1_N_s", x0, w, 1e-8, 1.0)
+    steps.append(st)
+    return lp, steps
