@@ -161,6 +161,7 @@ class Simulation:
     seed: int = q("", "Seed of the noise generator", 0)
     substeps: int = q("", "Minimum integration substeps per control period", 1, 1000)
     stability_margin: float = q("", "Largest |eigenvalue| * substep allowed before adding substeps", 0.1, 2.7)
+    command_delay_s: float = q("s", "From sampling to the new command reaching the valve (I/O latency)", 0.0, 0.01)
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,7 @@ class SimulatedRig:
         self.margin = config.simulation.stability_margin / substep_factor
         self.faults: list[Fault] = list(faults)
         self.watchdog_periods = watchdog_periods
+        self.delay_s = min(config.simulation.command_delay_s, 0.999 * self.period_s)
         self.position_loop = PositionController(PositionParams.from_config(config))
         self._noise = NoiseSource(self.seed, 6)
         s = config.sensors
@@ -123,6 +124,7 @@ class SimulatedRig:
         self._valve_echo = valve
         self._watchdog = watchdog
         u = self.u
+        u_old = u.copy()
         u[U_VALVE] = valve
         u[U_SOLENOID] = 1.0 if self._solenoid_effective else 0.0
         setpoint = getattr(self, "_setpoint", 0.0)
@@ -138,7 +140,12 @@ class SimulatedRig:
             u[U_BYPASS_FORCE] = -1.0
         n_sub = substeps_for(self.x, self.params, self.period_s, self.n_sub_min, self.margin)
         self.last_substeps = n_sub
-        rk4_advance(self.x, u, self.params, self.period_s, n_sub)
+        if self.delay_s > 0.0:  # the previous command holds until the new one has been computed and output
+            n_old = max(1, round(n_sub * self.delay_s / self.period_s))
+            rk4_advance(self.x, u_old, self.params, self.delay_s, n_old)
+            rk4_advance(self.x, u, self.params, self.period_s - self.delay_s, max(1, n_sub - n_old))
+        else:
+            rk4_advance(self.x, u, self.params, self.period_s, n_sub)
         self.t_s += self.period_s
         if not self.comm_lost():
             self.seq += 1

@@ -4,7 +4,7 @@ The plant is linearised numerically about an operating point of the digital twin
 ``derivatives`` the simulator integrates, so Figure 3's blocks — servovalve dynamics, flow and
 pressure gains, line capacitance, bypass leakage, piston mass, transducer filters — all appear with
 the twin's values). The controller blocks enter as their exact discrete (Tustin) responses, and
-the 1 kHz sampling as a zero-order hold plus one period of computation delay.
+the 1 kHz sampling as a zero-order hold plus the I/O delay from sampling to output.
 
 Loops of Figure 6, each broken at its feedback signal with the loops inside it closed (section 5):
   derivative  L_D = X P D             D = H_D s / (tau_d s + 1)
@@ -68,14 +68,20 @@ def operating_point(cfg: RigConfig, force_N: float = 0.0, settle_s: float = 3.0)
     return backend.rig.x.copy()
 
 
-def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, b, c): dx/dt = A dx + b d(valve), measured force = c dx, by central differences."""
+def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, b, c_force, c_velocity): dx/dt = A dx + b d(valve), measured force = c_force dx and
+    measured velocity = c_velocity dx, by central differences; the driving actuator's position
+    loop (proportional, setpoint held) is closed inside A, as it is on the rig."""
     from sim_backend.params import P_A, plant_params
     from sim_backend.physics import (
         N_INPUTS,
         S_SP1,
         S_SP2,
+        S_SPOS,
+        S_SVEL,
         U_BYPASS_FORCE,
+        U_DRIVE_VALVE,
         U_SOLENOID,
         U_SPOOL_JAM,
         U_SUPPLY_ON,
@@ -108,19 +114,28 @@ def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0) -> tuple[np.n
     up[U_VALVE] += 1e-6
     um[U_VALVE] -= 1e-6
     b = (f(x0, up) - f(x0, um)) / 2e-6
+    up, um = u0.copy(), u0.copy()
+    up[U_DRIVE_VALVE] += 1e-6
+    um[U_DRIVE_VALVE] -= 1e-6
+    b_drive = (f(x0, up) - f(x0, um)) / 2e-6
+    a[:, S_SPOS] -= b_drive * cfg.driving_actuator.position_gain_1_m
     c = np.zeros(n)
     c[S_SP1] = p[P_A]
     c[S_SP2] = -p[P_A]
-    return a, b, c
+    cv = np.zeros(n)
+    cv[S_SVEL] = 1.0
+    return a, b, c, cv
 
 
-def plant_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, w: np.ndarray, period_s: float) -> np.ndarray:
-    """Measured force per valve command at angular frequencies w, with hold and one-period delay."""
+def plant_response(a: np.ndarray, b: np.ndarray, cs: list[np.ndarray], w: np.ndarray, period_s: float,
+                   delay_s: float) -> list[np.ndarray]:
+    """Responses of each output c in cs per valve command at angular frequencies w, with the hold
+    and the I/O delay."""
     n = a.shape[0]
     eye = np.eye(n)
-    resp = np.array([c @ np.linalg.solve(1j * wi * eye - a, b) for wi in w])
-    zoh = (1 - np.exp(-1j * w * period_s)) / (1j * w * period_s)
-    return resp * zoh * np.exp(-1j * w * period_s)
+    sol = np.array([np.linalg.solve(1j * wi * eye - a, b) for wi in w])
+    zoh = (1 - np.exp(-1j * w * period_s)) / (1j * w * period_s) * np.exp(-1j * w * delay_s)
+    return [(sol @ c) * zoh for c in cs]
 
 
 def _tustin(b1: float, b0: float, a1: float, a0: float, w: np.ndarray, period_s: float) -> np.ndarray:
@@ -178,15 +193,26 @@ def frequency_grid(period_s: float, n: int = 1500) -> np.ndarray:
 
 
 def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.ndarray | None = None,
-                   w: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
+                   w: np.ndarray | None = None, compensation: bool = False
+                   ) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
+    """Frequency responses of the three loops. With ``compensation`` the speed compensation path
+    (velocity transducer -> G_v(s) Y -> valve) is part of the plant: on the rig the force itself moves
+    the driving actuator a little, so the compensation also closes a loop."""
     if x0 is None:
         x0 = operating_point(cfg, force_N)
     w = frequency_grid(lp.period_s) if w is None else w
-    a, b, c = linearise(cfg, x0)
-    p = plant_response(a, b, c, w, lp.period_s)
+    a, b, c, cv = linearise(cfg, x0)
+    p, pv = plant_response(a, b, [c, cv], w, lp.period_s, cfg.simulation.command_delay_s)
     blk = controller_blocks(lp, w)
-    from rig.control.blocks import load_adaptive_gain
+    from rig.control.blocks import load_adaptive_gain, speed_compensation_gain
 
+    if compensation:
+        y_gain = float(speed_compensation_gain(force_N, lp.area_m2, lp.supply_Pa, lp.y_delta_Pa, lp.y_coefficient,
+                                               lp.y_exponent))
+        vel = _tustin(0.0, 1.0, lp.velocity_filter_s, 1.0, w, lp.period_s)
+        acc = _tustin(1.0, 0.0, lp.acceleration_filter_s, 1.0, w, lp.period_s)
+        g_v = y_gain * lp.comp_gain_s_m * vel * (1.0 + lp.comp_lead_s * acc)
+        p = p / (1.0 - g_v * pv)
     x_gain = float(load_adaptive_gain(force_N, lp.area_m2, lp.supply_Pa, lp.x_delta_Pa, lp.x_load_coefficient))
     xp = x_gain * p
     loops = {
@@ -198,10 +224,10 @@ def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.n
 
 
 def analyse(cfg: RigConfig, lp: LawParams | None = None, force_N: float = 0.0,
-            x0: np.ndarray | None = None) -> LoopReport:
+            x0: np.ndarray | None = None, compensation: bool = True) -> LoopReport:
     """Margins of the three loops and the closed-loop bandwidth for a parameter set."""
     lp = LawParams.from_config(cfg) if lp is None else lp
-    w, loops, _ = loop_responses(cfg, lp, force_N, x0)
+    w, loops, _ = loop_responses(cfg, lp, force_N, x0, compensation=compensation)
     ext = loops["external"]
     closed = ext / (1 + ext)
     mag_db = 20 * np.log10(np.abs(closed))
@@ -226,8 +252,9 @@ class DesignStep:
     limited_by: str   # "phase margin" or "gain margin"
 
 
-def _loop_of(cfg: RigConfig, lp: LawParams, name: str, x0: np.ndarray, w: np.ndarray) -> Margins:
-    _, loops, _ = loop_responses(cfg, lp, 0.0, x0, w)
+def _loop_of(cfg: RigConfig, lp: LawParams, name: str, x0: np.ndarray, w: np.ndarray,
+             compensation: bool = True) -> Margins:
+    _, loops, _ = loop_responses(cfg, lp, 0.0, x0, w, compensation=compensation)
     return margins(w, loops[name])
 
 
@@ -258,7 +285,8 @@ def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, x0: np.nda
 
 
 def design_gains(cfg: RigConfig, include_derivative: bool = True) -> tuple[LawParams, list[DesignStep]]:
-    """Section 5's procedure: derivative loop first, then proportional, then external."""
+    """Section 5's procedure: derivative loop first, then proportional, then external; with the speed
+    compensation on, as the rig runs."""
     import dataclasses
 
     x0 = operating_point(cfg, 0.0)
