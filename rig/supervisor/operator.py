@@ -1,0 +1,88 @@
+"""Operator commands, safe to send from any thread (the terminal UI's, a script's).
+
+A command is put on a thread-safe queue that the control loop drains at the start of every
+cycle, so it takes effect within one period and never races the loop. Each call returns a
+:class:`concurrent.futures.Future`: its result is the acceptance message, or it raises the
+:class:`~rig.errors.TransitionError` saying why the command was refused.
+"""
+
+from __future__ import annotations
+
+import queue
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+from rig.errors import TransitionError
+from rig.lifecycle import OPERATOR_TRIGGERS
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorRequest:
+    command: str
+    procedure: Any = None
+    source: str = "operator"
+    future: Future[str] = field(default_factory=Future)
+
+
+class CommandQueue:
+    """Requests waiting for the loop; ``put`` never blocks."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue[OperatorRequest] = queue.SimpleQueue()
+
+    def put(self, command: str, procedure: Any = None, source: str = "operator") -> Future[str]:
+        if command not in OPERATOR_TRIGGERS:
+            raise TransitionError(f"unknown operator command {command!r} (known: {', '.join(OPERATOR_TRIGGERS)})")
+        req = OperatorRequest(command, procedure, source)
+        self._q.put(req)
+        return req.future
+
+    def drain(self) -> list[OperatorRequest]:
+        if self._q.empty():
+            return []
+        out = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                return out
+
+
+class Operator:
+    """The operator's buttons. Each returns a Future; ``.result(timeout)`` raises if refused."""
+
+    def __init__(self, commands: CommandQueue) -> None:
+        self._commands = commands
+
+    def arm(self) -> Future[str]:
+        """Energise the shutoff valve and close the force loop at zero force (from ready)."""
+        return self._commands.put("arm")
+
+    def run(self, procedure: Any) -> Future[str]:
+        """Start a procedure (from armed): force command ramps in from zero."""
+        return self._commands.put("run", procedure)
+
+    def hold(self) -> Future[str]:
+        """Freeze the running procedure at its present commands."""
+        return self._commands.put("hold")
+
+    def resume(self) -> Future[str]:
+        """Continue a held procedure from where it was frozen."""
+        return self._commands.put("resume")
+
+    def stop(self) -> Future[str]:
+        """End the procedure: ramp force to zero, then de-energise (from arming, armed, running, holding)."""
+        return self._commands.put("stop")
+
+    def disarm(self) -> Future[str]:
+        """Leave armed without running: ramp to zero (it is zero), then de-energise."""
+        return self._commands.put("disarm")
+
+    def reset(self) -> Future[str]:
+        """Clear a trip or emergency stop once the rig is depressurised with the bypass open."""
+        return self._commands.put("reset")
+
+    def estop(self) -> Future[str]:
+        """Emergency stop from any state: solenoid off and valve zero at the next cycle."""
+        return self._commands.put("estop")
