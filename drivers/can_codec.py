@@ -12,6 +12,7 @@ reserved code means "invalid" and decodes as NaN. The layout is documented in do
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
@@ -319,19 +320,30 @@ class CounterCheck:
 
     MAX_FORWARD_JUMP = COUNTER_MODULO // 2
 
-    def __init__(self) -> None:
+    def __init__(self, resync_after_s: float | None = None) -> None:
+        self.resync_after_s = resync_after_s
         self._last: dict[int, int] = {}
+        self._seen_s: dict[int, float] = {}
         self.lost = 0
 
-    def check(self, d: Decoded) -> None:
-        last = self._last.get(d.arbitration_id)
+    def check(self, d: Decoded, now_s: float | None = None) -> None:
+        """Raise ProtocolError for a stale counter. With ``resync_after_s``, a frame after a silence
+        that long starts afresh (the sender may have restarted), as E2E receivers re-initialise."""
+        arb = d.arbitration_id
+        if self.resync_after_s is not None:
+            now_s = time.monotonic() if now_s is None else now_s
+            seen = self._seen_s.get(arb)
+            self._seen_s[arb] = now_s
+            if seen is not None and now_s - seen > self.resync_after_s:
+                self._last.pop(arb, None)
+        last = self._last.get(arb)
         if last is not None:
             delta = (d.counter - last) % COUNTER_MODULO
             if delta == 0 or delta > self.MAX_FORWARD_JUMP:
-                raise ProtocolError(f"CAN id 0x{d.arbitration_id:03X} ({d.name}): counter {d.counter} after "
+                raise ProtocolError(f"CAN id 0x{arb:03X} ({d.name}): counter {d.counter} after "
                                     f"{last}: repeated or out of order")
             self.lost += delta - 1
-        self._last[d.arbitration_id] = d.counter
+        self._last[arb] = d.counter
 
     def reset(self, arbitration_id: int | None = None) -> None:
         """Forget the last counter (after a resynchronisation or a long gap)."""
