@@ -266,15 +266,10 @@ def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def rk4_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, period: float, n_sub: int) -> None:
-    """Advance x in place over one control period with n_sub fixed RK4 substeps (inputs held)."""
+def _rk4_steps(x: np.ndarray, u: np.ndarray, p: np.ndarray, duration: float, n_sub: int, work: np.ndarray) -> None:
     n = x.shape[0]
-    h = period / n_sub
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
+    h = duration / n_sub
+    k1, k2, k3, k4, xt = work[0], work[1], work[2], work[3], work[4]
     for _ in range(n_sub):
         derivatives(x, u, p, k1)
         for i in range(n):
@@ -289,6 +284,26 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, period: float, n_su
         for i in range(n):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         project(x, u, p)
+
+
+def rk4_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, period: float, n_sub: int) -> None:
+    """Advance x in place over ``period`` with n_sub fixed RK4 substeps (inputs held)."""
+    _rk4_steps(x, u, p, period, n_sub, np.empty((5, x.shape[0])))
+
+
+@njit(cache=True)
+def advance_period(x: np.ndarray, u_old: np.ndarray, u_new: np.ndarray, p: np.ndarray, period: float,
+                   delay: float, n_min: int, margin: float, work: np.ndarray) -> int:
+    """One control period: the previous inputs for ``delay`` (the I/O latency), the new ones for the
+    rest; RK4 substeps chosen from the state's stiffness. Returns the substeps used."""
+    n_sub = substeps_for(x, p, period, n_min, margin)
+    if delay > 0.0:
+        n_old = max(1, int(round(n_sub * delay / period)))
+        _rk4_steps(x, u_old, p, delay, n_old, work)
+        _rk4_steps(x, u_new, p, period - delay, max(1, n_sub - n_old), work)
+    else:
+        _rk4_steps(x, u_new, p, period, n_sub, work)
+    return n_sub
 
 
 @njit(cache=True)

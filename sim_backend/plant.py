@@ -38,11 +38,10 @@ from sim_backend.physics import (
     U_SUPPLY_ON,
     U_VALVE,
     actuator_flows,
+    advance_period,
     initial_state,
-    rk4_advance,
-    substeps_for,
 )
-from sim_backend.sensors import MEASURED, NoiseSource, ReadOut, quantise
+from sim_backend.sensors import MEASURED, NoiseSource, ReadOut, quantise_bipolar
 
 # Noise columns
 _N_P1, _N_P2, _N_VEL, _N_POS, _N_SUP, _N_BURST = range(6)
@@ -79,6 +78,8 @@ class SimulatedRig:
         self._vlim = config.control.valve_command_limit
         self.x = initial_state(self.params)
         self.u = np.zeros(N_INPUTS)
+        self._u_old = np.zeros(N_INPUTS)
+        self._work = np.empty((5, self.x.shape[0]))
         self.u[U_SUPPLY_ON] = 1.0
         self.u[U_SPOOL_JAM] = math.nan
         self.u[U_BYPASS_FORCE] = -1.0
@@ -104,12 +105,13 @@ class SimulatedRig:
 
     def step(self, command: Command | None) -> Sample:
         """Apply ``command`` (None: nothing arrived this period), advance one period, sample."""
-        if command is not None and not self.comm_lost():
+        faulty = bool(self.faults)
+        if command is not None and not (faulty and self.comm_lost()):
             self._since_command = 0
             valve = command.valve_command if self.outputs_enabled else 0.0
             if not math.isfinite(valve):
                 valve = 0.0
-            valve = quantise(max(-self._vlim, min(self._vlim, valve)), -self._vlim, self._vlim, self._dac_bits)
+            valve = quantise_bipolar(max(-self._vlim, min(self._vlim, valve)), self._vlim, self._dac_bits)
             solenoid = bool(command.solenoid_energise and self.outputs_enabled)
             self._setpoint = command.position_setpoint_m
         else:
@@ -119,35 +121,32 @@ class SimulatedRig:
         watchdog = self.watchdog_periods > 0 and self._since_command >= self.watchdog_periods
         if watchdog:  # a real I/O node drops the solenoid when commands stop arriving
             valve, solenoid = 0.0, False
-        if not self._active("shutoff_stuck"):
+        if not (faulty and self._active("shutoff_stuck")):
             self._solenoid_effective = solenoid
         self._valve_echo = valve
         self._watchdog = watchdog
         u = self.u
-        u_old = u.copy()
+        u_old = self._u_old
+        u_old[:] = u
         u[U_VALVE] = valve
         u[U_SOLENOID] = 1.0 if self._solenoid_effective else 0.0
         setpoint = getattr(self, "_setpoint", 0.0)
         u[U_DRIVE_VALVE] = self.position_loop.step(setpoint, self.x[S_SPOS])
-        u[U_SUPPLY_ON] = 0.0 if self._active("supply_loss") else 1.0
-        jam = self._active("valve_jammed")
-        u[U_SPOOL_JAM] = jam[0].value if jam else math.nan
-        if self._active("bypass_stuck_open"):
-            u[U_BYPASS_FORCE] = 1.0
-        elif self._active("bypass_stuck_closed"):
-            u[U_BYPASS_FORCE] = 0.0 if self.x[S_BYPASS] < 0.5 else -1.0  # sticks once it has closed
-        else:
-            u[U_BYPASS_FORCE] = -1.0
-        n_sub = substeps_for(self.x, self.params, self.period_s, self.n_sub_min, self.margin)
-        self.last_substeps = n_sub
-        if self.delay_s > 0.0:  # the previous command holds until the new one has been computed and output
-            n_old = max(1, round(n_sub * self.delay_s / self.period_s))
-            rk4_advance(self.x, u_old, self.params, self.delay_s, n_old)
-            rk4_advance(self.x, u, self.params, self.period_s - self.delay_s, max(1, n_sub - n_old))
-        else:
-            rk4_advance(self.x, u, self.params, self.period_s, n_sub)
+        if faulty:
+            u[U_SUPPLY_ON] = 0.0 if self._active("supply_loss") else 1.0
+            jam = self._active("valve_jammed")
+            u[U_SPOOL_JAM] = jam[0].value if jam else math.nan
+            if self._active("bypass_stuck_open"):
+                u[U_BYPASS_FORCE] = 1.0
+            elif self._active("bypass_stuck_closed"):
+                u[U_BYPASS_FORCE] = 0.0 if self.x[S_BYPASS] < 0.5 else -1.0  # sticks once it has closed
+            else:
+                u[U_BYPASS_FORCE] = -1.0
+        # The previous command holds until the new one has been computed and output (I/O latency).
+        self.last_substeps = advance_period(self.x, u_old, u, self.params, self.period_s, self.delay_s,
+                                            self.n_sub_min, self.margin, self._work)
         self.t_s += self.period_s
-        if not self.comm_lost():
+        if not (faulty and self.comm_lost()):
             self.seq += 1
             self.sample = self._measure()
         return self.sample

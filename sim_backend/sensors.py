@@ -25,6 +25,13 @@ def quantise(value: float, lo: float, hi: float, bits: int) -> float:
     return lo + code * (hi - lo) / levels
 
 
+def quantise_bipolar(value: float, full_scale: float, bits: int) -> float:
+    """A two's-complement converter over +/- full_scale: zero is a code, the ends saturate."""
+    top = (1 << (bits - 1)) - 1
+    code = min(max(round(value / full_scale * top), -top - 1), top)
+    return code * full_scale / top
+
+
 class NoiseSource:
     """Seeded standard-normal draws in blocks, so a run is the same for the same seed."""
 

@@ -1,0 +1,143 @@
+"""Every block of the force law (Figure 6, equations (1)-(6)) on its own, then the law as a whole."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from rig.control.blocks import (
+    dead_band,
+    first_order_step,
+    load_adaptive_gain,
+    saturate,
+    speed_compensation_gain,
+    tustin_first_order,
+)
+from rig.control.law import AdaptiveForceLaw, LawParams
+from rig.control.position import PositionController, PositionParams
+
+
+@given(st.floats(-1e6, 1e6), st.floats(0, 1e4))
+def test_dead_band_is_zero_inside_and_shifted_outside(e, width):
+    out = dead_band(e, width)
+    if abs(e) <= width:
+        assert out == 0.0
+    else:
+        assert out == pytest.approx(e - math.copysign(width, e))
+        assert math.copysign(1, out) == math.copysign(1, e)
+
+
+@given(st.floats(-1e3, 1e3), st.floats(0, 10))
+def test_saturation_clamps(v, limit):
+    out = saturate(v, limit)
+    assert -limit <= out <= limit
+    if abs(v) <= limit:
+        assert out == v
+
+
+def _run_filter(coeffs, u):
+    y, u_prev, y_prev = [], u[0], None
+    c0, c1, d1 = coeffs
+    y_prev = u[0] * (c0 + c1) / (1 + d1)
+    for uk in u:
+        yk = first_order_step(uk, u_prev, y_prev, c0, c1, d1)
+        y.append(yk)
+        u_prev, y_prev = uk, yk
+    return np.array(y)
+
+
+def test_lag_network_has_gain_Hp_at_dc_and_Hp_over_3_at_high_frequency():
+    hp, tz, T = 2e-5, 0.04, 1e-3
+    coeffs = tustin_first_order(hp * tz, hp, 3 * tz, 1.0, T)
+    u = np.r_[np.zeros(10), np.ones(3000)]
+    y = _run_filter(coeffs, u)
+    assert y[10] == pytest.approx(hp / 3, rel=0.02)      # the step's first sample: high-frequency gain
+    assert y[-1] == pytest.approx(hp, rel=1e-3)          # settled: DC gain H_p
+    # the lag time constant tau_p3 = 3 tau_z3: 63 % of the way from Hp/3 to Hp after 3 tz
+    k = 10 + int(3 * tz / T)
+    assert (y[k] - hp / 3) / (hp - hp / 3) == pytest.approx(1 - math.exp(-1), abs=0.02)
+
+
+def test_load_adaptive_gain_follows_equation_2():
+    a, ps, delta = 2.8e-3, 28e6, 2e6
+    for force in (0.0, 33000.0, -33000.0, 70000.0):
+        expected = math.sqrt(ps / (ps + delta - abs(force) / a))
+        assert load_adaptive_gain(force, a, ps, delta, 1.0) == pytest.approx(expected)
+    assert load_adaptive_gain(70000.0, a, ps, delta, 1.0) > load_adaptive_gain(0.0, a, ps, delta, 1.0)
+    # beyond the supply pressure the load term is clamped: X stays finite
+    assert math.isfinite(load_adaptive_gain(1e9, a, ps, delta, 1.0))
+
+
+def test_speed_compensation_gain_follows_equation_6_as_read():
+    a, ps, delta = 2.8e-3, 28e6, 2e6
+    assert speed_compensation_gain(0.0, a, ps, delta, 0.5, 1.0) == 1.0
+    r = 33000 / (a * (ps + delta))
+    assert speed_compensation_gain(33000.0, a, ps, delta, 0.5, 1.0) == pytest.approx(1 + 0.5 * r)
+    assert speed_compensation_gain(-33000.0, a, ps, delta, 1.0, 0.1) == pytest.approx(1 + r ** 0.1)
+
+
+def _law(cfg, **changes):
+    return AdaptiveForceLaw(dataclasses.replace(LawParams.from_config(cfg), **changes))
+
+
+def test_integrator_accumulates_the_dead_banded_error_and_saturates(cfg):
+    law = _law(cfg, proportional_gain_1_N=0.0, derivative_gain_s_N=0.0, integrator_limit=0.05)
+    gp, db, T = law.params.integrator_gain_1_N_s, law.params.dead_band_N, law.params.period_s
+    out = law.step(1000.0, 0.0, 0.0, 0.0, False)
+    assert out.V_I == pytest.approx(gp * T * (1000.0 - db))
+    law.reset()
+    out = law.step(db * 0.5, 0.0, 0.0, 0.0, False)   # inside the dead band: no integration
+    assert out.V_I == 0.0
+    for _ in range(100000):
+        out = law.step(50000.0, 0.0, 0.0, 0.0, False)
+    assert out.V_I == pytest.approx(0.05)
+
+
+def test_speed_compensation_switches_without_touching_the_force_loop(cfg):
+    law_on, law_off = AdaptiveForceLaw.from_config(cfg), AdaptiveForceLaw.from_config(cfg)
+    for k in range(200):
+        v = 0.05 * math.sin(2 * math.pi * 2 * k * 1e-3)
+        on = law_on.step(0.0, 14e6, 14e6, v, True)
+        off = law_off.step(0.0, 14e6, 14e6, v, False)
+    assert off.V_S == 0.0
+    assert on.V_S != 0.0
+    assert on.V_C == off.V_C
+    assert on.valve_command == pytest.approx(off.valve_command + on.V_S)
+    # the compensation is a velocity feed-forward of gain Y H_s (low-passed)
+    lp = law_on.params
+    assert abs(on.V_S) <= 1.01 * lp.comp_gain_s_m * 0.05 * on.Y
+
+
+def test_force_feedback_is_area_times_pressure_difference(cfg):
+    law = AdaptiveForceLaw.from_config(cfg)
+    out = law.step(0.0, 20e6, 8e6, 0.0, False)
+    assert out.force_N == pytest.approx(cfg.actuator.area_m2 * 12e6)
+
+
+def test_law_starts_bumpless_at_a_standing_force(cfg):
+    law = AdaptiveForceLaw.from_config(cfg)
+    a = cfg.actuator.area_m2
+    out = law.step(0.0, 14e6 + 5e6, 14e6, 0.0, False)
+    assert out.V_D == pytest.approx(0.0)
+    assert out.V_P == pytest.approx(law.params.proportional_gain_1_N * 5e6 * a, rel=1e-9)
+
+
+def test_valve_command_never_exceeds_full_scale(cfg):
+    law = AdaptiveForceLaw.from_config(cfg)
+    for k in range(100):
+        out = law.step(78000.0, 0.0, 28e6 * (k % 2), 0.4 * (-1) ** k, True)
+        assert abs(out.valve_command) <= cfg.control.valve_command_limit
+
+
+def test_position_controller_tracks_with_feed_forward(cfg):
+    pc = PositionController(PositionParams.from_config(cfg))
+    assert pc.step(0.0, 0.0) == 0.0
+    u = pc.step(0.0001, 0.0)
+    p = pc.params
+    assert u == pytest.approx(p.gain_1_m * 1e-4 + p.feedforward_s_m * 1e-4 / p.period_s)
+    assert pc.step(10.0, -10.0) == 1.0
