@@ -8,7 +8,9 @@ operations and returns the detectors that fired, each naming itself, its value a
 Kinds of detector:
   level     the channel below ``low``, above ``high`` or beyond ``abs_max``
   validity  sensor validity: not a number, outside [``low``, ``high``] (the transducer range),
-            a jump larger than ``max_step`` in one cycle, or stuck (unchanged for ``stuck_cycles``)
+            a spike (a change larger than ``max_step`` in one cycle and back again by more than
+            ``max_step`` in the next: noise, not a flow or a motion, which cannot reverse that
+            fast), or stuck (unchanged for ``stuck_cycles``)
   stale     no fresh sample: the channel (default ``seq``) unchanged for ``persistence_cycles``
   tracking  force tracking error ``|force_command - force|`` beyond ``abs_max``
   overrun   a control cycle longer than ``high`` seconds (channel ``period``); a lockstep run
@@ -68,8 +70,8 @@ class DetectorSpec:
                                 default=1)
     stuck_cycles: int = q("cycles", "validity: value unchanged this many cycles counts as stuck (0 off)",
                           0, 1_000_000, default=0)
-    max_step: float = q("channel unit", "validity: largest plausible change in one cycle", lo=0.0,
-                        lo_open=True, default=INF)
+    max_step: float = q("channel unit", "validity: a change beyond this in one cycle, reversed beyond it "
+                        "in the next, is a spike (noise), not a real change", lo=0.0, lo_open=True, default=INF)
     status_mask: int = q("", "status: Sample.status bits that fire it (rig.backend STATUS_*)", 0, 2**31 - 1,
                          default=0)
     states: tuple[str, ...] = q("", "Supervisor states in which it is checked (empty: all)",
@@ -218,6 +220,8 @@ class LimitChecker:
         """Forget counters and previous values (a fresh run)."""
         n = len(self._a.specs)
         self._prev = np.full(n, np.nan)
+        self._delta = np.full(n, np.nan)
+        self._big = np.zeros(n, dtype=bool)
         self._same = np.zeros(n, dtype=np.int64)
         self._count = np.zeros(n, dtype=np.int64)
 
@@ -231,9 +235,14 @@ class LimitChecker:
         ext[-1] = row[self._fc] - row[self._f]
         v = ext[a.idx]
         prev = self._prev
+        delta = v - prev
+        delta_before = self._delta
         with np.errstate(invalid="ignore"):
             out = (v < a.low) | (v > a.high) | (np.abs(v) > a.abs_max)
-            step = np.abs(v - prev) > a.max_step
+            big = np.abs(delta) > a.max_step
+            step = big & self._big & (delta * self._delta < 0.0)   # out and back: a spike
+        self._big = big
+        self._delta = delta
         active = a.active[state.code]
         same = v == prev
         self._same = np.where(same & active, self._same + 1, 0)   # stuck counts only while checked
@@ -247,6 +256,7 @@ class LimitChecker:
         hits = np.flatnonzero(self._count == a.persistence)
         if hits.size == 0:
             return []
+        self._delta_before = delta_before
         return [self._firing(int(j), float(v[j]), float(prev[j]), int(status)) for j in hits]
 
     def _firing(self, j: int, value: float, prev: float, status: int) -> Firing:
@@ -272,7 +282,8 @@ class LimitChecker:
                 msg = f"{ch} stuck at {value:.6g} for {int(self._same[j])} cycles (stuck_cycles {d.stuck_cycles})"
             else:
                 thr = d.max_step
-                msg = (f"{ch} jumped {abs(value - prev):.6g} in one cycle (max_step {d.max_step:g}){held}")
+                msg = (f"{ch} spiked: changed {value - prev:+.6g} in one cycle right after "
+                       f"{float(self._delta_before[j]):+.6g} (max_step {d.max_step:g}){held}")
         else:
             what = "force tracking error" if d.kind == "tracking" else ch
             if value < d.low:
