@@ -193,7 +193,7 @@ def _check_parameter_values(source: str, path: str, table: Any) -> dict[str, Any
         raise fail(source, path, table, "expected a table of parameter = value")
     for k, v in table.items():
         if not _PARAM_RE.fullmatch("$" + k):
-            raise fail(source, f"{path}.{k}", v, "a parameter name is letters, digits and _")
+            raise fail(source, f"{path}.{schema.key_part(k)}", v, "a parameter name is letters, digits and _")
         if isinstance(v, (dict, list)) or not isinstance(v, (bool, int, float, str)):
             raise fail(source, f"{path}.{k}", v, "expected a number, true/false or a string")
     return dict(table)
@@ -212,7 +212,7 @@ def _substitute(source: str, path: str, value: Any, params: Mapping[str, Any], u
             return params[name]
         return value
     if isinstance(value, dict):
-        return {k: _substitute(source, f"{path}.{k}", v, params, used) for k, v in value.items()}
+        return {k: _substitute(source, f"{path}.{schema.key_part(k)}", v, params, used) for k, v in value.items()}
     if isinstance(value, list):
         return [_substitute(source, f"{path}[{i}]", v, params, used) for i, v in enumerate(value)]
     return value
@@ -330,8 +330,9 @@ def _segment_from_table(source: str, path: str, table: Any, config: RigConfig,
 def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | None = None) -> Procedure:
     """Import a ``.py`` procedure file: it defines ``procedure(config, **parameters)``.
 
-    Optional module attributes: ``NAME`` (default: the file name), ``DESCRIPTION`` (default: the
-    module docstring), ``ACCEPTANCE`` (a list of dicts like ``[[acceptance]]`` tables).
+    Optional module attributes: ``NAME`` (default: the file name), ``DESCRIPTION`` (default:
+    the module docstring's first paragraph), ``ACCEPTANCE`` (a list of dicts like
+    ``[[acceptance]]`` tables). Importing the file runs it: it is code, like any test script.
     """
     source = str(path)
     text = _read(path)
@@ -364,7 +365,8 @@ def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | N
                 raise fail(source, f"parameters.{k}", v,
                            f"not a parameter of procedure() (parameters: {', '.join(names) or 'none'})")
     name = getattr(module, "NAME", path.stem)
-    description = getattr(module, "DESCRIPTION", (module.__doc__ or "").strip())
+    doc_line = (module.__doc__ or "").strip().split("\n\n")[0]
+    description = getattr(module, "DESCRIPTION", " ".join(doc_line.split()))
     schema.check_value(source, "NAME", name, str, {})
     schema.check_value(source, "DESCRIPTION", description, str, {})
     raw_acc = getattr(module, "ACCEPTANCE", [])
@@ -440,7 +442,7 @@ def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, An
         raise fail(source, f"{path}.grid", grid, "expected a table of parameter = [values]")
     axes: dict[str, list[Any]] = {}
     for k, values in grid.items():
-        kp = f"{path}.grid.{k}"
+        kp = f"{path}.grid.{schema.key_part(k)}"
         if not _PARAM_RE.fullmatch("$" + k):
             raise fail(source, kp, values, "a parameter name is letters, digits and _")
         if not isinstance(values, list) or not values:
@@ -458,7 +460,7 @@ def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, An
     for j, ex in enumerate(excludes):
         for k, v in ex.items():
             if k not in axes:
-                raise fail(source, f"{path}.exclude[{j}].{k}", v,
+                raise fail(source, f"{path}.exclude[{j}].{schema.key_part(k)}", v,
                            f"not a grid parameter (grid: {', '.join(axes)})")
             if not any(_same(v, a) for a in axes[k]):
                 raise fail(source, f"{path}.exclude[{j}].{k}", v, f"not among the grid's values {axes[k]!r}")
@@ -528,7 +530,7 @@ def _tests_from_table(source: str, path: str, table: dict[str, Any], config: Rig
                                            sha256=sha256_text(blob, combo))
                 origin = "inline"
         except ProcedureError as exc:
-            if not combo:
+            if not combo or str(exc).startswith(f"{source}: {path}"):
                 raise
             raise ProcedureError(f"{exc} (in {path} of {source}, grid values {combo!r})") from exc
         name = _test_name(source, path, name_template if name_template is not None else default, combo)

@@ -124,7 +124,11 @@ def check_value(source: str, key: str, value: Any, ftype: Any, md: Mapping[str, 
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             unit = md.get("unit") or "no unit"
             raise fail(source, key, value, f"expected a number ({unit})")
-        if not math.isfinite(value):
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer too large for a float
+            finite = False
+        if not finite:
             raise fail(source, key, value, f"expected a finite number ({describe_range(md)})")
     elif get_origin(inner) is tuple:
         if not isinstance(value, (tuple, list)):
@@ -157,13 +161,20 @@ def validate_fields(obj: Any, source: str, prefix: str) -> None:
         check_value(source, f"{prefix}.{f.name}", getattr(obj, f.name), hints[f.name], f.metadata)
 
 
+def key_part(key: str) -> str:
+    """A key as TOML writes it in a dotted path: bare when it can be, quoted otherwise."""
+    if key and all(c.isascii() and (c.isalnum() or c in "_-") for c in key):
+        return key
+    return '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def check_keys(source: str, path: str, table: Mapping[str, Any], known: list[str] | tuple[str, ...],
                what: str, derived_keys: Mapping[str, str] | None = None) -> None:
     """Refuse keys a table may not hold, naming the ones it may."""
     for key, value in table.items():
         if key in known:
             continue
-        key_path = f"{path}.{key}" if path else key
+        key_path = f"{path}.{key_part(key)}" if path else key_part(key)
         if derived_keys and key in derived_keys:
             raise fail(source, key_path, value, f"not settable for {what}: {derived_keys[key]}")
         raise fail(source, key_path, value, f"unknown key for {what} (known: {', '.join(sorted(known))})")

@@ -293,6 +293,12 @@ class Sweep(SegmentBase):
                           "only for mode = 'swept' (stepped: set by steps, dwell_cycles, min_dwell_s)")
         object.__setattr__(self, "duration_s", float(self.step_bounds_s()[-1]))
 
+    def to_table(self) -> dict[str, Any]:
+        out = SegmentBase.to_table(self)
+        if self.mode == "stepped":
+            out.pop("duration_s", None)  # derived from the steps
+        return out
+
     def frequencies_Hz(self) -> np.ndarray:
         """The step frequencies (stepped) or the end frequencies (swept)."""
         n = self.steps if self.steps is not None else 10
