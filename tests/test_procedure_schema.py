@@ -212,3 +212,19 @@ def test_defaults_fill_segments_and_names_are_made() -> None:
     assert a.name == "disturbance ±12.5 mm 0.5 Hz" and b.name == "hold 1 s"
     assert proc.name == "t"
     assert len(proc.sha256) == 64
+
+
+def test_every_key_is_documented() -> None:
+    from pathlib import Path
+
+    from rig.procedure.acceptance import Criterion
+    from rig.procedure.schema import input_fields
+    from rig.procedure.segments import KINDS
+
+    doc = Path("docs/procedures.md").read_text(encoding="utf-8")
+    for kind, cls in KINDS.items():
+        assert f"`{kind}`" in doc
+        for f in input_fields(cls):
+            assert f"`{f.name}`" in doc, f"{kind}.{f.name} is not in docs/procedures.md"
+    for f in input_fields(Criterion):
+        assert f"`{f.name}`" in doc
