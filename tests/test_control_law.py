@@ -141,3 +141,11 @@ def test_position_controller_tracks_with_feed_forward(cfg):
     p = pc.params
     assert u == pytest.approx(p.gain_1_m * 1e-4 + p.feedforward_s_m * 1e-4 / p.period_s)
     assert pc.step(10.0, -10.0) == 1.0
+
+
+def test_compensation_gains_in_the_config_are_equations_4_and_5(cfg):
+    from rig.control.design import compensation_from_equations
+
+    eq = compensation_from_equations(cfg)
+    assert cfg.speed_compensation.gain_s_m == pytest.approx(eq.gain_s_m, rel=0.005)
+    assert cfg.speed_compensation.lead_time_constant_s == pytest.approx(eq.lead_time_constant_s, rel=0.05)

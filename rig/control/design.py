@@ -302,3 +302,26 @@ def design_gains(cfg: RigConfig, include_derivative: bool = True) -> tuple[LawPa
     lp, st = _solve_gain(cfg, lp, "external", "integrator_gain_1_N_s", x0, w, 1e-8, 1.0)
     steps.append(st)
     return lp, steps
+
+
+@dataclass(frozen=True)
+class CompensationGains:
+    """Equations (4) and (5) evaluated from the twin's parameters."""
+
+    flow_gain_m3_s: float        # G_Q: load flow per unit command at zero load
+    flow_pressure_coeff: float   # G_Q / G_P: load-flow drop per Pa of load pressure at null (m^3/(s Pa))
+    leakage_coeff: float         # k_L: bypass orifice slope at zero differential (m^3/(s Pa))
+    gain_s_m: float              # H_s = A / G_Q
+    lead_time_constant_s: float  # tau_z5 = m (k_L + G_Q/G_P) / A^2
+
+
+def compensation_from_equations(cfg: RigConfig) -> CompensationGains:
+    from sim_backend.hydraulics import orifice_conductance_max
+    from sim_backend.params import P_G_LEAK, P_K_ORIFICE, P_T, no_load_flow_gain, plant_params
+
+    p = plant_params(cfg)
+    a = cfg.actuator.area_m2
+    g_q = no_load_flow_gain(cfg)
+    k_c = float(p[P_G_LEAK])          # at null only the clearance leakage passes: dQ_L/d(p_L) = g_leak
+    k_l = float(orifice_conductance_max(p[P_K_ORIFICE], p[P_T]))
+    return CompensationGains(g_q, k_c, k_l, a / g_q, cfg.actuator.piston_mass_kg * (k_l + k_c) / a**2)
