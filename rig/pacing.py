@@ -84,7 +84,7 @@ class CycleTiming:
 @dataclass(frozen=True, slots=True)
 class PacerStats:
     cycles: int
-    overruns: int            # cycles that ended after the next cycle's deadline
+    overruns: int            # cycles that ended after the next deadline, or started after it
     skipped_deadlines: int   # deadlines given up because a cycle ran past them entirely
     max_lateness_s: float
     max_period_s: float
@@ -136,6 +136,7 @@ class Pacer:
         if start >= nxt:   # ran past whole periods: resume on the grid rather than catch up in a burst
             missed = (start - target) // self.period_ns
             self.skipped_deadlines += missed
+            self.overruns += 1
             nxt = target + (missed + 1) * self.period_ns
         self._deadline = nxt
         self.cycles += 1

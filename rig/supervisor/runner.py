@@ -109,6 +109,10 @@ class ProcedureRunner:
                 seg = next(self._it)
         except StopIteration:
             return None
+        except ProcedureError:
+            raise
+        except Exception as exc:  # the procedure's own code failed: the supervisor stops safely
+            raise ProcedureError(f"procedure raised {exc!r}") from exc
         if not isinstance(seg, Segment):
             raise ProcedureError(f"procedure yielded {seg!r}: not a segment (needs name, kind, duration_s, "
                                  "speed_compensation and setpoints(t_s, start))")
