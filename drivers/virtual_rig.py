@@ -75,6 +75,10 @@ class RigNode:
         self.bad_frames = 0
         self.commands = 0
         self.periods = 0
+        # Set to a list to record, per period, ns from sending the sample to the next command
+        # arriving (bench/transport.py); None costs nothing.
+        self.sample_to_command_ns: list[int] | None = None
+        self._sample_ns: int | None = None
 
     @property
     def armed(self) -> bool:
@@ -86,6 +90,9 @@ class RigNode:
             self.rig.outputs_enabled = enable
             self._pending = command
             self.commands += 1
+            if self.sample_to_command_ns is not None and self._sample_ns is not None:
+                self.sample_to_command_ns.append(time.perf_counter_ns() - self._sample_ns)
+                self._sample_ns = None
 
     def on_bad_frame(self) -> NodeEvent:
         with self._lock:
@@ -118,6 +125,8 @@ class RigNode:
                 if code != EMCY_NO_ERROR or faults == 0:
                     events.append(NodeEvent(code, self.bad_frames))
                 self._status = faults
+            if self.sample_to_command_ns is not None:
+                self._sample_ns = time.perf_counter_ns()
             return s, events
 
 
