@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "config": "config",
     "sim": "sim",
     "tui": "tui",
+    "demo": "demo",
 }
 
 
