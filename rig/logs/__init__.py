@@ -5,6 +5,7 @@
     writer.start(subscription)        # or writer.start() and writer.submit(item)
     writer.close(status="completed")
     log = open_log(path)              # log.channels["force"].values, .unit; log.events; log.metadata
+    recover_log(path)                 # clean copy of a log its writer never closed
 
 Names are imported lazily so that loading the configuration (which imports
 ``rig.logs.settings``) does not pull in h5py.
@@ -22,7 +23,8 @@ _EXPORTS = {
     "open_log": "rig.logs.reader",
     "Log": "rig.logs.reader",
     "Channel": "rig.logs.reader",
-    "recover": "rig.logs.recover",
+    "recover_log": "rig.logs.recover:recover",   # the module rig.logs.recover shadows the name 'recover'
+    "Recovery": "rig.logs.recover",
     "LoggingSettings": "rig.logs.settings",
     "FINAL_STATUSES": "rig.logs.format",
     "STATUS_RUNNING": "rig.logs.format",
@@ -36,4 +38,5 @@ def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'rig.logs' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+    module, _, attr = module.partition(":")
+    return getattr(importlib.import_module(module), attr or name)

@@ -1,0 +1,295 @@
+"""The log writer: a background thread that drains the stream into an HDF5 file.
+
+The control loop only hands over references (:meth:`LogWriter.submit`, or a
+:class:`rig.stream.Subscription` the thread polls); it never waits on disk. The queue is
+bounded: a block that does not fit is dropped, counted, and recorded as an ``overflow`` event,
+never a silent gap. The thread flushes at least every ``flush_interval_s``, in SWMR mode, so
+other processes can read the log live and a crash loses at most that last interval.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.channels import CONTROL_CHANNELS, Channel
+from rig.errors import LogError
+from rig.logs import format as fmt
+from rig.logs.chunks import ChunkAppender
+from rig.logs.layout import create_log_file, utc_now
+from rig.logs.runinfo import RunInfo
+from rig.logs.settings import LoggingSettings
+from rig.stream import Event, Item, SampleBlock, Subscription
+
+
+class _Inbox:
+    """Bounded hand-over from the loop: O(1), never blocks; sample blocks beyond the bound are counted."""
+
+    def __init__(self, max_blocks: int) -> None:
+        self.max_blocks = max_blocks
+        self._items: deque[Item] = deque()
+        self._blocks = 0
+        self._lock = threading.Lock()
+        self.dropped_blocks = 0
+        self.dropped_rows = 0
+
+    def put(self, item: Item) -> bool:
+        with self._lock:
+            if isinstance(item, SampleBlock):
+                if self._blocks >= self.max_blocks:
+                    self.dropped_blocks += 1
+                    self.dropped_rows += item.rows.shape[0]
+                    return False
+                self._blocks += 1
+            self._items.append(item)   # events are never dropped: they are few and they matter
+            return True
+
+    def take(self) -> list[Item]:
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+            self._blocks = 0
+            return items
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+class LogWriter:
+    """Writes one run's log. Create, :meth:`start`, feed, :meth:`close` with the final status.
+
+    ``on_flush(rows)`` is called in the writer thread after each flush with the number of rows
+    then on disk (for progress displays and tests); keep it quick.
+    """
+
+    def __init__(self, path: str | Path, info: RunInfo, *, channels: Sequence[Channel] = CONTROL_CHANNELS,
+                 truth_channels: Sequence[Channel] | None = None, settings: LoggingSettings | None = None,
+                 overwrite: bool = False, on_flush: Callable[[int], None] | None = None) -> None:
+        self.path = Path(path)
+        self.info = info
+        self.settings = settings or LoggingSettings()
+        self.channels = tuple(channels)
+        self.truth_channels = tuple(truth_channels) if truth_channels else None
+        self._on_flush = on_flush
+        self._file = create_log_file(self.path, info, self.channels, self.truth_channels, self.settings, overwrite)
+        s = self.settings
+        self._pool = ThreadPoolExecutor(s.compress_threads, thread_name_prefix="log-compress") \
+            if s.compress_threads > 0 else None
+        self._control = ChunkAppender(self._file[fmt.CONTROL_GROUP][fmt.DATA], s.compression,
+                                      s.compression_level, self._pool)
+        self._truth = ChunkAppender(self._file[fmt.TRUTH_GROUP][fmt.DATA], s.compression, s.compression_level,
+                                    self._pool) if self.truth_channels else None
+        self._events_ds = self._file[fmt.EVENTS]
+        self._status_ds = self._file[fmt.STATUS]
+        self._pending_events: list[tuple] = []
+        self._inbox = _Inbox(s.queue_blocks)
+        self._reported_drops = 0
+        self._subscription: Subscription | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._closed = False
+        self._error: BaseException | None = None
+        self._time_col = self._column(fmt.TIME_CHANNEL)
+        self._last_time = math.nan
+        self._last_state = ""
+        self._nonmonotonic_reported = False
+        self.rejected_blocks = 0
+        self.rows_flushed = 0
+        self.flushes = 0
+        self._thread_cpu_s = 0.0
+
+    # --- the loop's side: cheap and non-blocking ---------------------------------------------------------
+    def submit(self, item: Item) -> bool:
+        """Hand a SampleBlock or Event to the writer; False when the block was dropped (queue full)."""
+        return self._inbox.put(item)
+
+    def start(self, subscription: Subscription | None = None) -> None:
+        """Start the writer thread; it drains :meth:`submit` and, if given, ``subscription``."""
+        if self._thread is not None:
+            raise LogError(f"{self.path}: writer already started")
+        if self._closed:
+            raise LogError(f"{self.path}: writer already closed")
+        self._subscription = subscription
+        self._thread = threading.Thread(target=self._run, name=f"log-writer {self.path.name}", daemon=True)
+        self._thread.start()
+
+    @property
+    def queued(self) -> int:
+        """Items waiting in the writer's own queue."""
+        return len(self._inbox)
+
+    @property
+    def dropped_blocks(self) -> int:
+        sub = self._subscription
+        return self._inbox.dropped_blocks + (sub.dropped_blocks if sub else 0)
+
+    @property
+    def dropped_rows(self) -> int:
+        sub = self._subscription
+        return self._inbox.dropped_rows + (sub.dropped_rows if sub else 0)
+
+    @property
+    def rows_written(self) -> int:
+        """Rows accepted by the writer thread so far (on disk or about to be)."""
+        return self._control.rows
+
+    @property
+    def cpu_time_s(self) -> float:
+        """CPU seconds the writer has used: its thread plus the compression threads."""
+        return self._thread_cpu_s + self._control.pool_cpu_s + (self._truth.pool_cpu_s if self._truth else 0.0)
+
+    @property
+    def error(self) -> BaseException | None:
+        """What stopped the writer thread, if anything did."""
+        return self._error
+
+    # --- closing -----------------------------------------------------------------------------------------
+    def close(self, status: str = "completed", reason: str = "") -> None:
+        """Drain, flush, close, and stamp the final status (one of FINAL_STATUSES) with its reason."""
+        if status not in fmt.FINAL_STATUSES:
+            raise LogError(f"{self.path}: final status {status!r}: expected one of {', '.join(fmt.FINAL_STATUSES)}")
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is None:            # never started: drain what was submitted in this thread
+            self._thread = threading.Thread(target=self._run, name=f"log-writer {self.path.name}", daemon=True)
+            self._stop.set()
+            self._thread.start()
+        self._stop.set()
+        self._thread.join()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+        try:
+            self._write_status(status=status, reason=reason, end_time_utc=utc_now(),
+                               writer_error=repr(self._error) if self._error else "")
+            self._file.close()
+        except Exception as exc:  # noqa: BLE001 - reported below with the file name
+            self._error = self._error or exc
+        if self._error is not None:
+            raise LogError(f"{self.path}: log writer failed: {self._error!r}; rows up to the last flush are "
+                           f"kept ({self.rows_flushed})") from self._error
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if not self._closed:
+            self.close("completed" if exc_type is None else "aborted", "" if exc is None else repr(exc))
+
+    # --- the writer thread -------------------------------------------------------------------------------
+    def _run(self) -> None:
+        s = self.settings
+        cpu0 = time.thread_time()
+        next_flush = time.monotonic() + s.flush_interval_s
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                self._consume(self._inbox.take())
+                if self._subscription is not None:
+                    self._consume(self._subscription.get_all(timeout=0))
+                self._note_drops()
+                self._control.store(partial=False)
+                if self._truth:
+                    self._truth.store(partial=False)
+                now = time.monotonic()
+                if stopping or now >= next_flush:
+                    self._flush()
+                    next_flush = now + s.flush_interval_s
+                self._thread_cpu_s = time.thread_time() - cpu0
+                if stopping:
+                    return
+                self._stop.wait(min(s.poll_interval_s, max(0.0, next_flush - time.monotonic())))
+        except BaseException as exc:  # noqa: BLE001 - kept and raised by close()
+            self._error = exc
+            self._thread_cpu_s = time.thread_time() - cpu0
+
+    def _flush(self) -> None:
+        self._control.store(partial=True)
+        if self._truth:
+            self._truth.store(partial=True)
+        if self._pending_events:
+            n = self._events_ds.shape[0]
+            records = np.array(self._pending_events, dtype=fmt.EVENT_DTYPE)
+            self._events_ds.resize((n + len(records),))
+            self._events_ds[n:] = records
+            self._pending_events.clear()
+        self.flushes += 1
+        self._write_status()
+        self._file.flush()
+        self.rows_flushed = self._control.stored_rows
+        if self._on_flush is not None:
+            self._on_flush(self.rows_flushed)
+
+    def _write_status(self, **values: Any) -> None:
+        """Rewrite the one-row status table in place: counters now, final status at close."""
+        duration = self._last_time if math.isfinite(self._last_time) else 0.0
+        self._status_ds[0] = fmt.status_record(
+            rows=self._control.stored_rows, events=self._events_ds.shape[0], duration_s=duration,
+            dropped_blocks=self.dropped_blocks, dropped_rows=self.dropped_rows,
+            rejected_blocks=self.rejected_blocks, flushes=self.flushes, **values)[0]
+
+    def _consume(self, items: list[Item]) -> None:
+        for item in items:
+            if isinstance(item, SampleBlock):
+                self._add_block(item)
+            elif isinstance(item, Event):
+                if item.state:
+                    self._last_state = item.state
+                try:
+                    self._pending_events.append(fmt.event_record(item, self._last_time))
+                except Exception as exc:  # noqa: BLE001 - a bad event must not stop the log
+                    self._log_event("log", f"event of kind {item.kind!r} could not be stored: {exc!r}")
+
+    def _add_block(self, block: SampleBlock) -> None:
+        rows = np.asarray(block.rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != len(self.channels):
+            self.rejected_blocks += 1
+            self._log_event("log", f"sample block of shape {rows.shape} rejected: expected (n, "
+                            f"{len(self.channels)}) for the channels of this log", shape=list(rows.shape))
+            return
+        n = rows.shape[0]
+        if n == 0:
+            return
+        if self._time_col is not None:
+            t = rows[:, self._time_col]
+            backwards = (t[0] < self._last_time) or (n > 1 and bool(np.any(np.diff(t) < 0)))
+            if backwards and not self._nonmonotonic_reported:
+                self._nonmonotonic_reported = True
+                self._log_event("log", "time went backwards in the sample stream (reported once)",
+                                previous_time_s=self._last_time, block_first_time_s=float(t[0]))
+            self._last_time = float(t[-1])
+        self._control.append(rows)
+        if self._truth is not None:
+            truth = block.truth
+            width = len(self.truth_channels or ())
+            if truth is None or np.shape(truth) != (n, width):
+                truth = np.full((n, width), np.nan)
+            self._truth.append(np.asarray(truth, dtype=np.float64))
+
+    def _note_drops(self) -> None:
+        inbox = self._inbox
+        if inbox.dropped_blocks != self._reported_drops:
+            new = inbox.dropped_blocks - self._reported_drops
+            self._reported_drops = inbox.dropped_blocks
+            self._log_event("overflow", f"log writer queue full: {new} sample block(s) dropped "
+                            f"({inbox.dropped_rows} rows dropped in all); the log has a gap here",
+                            source="log writer queue", new_dropped_blocks=new,
+                            dropped_blocks=inbox.dropped_blocks, dropped_rows=inbox.dropped_rows)
+
+    def _log_event(self, kind: str, message: str, **data: Any) -> None:
+        self._pending_events.append(fmt.event_record(Event(self._last_time, kind, self._last_state, message,
+                                                           data)))
+
+    def _column(self, name: str) -> int | None:
+        for i, c in enumerate(self.channels):
+            if c.name == name:
+                return i
+        return None
