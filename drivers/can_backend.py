@@ -84,7 +84,7 @@ class CanBackend(Backend):
         self._checks = CounterCheck(resync_after_s=RESYNC_AFTER_S)
         self._asm = SampleAssembler(self.codec, self.rate_Hz)
         self._last: Sample | None = None
-        self._fresh = False
+        self._returned_seq: int | None = None
         self._rx = self._tx = self._bad = self._errors = self._foreign = 0
         self._fault: str | None = None
         self._node_hb: Heartbeat | None = None
@@ -211,22 +211,29 @@ class CanBackend(Backend):
                 s = self._asm.add(d)
                 if s is not None:
                     self._last = s
-                    self._fresh = True
         except ProtocolError:
             self._bad += 1
 
     # -- the cycle -------------------------------------------------------------------------
 
     def read(self) -> Sample:
+        """Real time: the newest sample, waiting up to read_timeout_s for one not yet returned.
+        Lockstep: send SYNC and wait up to sync_timeout_s for the sample that answers it (answers
+        to earlier SYNCs that came late are taken first, so they are never mistaken for it).
+        If none comes, the previous sample again, with its old seq."""
         self._require()
         if self._fault is None:
-            self._fresh = False
             if self.lockstep:
+                self._pump(0.0)
+                seen = self._last.seq if self._last is not None else None
                 self._send(self.codec.encode_sync(next(self._sync)))
-            wait = self.settings.sync_timeout_s if self.lockstep or self._last is None else self.settings.read_timeout_s
+                wait = self.settings.sync_timeout_s
+            else:
+                seen = self._returned_seq
+                wait = self.settings.sync_timeout_s if self._last is None else self.settings.read_timeout_s
             deadline = time.monotonic() + wait
             self._pump(0.0)
-            while not self._fresh and self._fault is None:
+            while self._fault is None and (self._last is None or self._last.seq == seen):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
@@ -235,6 +242,7 @@ class CanBackend(Backend):
             raise TransportError(f"{self._where()}: {self._fault}")
         if self._last is None:
             raise TransportError(f"{self._where()}: no sample from I/O node {self.settings.io_node_id}")
+        self._returned_seq = self._last.seq
         return self._last
 
     def write(self, command: Command) -> None:
@@ -259,6 +267,8 @@ class CanBackend(Backend):
             self._send(self._command_frame(self._safe_command(), False))
 
     def health(self) -> BackendHealth:
+        if self._bus is not None and self._fault is None:
+            self._pump(0.0)
         now = time.monotonic()
         if self._bus is None:
             ok, message = False, "closed"

@@ -65,7 +65,7 @@ class SerialBackend(Backend):
     def _reset(self) -> None:
         self.decoder = FrameDecoder()
         self._last: Sample | None = None
-        self._fresh = False
+        self._returned_seq: int | None = None
         self._rx = self._tx = self._bad = 0
         self._fault: str | None = None
         self._node_hb: SerialHeartbeat | None = None
@@ -162,12 +162,15 @@ class SerialBackend(Backend):
     def _pump(self, timeout: float) -> None:
         """Take every byte that has arrived, waiting up to ``timeout`` for the first."""
         port = self._require()
+        if not port.is_open:
+            self._fault = "the port was closed under the backend"
+            return
         try:
             if port.in_waiting == 0:
                 self._wait_readable(timeout)
             n = port.in_waiting
             data = port.read(n) if n else b""
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, TypeError, ValueError) as exc:   # TypeError: fd gone
             self._fault = f"read failed: {exc}"
             return
         if not data:
@@ -180,7 +183,6 @@ class SerialBackend(Backend):
                     if self._last is not None and s.seq <= self._last.seq:
                         raise ProtocolError(f"sample seq {s.seq} after {self._last.seq}: not forward")
                     self._last = s
-                    self._fresh = True
                 elif f.type == TYPE_HEARTBEAT:
                     self._node_hb = self.codec.decode_heartbeat(f)
                     self._node_hb_s = time.monotonic()
@@ -195,15 +197,23 @@ class SerialBackend(Backend):
     # -- the cycle -------------------------------------------------------------------------
 
     def read(self) -> Sample:
+        """Real time: the newest sample, waiting up to read_timeout_s for one not yet returned.
+        Lockstep: send SYNC and wait up to sync_timeout_s for the sample that answers it (answers
+        to earlier SYNCs that came late are taken first, so they are never mistaken for it).
+        If none comes, the previous sample again, with its old seq."""
         self._require()
         if self._fault is None:
-            self._fresh = False
             if self.lockstep:
+                self._pump(0.0)
+                seen = self._last.seq if self._last is not None else None
                 self._write(self.codec.encode_sync(next(self._sync)))
-            wait = self.settings.sync_timeout_s if self.lockstep or self._last is None else self.settings.read_timeout_s
+                wait = self.settings.sync_timeout_s
+            else:
+                seen = self._returned_seq
+                wait = self.settings.sync_timeout_s if self._last is None else self.settings.read_timeout_s
             deadline = time.monotonic() + wait
             self._pump(0.0)
-            while not self._fresh and self._fault is None:
+            while self._fault is None and (self._last is None or self._last.seq == seen):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
@@ -212,6 +222,7 @@ class SerialBackend(Backend):
             raise TransportError(f"{self._where()}: {self._fault}")
         if self._last is None:
             raise TransportError(f"{self._where()}: no sample from the node")
+        self._returned_seq = self._last.seq
         return self._last
 
     def write(self, command: Command) -> None:
@@ -236,6 +247,8 @@ class SerialBackend(Backend):
             self._write(self._command_bytes(self._safe_command(), False))
 
     def health(self) -> BackendHealth:
+        if self._port is not None and self._fault is None:
+            self._pump(0.0)
         now = time.monotonic()
         if self._port is None:
             ok, message = False, "closed"

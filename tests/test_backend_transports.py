@@ -299,8 +299,9 @@ def test_a_port_that_disappears_raises_a_transport_error():
     b.open()
     _cycle(b, 0, solenoid=False)
     b._port.close()                          # as when a USB adapter is pulled
-    with pytest.raises((TransportError, BackendError)):
+    with pytest.raises(TransportError, match="serial port"):
         b.read()
+    assert not b.health().ok
     b.close()
 
 
