@@ -314,6 +314,17 @@ def substeps_for(x: np.ndarray, p: np.ndarray, period: float, n_min: int, margin
     return n if n > n_min else n_min
 
 
+def healthy_inputs(valve: float = 0.0, solenoid: bool = False) -> np.ndarray:
+    """Inputs of a rig without faults: supply on, spool free, bypass valves following their pilots."""
+    u = np.zeros(N_INPUTS)
+    u[U_VALVE] = valve
+    u[U_SOLENOID] = 1.0 if solenoid else 0.0
+    u[U_SUPPLY_ON] = 1.0
+    u[U_SPOOL_JAM] = math.nan
+    u[U_BYPASS_FORCE] = -1.0
+    return u
+
+
 def initial_state(p: np.ndarray) -> np.ndarray:
     """The rig at rest, depressurised: lines at return pressure, bypass open, supply up, actuators centred."""
     x = np.zeros(N_STATES)

@@ -39,6 +39,7 @@ from sim_backend.physics import (
     U_VALVE,
     actuator_flows,
     advance_period,
+    healthy_inputs,
     initial_state,
 )
 from sim_backend.sensors import MEASURED, NoiseSource, ReadOut, quantise_bipolar
@@ -77,12 +78,9 @@ class SimulatedRig:
             bits=s.adc_bits)
         self._vlim = config.control.valve_command_limit
         self.x = initial_state(self.params)
-        self.u = np.zeros(N_INPUTS)
+        self.u = healthy_inputs()
         self._u_old = np.zeros(N_INPUTS)
         self._work = np.empty((5, self.x.shape[0]))
-        self.u[U_SUPPLY_ON] = 1.0
-        self.u[U_SPOOL_JAM] = math.nan
-        self.u[U_BYPASS_FORCE] = -1.0
         self.t_s = 0.0
         self.seq = 0
         self.outputs_enabled = False

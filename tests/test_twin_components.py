@@ -2,25 +2,18 @@
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 
 from sim_backend.derivation import PAPER_AREAS_M2, area_spread, derived_area_m2, supply_pressure_for
 from sim_backend.params import plant_params
 from sim_backend.physics import (
-    N_INPUTS,
     S_BYPASS,
     S_P1,
     S_P2,
     S_PSV,
     S_SPOOL,
-    U_BYPASS_FORCE,
-    U_SOLENOID,
-    U_SPOOL_JAM,
-    U_SUPPLY_ON,
     actuator_flows,
+    healthy_inputs,
     initial_state,
 )
 
@@ -30,12 +23,7 @@ LPM = 60000.0
 def _state(cfg):
     p = plant_params(cfg)
     x = initial_state(p)
-    u = np.zeros(N_INPUTS)
-    u[U_SOLENOID] = 1.0
-    u[U_SUPPLY_ON] = 1.0
-    u[U_SPOOL_JAM] = math.nan
-    u[U_BYPASS_FORCE] = -1.0
-    return x, u, p
+    return x, healthy_inputs(solenoid=True), p
 
 
 def test_actuator_area_agrees_three_ways_and_with_config(cfg):

@@ -75,27 +75,18 @@ def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0
     loop (proportional, setpoint held) is closed inside A, as it is on the rig."""
     from sim_backend.params import P_A, plant_params
     from sim_backend.physics import (
-        N_INPUTS,
         S_SP1,
         S_SP2,
         S_SPOS,
         S_SVEL,
-        U_BYPASS_FORCE,
         U_DRIVE_VALVE,
-        U_SOLENOID,
-        U_SPOOL_JAM,
-        U_SUPPLY_ON,
         U_VALVE,
         derivatives,
+        healthy_inputs,
     )
 
     p = plant_params(cfg)
-    u0 = np.zeros(N_INPUTS)
-    u0[U_SOLENOID] = 1.0
-    u0[U_SUPPLY_ON] = 1.0
-    u0[U_SPOOL_JAM] = math.nan
-    u0[U_BYPASS_FORCE] = -1.0
-    u0[U_VALVE] = valve0
+    u0 = healthy_inputs(valve0, solenoid=True)
     n = x0.shape[0]
 
     def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
