@@ -2,8 +2,9 @@
 
 A paced loop sleeps to absolute deadlines on CLOCK_MONOTONIC (``clock_nanosleep`` with
 ``TIMER_ABSTIME``, so sleeping never accumulates drift), wakes ``spin_s`` early and spins the
-last few microseconds. Real-time scheduling (SCHED_FIFO), memory locking, a CPU pin and a 1 ns
-timer slack are asked for where the operating system allows them; each refusal comes back as a
+last few microseconds. Real-time scheduling (SCHED_FIFO), memory locking, a CPU pin, a 1 ns
+timer slack and a short GIL switch interval (so another Python thread cannot hold the loop off
+for Python's default 5 ms) are asked for where the operating system allows them; each refusal comes back as a
 :class:`RealtimeNote` that the supervisor records as an event, never silently.
 """
 
@@ -14,6 +15,7 @@ import ctypes.util
 import errno
 import gc
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -239,6 +241,13 @@ def enter_realtime(settings: SupervisorSettings) -> RealtimeSession:
             notes.append(RealtimeNote("mlockall", False, (
                 f"memory not locked ({os.strerror(err)}; RLIMIT_MEMLOCK too low or no CAP_IPC_LOCK): "
                 "page faults may add lateness")))
+
+    if settings.gil_switch_interval_s > 0:
+        old_interval = sys.getswitchinterval()
+        sys.setswitchinterval(settings.gil_switch_interval_s)
+        notes.append(RealtimeNote("gil_switch_interval", True, f"GIL switch interval "
+                                  f"{settings.gil_switch_interval_s * 1e6:g} us (was {old_interval * 1e6:g} us)"))
+        undo.append(lambda: sys.setswitchinterval(old_interval))
 
     if settings.freeze_gc:
         gc.collect()

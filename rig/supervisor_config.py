@@ -49,6 +49,12 @@ class SupervisorSettings:
     spin_s: float = q("s", "A paced loop sleeps until this long before each deadline, then spins",
                       0.0, 0.001, default=5.0e-5)
     freeze_gc: bool = q("", "Freeze the garbage collector's heap before a paced loop starts", default=True)
+    paced_warmup_s: float = q("s", "A paced script run first loops this long in ready, so one-time costs "
+                              "(compiled code loading, first page faults) are paid de-energised", 0.0, 10.0,
+                              default=0.2)
+    gil_switch_interval_s: float = q("s", "Python's thread switch interval while a paced loop runs: how long "
+                                     "another thread may hold the GIL the loop is waiting for (0: leave "
+                                     "Python's 5 ms)", 0.0, 0.01, default=1.0e-4)
 
 
 def supervisor_settings(config: RigConfig) -> SupervisorSettings:

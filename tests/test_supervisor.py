@@ -462,7 +462,8 @@ class FakeClock:
 
 
 def paced(config: RigConfig, clock: FakeClock, **kw):
-    quiet = SupervisorSettings(realtime_priority=0, lock_memory=False, freeze_gc=False, spin_s=0.0)
+    quiet = SupervisorSettings(realtime_priority=0, lock_memory=False, freeze_gc=False, spin_s=0.0,
+                               gil_switch_interval_s=0.0)
     return make(config, realtime=True, settings=quiet, **kw,
                 pacer_factory=lambda: Pacer(1000.0, spin_s=0.0, clock_ns=clock.clock,
                                             sleep_until_ns=clock.sleep_until))

@@ -218,6 +218,12 @@ class Supervisor:
                                       "(reset a trip or emergency stop first)")
             self._check_can_arm()
             session = self._enter_realtime()
+            if self.realtime:
+                for _ in range(round(self.settings.paced_warmup_s * self.rate_Hz)):
+                    self._guarded_cycle()
+                    if self.state is not State.READY:
+                        raise TransitionError(f"run refused: the rig left ready during the warm-up "
+                                              f"(now {self.state.label})")
             self._begin_run(procedure, auto_run=True, source="script")
             self._operator_event("arm", True, "arm (run requested)", "script")
             self._enter_arming("run requested")
