@@ -131,6 +131,7 @@ BACKENDS: dict[str, str] = {
     "can-virtual": "drivers.can_backend:virtual_rig_backend",
     "can": "drivers.can_backend:CanBackend",
     "serial": "drivers.serial_backend:SerialBackend",
+    "serial-virtual": "drivers.serial_backend:virtual_serial_backend",
 }
 
 
