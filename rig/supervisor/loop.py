@@ -200,7 +200,8 @@ class Supervisor:
         """Publish the partial sample block now."""
         self._pub.flush()
 
-    def run(self, procedure: Iterable[Segment], *, max_cycles: int | None = None) -> RunResult:
+    def run(self, procedure: Iterable[Segment], *, max_cycles: int | None = None,
+            name: str | None = None) -> RunResult:
         """Arm, run ``procedure``, then stop safely; returns how it ended (for scripts).
 
         Blocks the calling thread, which becomes the control loop; operator commands from other
@@ -224,7 +225,7 @@ class Supervisor:
                     if self.state is not State.READY:
                         raise TransitionError(f"run refused: the rig left ready during the warm-up "
                                               f"(now {self.state.label})")
-            self._begin_run(procedure, auto_run=True, source="script")
+            self._begin_run(procedure, auto_run=True, source="script", name=name)
             self._operator_event("arm", True, "arm (run requested)", "script")
             self._enter_arming("run requested")
             start = self.cycle
@@ -626,14 +627,15 @@ class Supervisor:
                                   f"([[limits.detector]] in {self.config.source})")
 
     # -- runs ---------------------------------------------------------------------------------------
-    def _begin_run(self, procedure: Any, auto_run: bool, source: str) -> None:
+    def _begin_run(self, procedure: Any, auto_run: bool, source: str, name: str | None = None) -> None:
         if self._run is not None:
             raise TransitionError("run refused: a run is already in progress")
         try:
             iter(procedure)
         except TypeError:
             raise ProcedureError(f"procedure {procedure!r}: not an iterable of segments") from None
-        name = getattr(procedure, "name", None) or type(procedure).__name__
+        name = name or getattr(procedure, "name", None) or getattr(procedure, "__name__", None) \
+            or type(procedure).__name__
         self._run = _Run(self.time_s, self.cycle, procedure, auto_run)
         self._event("run_start", f"run started: {name}", {"procedure": str(name), "source": source})
 
