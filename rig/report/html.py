@@ -1,0 +1,236 @@
+"""One self-contained HTML file: inline CSS, figures as base64 PNG data URIs, no scripts, no
+external requests, every text escaped and every element closed, so it opens offline anywhere."""
+
+from __future__ import annotations
+
+import base64
+import html
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+from rig.report.figures import FigureFile
+
+CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 2em auto; max-width: 1250px;
+       padding: 0 1em; color: #222; line-height: 1.4; }
+h1 { border-bottom: 2px solid #333; padding-bottom: .2em; }
+h2 { border-bottom: 1px solid #bbb; margin-top: 2em; }
+h3 { margin-top: 1.5em; }
+table { border-collapse: collapse; margin: .6em 0 1em 0; font-size: 0.88em; }
+th, td { border: 1px solid #ccc; padding: .25em .5em; text-align: left; vertical-align: top; }
+th { background: #f0f0f0; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+.pass { background: #e3f5e1; color: #1b5e20; font-weight: bold; }
+.fail { background: #fde2e1; color: #b71c1c; font-weight: bold; }
+.warn { background: #fff4d6; border-left: 4px solid #e6a700; padding: .5em 1em; }
+.error { background: #fde2e1; border-left: 4px solid #b71c1c; padding: .5em 1em; }
+.muted { color: #777; }
+figure { margin: 1em 0; }
+figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: .85em; color: #555; }
+details { margin: .4em 0; }
+code { font-size: .92em; }
+"""
+
+
+def esc(x: Any) -> str:
+    return html.escape("" if x is None else str(x), quote=True)
+
+
+def fmt(x: Any, digits: int = 4) -> str:
+    """A value for a table cell: numbers to ``digits`` significant figures, None as a dash."""
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def table(header: Sequence[str], rows: Iterable[Sequence[Any]], classes: Iterable[Sequence[str]] | None = None) -> str:
+    """A table; cells are (escaped) text unless given as ("html", markup)."""
+    out = ["<table>", "<thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr></thead>", "<tbody>"]
+    cls_rows = list(classes) if classes is not None else None
+    for i, row in enumerate(rows):
+        cells = []
+        for j, v in enumerate(row):
+            cls = cls_rows[i][j] if cls_rows is not None and j < len(cls_rows[i]) else ""
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not cls:
+                cls = "num"
+            attr = f' class="{esc(cls)}"' if cls else ""
+            text = v[1] if isinstance(v, tuple) and len(v) == 2 and v[0] == "html" else esc(fmt(v))
+            cells.append(f"<td{attr}>{text}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</tbody></table>")
+    return "\n".join(out)
+
+
+def verdict_cell(passed: bool | None) -> tuple[str, str]:
+    if passed is None:
+        return ("html", "–")
+    return ("html", '<span class="pass">pass</span>' if passed else '<span class="fail">fail</span>')
+
+
+def figure(ff: FigureFile) -> str:
+    data = base64.b64encode(ff.png).decode("ascii")
+    return (f'<figure><img src="data:image/png;base64,{data}" alt="{esc(ff.caption)}">'
+            f"<figcaption>{esc(ff.caption)} (figures/{esc(ff.name)})</figcaption></figure>")
+
+
+def definition_table(items: Mapping[str, Any]) -> str:
+    return table(["item", "value"], [[k, v if not isinstance(v, (dict, list)) else _compact(v)]
+                                     for k, v in items.items()])
+
+
+def _compact(v: Any) -> str:
+    if isinstance(v, dict):
+        return ", ".join(f"{k} = {fmt(x)}" for k, x in sorted(v.items())) or "–"
+    return ", ".join(fmt(x) for x in v) or "–"
+
+
+KEY_FIGURES: dict[str, list[tuple[str, str, float, str]]] = {
+    # kind -> (figure, label, scale, unit)
+    "sine_disturbance": [("dp_amplitude_Pa", "dp ±", 1e-6, "MPa"), ("residual_force_N", "residual ±", 1.0, "N"),
+                         ("displacement_amplitude_m", "displacement ±", 1e3, "mm"),
+                         ("artificial_stiffness_N_m", "artificial stiffness", 1.0, "N/m"),
+                         ("stiffness_ratio", "/ passive k", 1.0, ""),
+                         ("mean_abs_flow_l_min", "mean |Q|", 1.0, "l/min")],
+    "sine_force": [("force_command_amplitude_N", "F_c ±", 1.0, "N"), ("gain", "gain", 1.0, ""),
+                   ("phase_deg", "phase", 1.0, "deg"), ("force_error_amplitude_N", "error ±", 1.0, "N")],
+    "ramp": [("ramp_max_error_N", "max error", 1.0, "N"), ("ramp_overshoot_pct", "overshoot", 1.0, "%"),
+             ("ramp_lag_s", "lag", 1e3, "ms"), ("ramp_settling_time_s", "2 % settling", 1.0, "s")],
+    "sweep": [("bandwidth_3dB_Hz", "-3 dB bandwidth", 1.0, "Hz"), ("phase_10Hz_deg", "phase at 10 Hz", 1.0, "deg")],
+}
+DEFAULT_FIGURES = [("mean_force_command_N", "mean F_c", 1.0, "N"), ("rms_force_error_N", "rms error", 1.0, "N"),
+                   ("max_abs_force_error_N", "max |error|", 1.0, "N")]
+
+
+def key_figures(seg: Mapping[str, Any]) -> str:
+    fig = seg["figures"]
+    parts = []
+    for key, label, scale, unit in KEY_FIGURES.get(seg["kind"], []) + DEFAULT_FIGURES[1:]:
+        v = fig.get(key)
+        parts.append(f"{label} {fmt(None if v is None else v * scale)} {unit}".rstrip())
+    return "; ".join(parts)
+
+
+def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
+    run = t["run"]
+    out = [f'<section id="test-{esc(t["slug"])}">', f"<h2>Test: {esc(run.get('test_name') or t['slug'])}</h2>"]
+    status_cls = "pass" if run.get("status") == "completed" else "fail"
+    out.append(f'<p>File <code>{esc(t["file"])}</code> (sha256 <code>{esc(t["sha256"][:16])}…</code>), ended '
+               f'<span class="{status_cls}">{esc(run.get("status"))}</span>'
+               f'{": " + esc(run.get("reason")) if run.get("reason") else ""}.</p>')
+    if not run.get("complete"):
+        out.append(f'<p class="warn">Incomplete log: {esc(run.get("incomplete_note"))}. '
+                   "Reported with what it holds.</p>")
+    for n in t["notes"]:
+        out.append(f'<p class="muted">{esc(n)}</p>')
+    what = {k: run.get(k) for k in ("procedure_name", "campaign", "operator", "backend", "seed", "software_version",
+                                    "git_commit", "git_dirty", "start_time_utc", "end_time_utc", "rate_Hz", "rows",
+                                    "duration_s", "procedure_sha256", "config_sha256", "passive_stiffness_N_m",
+                                    "actuator_area_m2", "dropped_rows")}
+    what["parameters"] = run.get("parameters") or {}
+    what["segments from"] = t["segment_source"]
+    out.append("<h3>What was run</h3>")
+    out.append(definition_table(what))
+    out.append("<h3>Segments</h3>")
+    rows, cls = [], []
+    for s in t["segments"]:
+        rows.append([s["index"], s["name"], s["kind"], s["t_start_s"], s["duration_s"],
+                     fmt(s["compensation_on"]), key_figures(s), "; ".join(s["notes"])])
+        cls.append(["", "", "", "", "", "", "", "warn" if s["notes"] else ""])
+    out.append(table(["#", "segment", "kind", "start (s)", "duration (s)", "speed comp.", "key figures", "notes"],
+                     rows, cls))
+    for s in t["segments"]:
+        figs = sorted(s["figures"].items())
+        out.append(f"<details><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
+        out.append(table(["figure", "value"], [[k, v] for k, v in figs]))
+        if s["parameters"]:
+            out.append(table(["parameter", "value"], sorted(s["parameters"].items())))
+        out.append("</details>")
+    if t["acceptance"]:
+        out.append("<h3>Acceptance</h3>")
+        out.append(table(["criterion", "segment", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"],
+                         [[v["criterion"], v["segment"], v["residual_force_N"], v["rms_force_error_N"],
+                           verdict_cell(v["passed"]), v["message"]] for v in t["acceptance"]]))
+    out.append("<h3>Figures</h3>")
+    out.extend(figure(ff) for ff in figures)
+    out.append("<h3>Events and trips</h3>")
+    if t["trips"]:
+        out.append('<p class="error">' + esc(f"{len(t['trips'])} trip, limit or fault event(s):") + "</p>")
+        out.append(table(["time (s)", "kind", "state", "message"],
+                         [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["trips"]],
+                         [["", "fail", "", ""] for _ in t["trips"]]))
+    out.append(f"<details><summary>All {t['events_total']} events</summary>")
+    out.append(table(["time (s)", "kind", "state", "message"],
+                     [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["events"]]))
+    if t["events_total"] > len(t["events"]):
+        out.append(f'<p class="muted">first {len(t["events"])} shown; summary.json holds the same.</p>')
+    out.append("</details>")
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def page(data: Mapping[str, Any], test_figures: Mapping[str, Sequence[FigureFile]],
+         pair_figures: Sequence[FigureFile], flow: FigureFile | None, title: str = "Test report") -> str:
+    """The whole report as HTML text."""
+    tests, failures = data["tests"], data["failures"]
+    out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">', f"<title>{esc(title)}</title>",
+           f"<style>{CSS}</style>", "</head>", "<body>", f"<h1>{esc(title)}</h1>"]
+    acc = data["acceptance"]
+    out.append(f"<p>{len(tests)} log(s) reported, {len(failures)} input(s) failed; acceptance: {acc['passed']} of "
+               f"{acc['criteria']} criteria passed. Made by {esc(data['report']['generator'])} from the logs alone: "
+               "regenerating it from the same logs gives the same report.</p>")
+    out.append("<nav><ul>" + "".join(f'<li><a href="#{a}">{esc(b)}</a></li>' for a, b in (
+        ("inputs", "Inputs"), ("campaign", "Campaign beside the paper"), ("pairs", "Speed compensation pairs"),
+        ("acceptance", "Acceptance"), ("flow", "Flow consumption"))) +
+        "".join(f'<li><a href="#test-{esc(t["slug"])}">Test: {esc(t["run"].get("test_name") or t["slug"])}</a></li>'
+                for t in tests) + "</ul></nav>")
+    out.append('<section id="inputs"><h2>Inputs</h2>')
+    for f in failures:
+        out.append(f'<p class="error">{esc(f["message"])}</p>')
+    out.append(table(["input", "status"], [[i["path"], i["status"]] for i in data["inputs"]],
+                     [["", "pass" if i["status"] == "reported" else "fail"] for i in data["inputs"]]))
+    out.append("</section>")
+    out.append('<section id="campaign"><h2>Campaign beside the paper (section 6)</h2>')
+    out.append(table(["figure", "paper", "source", "measured", "measured / paper", "test", "segment"],
+                     [[r["key"], r["paper"], r["paper_source"], r["measured"], r["ratio"], r["test"],
+                       r["segment"] if r["segment"] is not None else r["note"]] for r in data["paper"]]))
+    out.append("</section>")
+    out.append('<section id="pairs"><h2>Speed compensation: pairs</h2>')
+    if data["pairs"]:
+        out.append("<p>Reduction factor = dp amplitude without / with compensation; artificial stiffness = residual "
+                   "force amplitude / displacement amplitude, beside the passive lateral stiffness k.</p>")
+        out.append(table(["case", "without (test: segment)", "with (test: segment)", "reduction factor",
+                          "residual off (N)", "residual on (N)", "k_art off (N/m)", "k_art on (N/m)", "k (N/m)",
+                          "k_art on / k"],
+                         [[p["case"], f"{p['off']['test']}: {p['off']['segment']}",
+                           f"{p['on']['test']}: {p['on']['segment']}", p["figures"]["reduction_factor"],
+                           p["figures"]["residual_force_off_N"], p["figures"]["residual_force_on_N"],
+                           p["figures"]["artificial_stiffness_off_N_m"], p["figures"]["artificial_stiffness_on_N_m"],
+                           p["figures"]["passive_stiffness_N_m"], p["figures"]["stiffness_ratio_on"]]
+                          for p in data["pairs"]]))
+        out.extend(figure(ff) for ff in pair_figures)
+    else:
+        out.append('<p class="muted">No disturbance was run both with and without speed compensation.</p>')
+    if data["unpaired"]:
+        out.append("<p class=\"muted\">Unpaired disturbances: " + esc(", ".join(
+            f"{u['test']}: {u['segment']}" for u in data["unpaired"])) + "</p>")
+    out.append("</section>")
+    out.append('<section id="acceptance"><h2>Acceptance</h2>')
+    rows = [[t["slug"], v["criterion"], v["residual_force_N"], v["rms_force_error_N"], verdict_cell(v["passed"]),
+             v["message"]] for t in tests for v in t["acceptance"]]
+    if rows:
+        out.append(table(["test", "criterion", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"], rows))
+    else:
+        out.append('<p class="muted">No procedure in these logs states acceptance limits.</p>')
+    out.append("</section>")
+    out.append('<section id="flow"><h2>Flow consumption</h2>')
+    out.append(figure(flow) if flow is not None else '<p class="muted">No disturbance segment with flow data.</p>')
+    out.append("</section>")
+    for t in tests:
+        out.append(test_section(t, test_figures.get(t["slug"], [])))
+    out.extend(["</body>", "</html>", ""])
+    return "\n".join(out)
