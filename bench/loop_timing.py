@@ -1,6 +1,7 @@
 """Timing of the supervisor's 1 kHz loop paced to the wall clock, on the simulated rig.
 
     python bench/loop_timing.py [--quick] [--seconds 60] [--cpu N] [--no-rt] [--spin-us 50]
+                                [--no-stall-trip]
 
 Runs the paper's curve case (33 kN with a +/-12.5 mm, 1 Hz bogie disturbance, speed
 compensation on) through ``Supervisor(realtime=True)`` for 60 s of wall time (3 s with --quick):
@@ -29,6 +30,7 @@ import numpy as np  # noqa: E402
 from rig.channels import CONTROL_INDEX  # noqa: E402
 from rig.config import load_config  # noqa: E402
 from rig.lifecycle import State  # noqa: E402
+from rig.limits import LimitsConfig, limits_config  # noqa: E402
 from rig.procedure.segments import Ramp, SineDisturbance  # noqa: E402
 from rig.stream import SampleBlock  # noqa: E402
 from rig.supervisor import Supervisor  # noqa: E402
@@ -57,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop thread to this CPU")
     ap.add_argument("--no-rt", action="store_true", help="do not ask for SCHED_FIFO or mlockall")
     ap.add_argument("--spin-us", type=float, default=None, help="spin this long before each deadline")
+    ap.add_argument("--no-stall-trip", action="store_true",
+                    help="overrun detectors only indicate, so a stall is measured instead of ending the run")
     args = ap.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (3.0 if args.quick else 60.0)
 
@@ -70,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.spin_us is not None:
         changes["spin_s"] = args.spin_us * 1e-6
     s = dataclasses.replace(s, **changes)
+
+    if args.no_stall_trip:
+        lim = limits_config(cfg)
+        dets = tuple(dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d for d in lim.detector)
+        cfg = dataclasses.replace(cfg, extra={**cfg.extra, "limits": LimitsConfig(dets)})
 
     sup = Supervisor(cfg, SimBackend(cfg), realtime=True, settings=s)
     sub = sup.stream.subscribe("bench", maxsize=100_000)
@@ -103,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": seconds,
         "cycles": int(rows.shape[0]),
         "status": result.status,
+        "reason": result.reason,
         "period_p50_us": pct(period, 50) * 1e6,
         "period_p99_us": pct(period, 99) * 1e6,
         "period_p999_us": pct(period, 99.9) * 1e6,
