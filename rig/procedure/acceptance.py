@@ -7,6 +7,7 @@ residual force |F - F_c| (the paper quotes it: 1,700 N, 3,500 N, 2,100 N, 3,400 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,9 +58,73 @@ class Verdict:
     message: str
 
 
+class AcceptanceTracker:
+    """Judges the criteria incrementally, block by block, as rows arrive from the stream.
+
+    Memory does not grow with the length of the test: per (criterion, segment) it keeps the
+    largest error, the sum of squares and the count.
+    """
+
+    def __init__(self, criteria: tuple[Criterion, ...]) -> None:
+        self.criteria = criteria
+        self.segment_names: list[str] = []
+        self._starts: list[float] = []
+        self._acc: dict[tuple[int, int], list[float]] = {}   # (criterion, segment) -> [max, sumsq, n]
+
+    def start_segment(self, name: str, time_s: float) -> int:
+        """A segment began at ``time_s``; returns its index."""
+        self.segment_names.append(name)
+        self._starts.append(time_s)
+        return len(self.segment_names) - 1
+
+    def add(self, segment: int, time_s: np.ndarray, force_command_N: np.ndarray, force_N: np.ndarray) -> None:
+        """Rows of one segment (index from :meth:`start_segment`)."""
+        if segment < 0 or not self.criteria:
+            return
+        name = self.segment_names[segment]
+        t = np.asarray(time_s, dtype=float)
+        e = np.asarray(force_N, dtype=float) - np.asarray(force_command_N, dtype=float)
+        for ci, crit in enumerate(self.criteria):
+            if crit.segment is not None and crit.segment != name:
+                continue
+            keep = (t >= self._starts[segment] + crit.settle_s - 1e-9) & np.isfinite(e)
+            if not keep.any():
+                continue
+            ek = e[keep]
+            acc = self._acc.setdefault((ci, segment), [0.0, 0.0, 0.0])
+            acc[0] = max(acc[0], float(np.max(np.abs(ek))))
+            acc[1] += float(np.sum(ek**2))
+            acc[2] += float(ek.size)
+
+    def verdicts(self) -> list[Verdict]:
+        """One verdict per criterion and segment it applies to; a segment that never ran fails."""
+        out: list[Verdict] = []
+        for ci, crit in enumerate(self.criteria):
+            targets = [i for i, n in enumerate(self.segment_names) if crit.segment is None or n == crit.segment]
+            if not targets:
+                out.append(Verdict(crit, crit.segment or "", math.nan, math.nan, False,
+                                   f"segment {crit.segment!r} did not run" if crit.segment else "no segment ran"))
+                continue
+            for i in targets:
+                name = self.segment_names[i]
+                acc = self._acc.get((ci, i))
+                if acc is None or acc[2] == 0:
+                    out.append(Verdict(crit, name, math.nan, math.nan, False, f"{name}: no samples to judge"))
+                    continue
+                peak, rms = acc[0], math.sqrt(acc[1] / acc[2])
+                problems = []
+                if crit.max_residual_force_N is not None and not peak <= crit.max_residual_force_N:
+                    problems.append(f"|F - Fc| = {peak:.0f} N > {crit.max_residual_force_N:g} N")
+                if crit.max_rms_force_error_N is not None and not rms <= crit.max_rms_force_error_N:
+                    problems.append(f"rms = {rms:.0f} N > {crit.max_rms_force_error_N:g} N")
+                msg = "; ".join(problems) if problems else f"|F - Fc| = {peak:.0f} N, rms {rms:.0f} N"
+                out.append(Verdict(crit, name, peak, rms, not problems, f"{name}: {msg}"))
+        return out
+
+
 def evaluate(criteria: tuple[Criterion, ...], segment_names: list[str], segment_index: np.ndarray,
              time_s: np.ndarray, force_command_N: np.ndarray, force_N: np.ndarray) -> list[Verdict]:
-    """Judge recorded rows against the criteria.
+    """Judge recorded rows against the criteria (all rows at once, e.g. from a log).
 
     ``segment_index[k]`` is the index into ``segment_names`` of the segment row k belongs to
     (-1 outside any segment). A criterion whose segment never ran fails: a limit that could
@@ -67,31 +132,10 @@ def evaluate(criteria: tuple[Criterion, ...], segment_names: list[str], segment_
     """
     idx = np.asarray(segment_index)
     t = np.asarray(time_s, dtype=float)
-    err = np.asarray(force_N, dtype=float) - np.asarray(force_command_N, dtype=float)
-    verdicts: list[Verdict] = []
-    for crit in criteria:
-        targets = [i for i, n in enumerate(segment_names) if crit.segment is None or n == crit.segment]
-        if not targets:
-            verdicts.append(Verdict(crit, crit.segment or "", float("nan"), float("nan"), False,
-                                    f"segment {crit.segment!r} did not run"))
-            continue
-        for i in targets:
-            rows = np.flatnonzero(idx == i)
-            if rows.size:
-                rows = rows[t[rows] >= t[rows[0]] + crit.settle_s]
-            if rows.size == 0:
-                verdicts.append(Verdict(crit, segment_names[i], float("nan"), float("nan"), False,
-                                        f"{segment_names[i]}: no samples to judge"))
-                continue
-            e = err[rows]
-            peak = float(np.max(np.abs(e)))
-            rms = float(np.sqrt(np.mean(e**2)))
-            problems = []
-            if crit.max_residual_force_N is not None and not peak <= crit.max_residual_force_N:
-                problems.append(f"|F - Fc| = {peak:.0f} N > {crit.max_residual_force_N:g} N")
-            if crit.max_rms_force_error_N is not None and not rms <= crit.max_rms_force_error_N:
-                problems.append(f"rms = {rms:.0f} N > {crit.max_rms_force_error_N:g} N")
-            msg = "; ".join(problems) if problems else f"|F - Fc| = {peak:.0f} N, rms {rms:.0f} N"
-            verdicts.append(Verdict(crit, segment_names[i], peak, rms, not problems,
-                                    f"{segment_names[i]}: {msg}"))
-    return verdicts
+    tracker = AcceptanceTracker(criteria)
+    for i, name in enumerate(segment_names):
+        rows = np.flatnonzero(idx == i)
+        tracker.start_segment(name, float(t[rows[0]]) if rows.size else math.inf)
+        if rows.size:
+            tracker.add(i, t[rows], np.asarray(force_command_N)[rows], np.asarray(force_N)[rows])
+    return tracker.verdicts()

@@ -24,7 +24,7 @@ peaks are those the rig will be asked for.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +63,8 @@ class Envelope:
     drive_rated_flow_m3_s: float
     drive_rated_pressure_drop_Pa: float
     max_test_duration_s: float = MAX_TEST_DURATION_S
+    # (name, action, quantity, low, high, abs_max) of level limit detectors on force or position
+    detectors: tuple[tuple[str, str, str, float, float, float], ...] = ()
 
     @classmethod
     def from_config(cls, cfg: RigConfig, max_test_duration_s: float = MAX_TEST_DURATION_S) -> Envelope:
@@ -88,6 +90,7 @@ class Envelope:
             drive_rated_flow_m3_s=cfg.driving_actuator.valve_rated_flow_m3_s,
             drive_rated_pressure_drop_Pa=cfg.driving_actuator.valve_rated_pressure_drop_Pa,
             max_test_duration_s=max_test_duration_s,
+            detectors=_level_detectors(cfg),
         )
 
     def available_flow_m3_s(self, force_N: np.ndarray) -> np.ndarray:
@@ -99,6 +102,22 @@ class Envelope:
         """What the driving actuator's valve passes against the force actuator's force."""
         drop = self.pressure_margin_Pa - np.abs(force_N) / self.drive_area_m2
         return self.drive_rated_flow_m3_s * np.sqrt(np.clip(drop, 0.0, None) / self.drive_rated_pressure_drop_Pa)
+
+
+_DETECTOR_QUANTITY = {"force": "force", "force_command": "force", "position": "position",
+                      "position_command": "position"}
+
+
+def _level_detectors(cfg: RigConfig) -> tuple[tuple[str, str, str, float, float, float], ...]:
+    """Limit detectors a procedure's commands could set off (rig.limits), to warn about them."""
+    from rig.limits import limits_config
+
+    out = []
+    for d in limits_config(cfg).detector:
+        quantity = _DETECTOR_QUANTITY.get(d.channel)
+        if d.kind == "level" and quantity and d.action in ("hold", "stop", "trip"):
+            out.append((d.name, d.action, quantity, d.low, d.high, d.abs_max))
+    return tuple(out)
 
 
 def _key(seg: object, quantity: str) -> str | None:
@@ -202,6 +221,20 @@ def check_segment(seg: Segment, start: Setpoint, env: Envelope, source: str, pat
                        f"the driving actuator needs {need * M3_S_TO_L_MIN:.1f} l/min against {force:.0f} N, but "
                        f"its valve passes {avail * M3_S_TO_L_MIN:.1f} l/min there "
                        f"(driving_actuator.valve_rated_flow_m3_s)")
+    for name, action, quantity, low, high, abs_max in env.detectors:
+        lo, hi = (ev.min_force, ev.max_force) if quantity == "force" else (ev.min_position, ev.max_position)
+        unit, scale = ("N", 1.0) if quantity == "force" else ("mm", 1e3)
+        hit = []
+        if max(-lo, hi) > abs_max:
+            hit.append(f"|{quantity}| > {abs_max * scale:g} {unit}")
+        if hi > high:
+            hit.append(f"{quantity} > {high * scale:g} {unit}")
+        if lo < low:
+            hit.append(f"{quantity} < {low * scale:g} {unit}")
+        if hit:
+            warnings.append(f"{source}: {path} ({seg.name}): the {quantity} command reaches "
+                            f"{(hi if hi > -lo else lo) * scale:.0f} {unit}; limit detector {name!r} "
+                            f"({action}) fires at {hit[0]} if the rig follows it")
     need, avail, _ = ev.flow.worst
     dneed, davail, _ = ev.drive.worst
     row = SegmentPlan(
@@ -277,6 +310,8 @@ class _Evaluation:
         self.peak_force = 0.0
         self.peak_position = 0.0
         self.peak_velocity = 0.0
+        self.max_force = self.min_force = 0.0
+        self.max_position = self.min_position = 0.0
         self.flow = _Flow()
         self.drive = _Flow()
         self.flow_integral = 0.0                # of A |v| dt
@@ -284,6 +319,12 @@ class _Evaluation:
     def add(self, t: np.ndarray, force: np.ndarray, pos: np.ndarray, env: Envelope) -> None:
         if self.first is None:
             self.first = (float(force[0]), float(pos[0]))
+            self.max_force = self.min_force = self.first[0]
+            self.max_position = self.min_position = self.first[1]
+        self.max_force = max(self.max_force, float(force.max()))
+        self.min_force = min(self.min_force, float(force.min()))
+        self.max_position = max(self.max_position, float(pos.max()))
+        self.min_position = min(self.min_position, float(pos.min()))
         self.last = (float(force[-1]), float(pos[-1]))
         i = int(np.argmax(np.abs(force)))
         if abs(force[i]) > abs(self.peak_force):
@@ -320,12 +361,14 @@ def check_procedure(proc: Procedure, config: RigConfig, envelope: Envelope | Non
                        f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
                        "whole number of periods")
     rows: list[SegmentPlan] = []
+    objects: list[Segment] = []
     warnings: list[str] = []
     start = Setpoint(0.0, 0.0)
     t = 0.0
     for i, seg in enumerate(_dry_run(proc, config)):
         row, w = check_segment(seg, start, env, source, f"segment[{i}]", i, t)
         rows.append(row)
+        objects.append(seg)
         warnings.extend(w)
         start = row.end
         t += row.duration_s
@@ -334,7 +377,8 @@ def check_procedure(proc: Procedure, config: RigConfig, envelope: Envelope | Non
     if abs(start.force_N) > FORCE_STEP_WARN_N or abs(start.position_m) > POSITION_STEP_TOL_M:
         warnings.append(f"{source}: ends at {start.force_N:.0f} N, {start.position_m * 1e3:g} mm: the safe stop "
                         "ramps the force to zero")
-    return Plan(procedure=proc, segments=tuple(rows), warnings=tuple(warnings), dry_run=proc.is_python)
+    return Plan(procedure=proc, segments=tuple(rows), warnings=tuple(warnings), dry_run=proc.is_python,
+                segment_objects=tuple(objects))
 
 
 def _dry_run(proc: Procedure, config: RigConfig) -> Iterator[Segment]:
@@ -386,3 +430,53 @@ def check(target: Procedure | Campaign, config: RigConfig, envelope: Envelope | 
                 raise
             raise ProcedureError(f"{exc} (test {test.name!r}, {test.key_path} of {target.source})") from exc
     return CampaignPlan(campaign=target, tests=tuple(plans))
+
+
+def guarded(proc: Procedure, config: RigConfig, plan: Plan, envelope: Envelope | None = None,
+            yielded: list[Segment] | None = None) -> Generator[Segment, SegmentResult | None, None]:
+    """The procedure's segments for the supervisor, each checked before it starts.
+
+    A segment that differs from the one ``rig check`` saw at that place (a Python procedure
+    branching on measurements) is checked against the envelope from the setpoint the last
+    segment ended at; a refusal, or an exception in the procedure's own code, raises
+    ProcedureError, on which the supervisor stops safely. ``yielded`` collects the segments
+    in the order they were handed over.
+    """
+    env = envelope if envelope is not None else Envelope.from_config(config)
+    seen = plan.segment_objects
+    gen = proc.open(config)
+    result: SegmentResult | None = None
+    start = Setpoint(0.0, 0.0)
+    t = 0.0
+    i = 0
+    while True:
+        try:
+            with schema.location(proc.source, f"segment[{i}]"):
+                seg = next(gen) if result is None else gen.send(result)
+        except StopIteration:
+            return
+        except ProcedureError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a bug in a Python procedure stops the run safely
+            from rig.procedure.loader import _python_error
+
+            raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc
+        if not (i < len(seen) and _same(seg, seen[i])):
+            check_segment(seg, start, env, proc.source, f"segment[{i}]", i, t)
+        if yielded is not None:
+            yielded.append(seg)
+        result = yield seg
+        start = result.end_setpoint if result is not None else _end_setpoint(seg, start)
+        t += float(seg.duration_s)
+        i += 1
+
+
+def _same(a: object, b: object) -> bool:
+    from dataclasses import is_dataclass
+
+    if type(a) is not type(b) or not is_dataclass(a):
+        return a is b
+    try:
+        return bool(a == b)
+    except Exception:  # noqa: BLE001 - fields that do not compare (arrays): treat as different
+        return False

@@ -6,10 +6,10 @@ shows mm, mm/s and l/min because that is how the rig's people read them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from rig.segment import Setpoint
+from rig.segment import Segment, Setpoint
 
 if TYPE_CHECKING:
     from rig.procedure.loader import Campaign, Procedure, Test
@@ -48,6 +48,7 @@ class Plan:
     segments: tuple[SegmentPlan, ...]
     warnings: tuple[str, ...]
     dry_run: bool = False          # a Python procedure, planned with empty measured results
+    segment_objects: tuple[Segment, ...] = field(default=(), repr=False)   # what was checked, in order
 
     @property
     def duration_s(self) -> float:
