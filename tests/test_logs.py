@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from pathlib import Path
 
 import can
@@ -269,13 +270,32 @@ def test_missing_truth_rows_are_nan(tmp_path: Path) -> None:
 
 def test_uncompressed_and_inline_compression_settings(tmp_path: Path) -> None:
     for i, s in enumerate([LoggingSettings(compression="none", chunk_rows=32),
-                           LoggingSettings(compress_threads=0, compression_level=9, chunk_rows=32)]):
+                           LoggingSettings(compress_threads=0, compression_level=9, chunk_rows=32),
+                           LoggingSettings(deflate_strategy="default", chunk_rows=32)]):
         path = tmp_path / f"c{i}.h5"
         w = LogWriter(path, RunInfo(), settings=s)
         w.submit(SampleBlock(signal(0, 100)))
         w.close("completed")
         with open_log(path) as log:
             np.testing.assert_array_equal(log.channels["p2"].values, signal(0, 100)[:, 5])
+        with h5py.File(path, "r") as f:     # closed log: every chunk went through the filters
+            ds = f["control/data"]
+            assert [ds.id.get_chunk_info(k).filter_mask for k in range(ds.id.get_num_chunks())] == [0] * 4
+
+
+def test_a_flush_stores_the_partial_chunk_unfiltered_and_readable(tmp_path: Path) -> None:
+    path = tmp_path / "partial.h5"
+    on_disk = threading.Event()
+    w = LogWriter(path, RunInfo(), settings=FAST, on_flush=lambda rows: rows >= 100 and on_disk.set())
+    w.submit(SampleBlock(signal(0, 100)))         # one full chunk of 64 rows and 36 in the next
+    w.start()
+    assert on_disk.wait(60.0), "writer never flushed"   # a safety net, not a timing assertion
+    with h5py.File(path, "r", swmr=True) as f:
+        ds = f["control/data"]
+        masks = [ds.id.get_chunk_info(k).filter_mask for k in range(ds.id.get_num_chunks())]
+        np.testing.assert_array_equal(ds[:], signal(0, 100))
+    assert masks == [0, 0b11]
+    w.close("completed")
 
 
 def test_not_hdf5_truncated_and_foreign_hdf5_files_are_refused(tmp_path: Path) -> None:

@@ -4,8 +4,10 @@ h5py compresses in the calling thread, which caps gzip near the 200,000 rows/s t
 for 32 channels. Here each chunk is byte-shuffled and deflated by us (zlib releases the GIL,
 so a small thread pool compresses several chunks at once) and stored with HDF5's direct chunk
 write. The bytes are exactly what HDF5's own shuffle + deflate filters produce, so any HDF5
-reader decodes them. Full chunks are written as they fill; the partial last chunk only when a
-flush asks for it, and again once it is full.
+reader decodes them. Full chunks are written as they fill, compressed once. The partial last
+chunk is written when a flush asks for it, uncompressed: its filter mask tells readers the
+filters were skipped (standard HDF5, as for partial edge chunks), so a flush costs a copy, not
+a compression; the chunk is compressed when it is full or the log closes.
 """
 
 from __future__ import annotations
@@ -17,14 +19,23 @@ from concurrent.futures import Executor
 import h5py
 import numpy as np
 
+SKIP_ALL_FILTERS = 0b11   # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied
 
-def encode_chunk(rows: np.ndarray, compression: str, level: int) -> tuple[bytes, float]:
-    """The stored bytes of one full chunk, and the CPU seconds spent making them."""
+
+STRATEGIES = {"rle": zlib.Z_RLE, "default": zlib.Z_DEFAULT_STRATEGY}
+
+
+def encode_chunk(rows: np.ndarray, compression: str, level: int, strategy: str = "rle") -> tuple[bytes, float]:
+    """The stored bytes of one full chunk, and the CPU seconds spent making them.
+
+    Any deflate strategy gives a standard zlib stream, which HDF5's deflate filter reads.
+    """
     t0 = time.thread_time()
     raw = np.ascontiguousarray(rows, dtype="<f8")
     if compression == "gzip":
         shuffled = raw.view(np.uint8).reshape(-1, 8).T.tobytes()   # HDF5 shuffle filter, element size 8
-        data = zlib.compress(shuffled, level)
+        z = zlib.compressobj(level, zlib.DEFLATED, 15, 8, STRATEGIES[strategy])
+        data = z.compress(shuffled) + z.flush()
     else:
         data = raw.tobytes()
     return data, time.thread_time() - t0
@@ -41,7 +52,8 @@ def create_table(group: h5py.Group, name: str, n_columns: int, chunk_rows: int, 
 class ChunkAppender:
     """Buffers appended rows and stores them chunk by chunk (see the module docstring)."""
 
-    def __init__(self, ds: h5py.Dataset, compression: str, level: int, pool: Executor | None = None) -> None:
+    def __init__(self, ds: h5py.Dataset, compression: str, level: int, pool: Executor | None = None,
+                 strategy: str = "rle") -> None:
         if ds.chunks is None or ds.chunks[1] != ds.shape[1]:
             raise ValueError(f"{ds.name}: needs chunks that span every column")
         self.ds = ds
@@ -49,6 +61,7 @@ class ChunkAppender:
         self.chunk_rows = ds.chunks[0]
         self.compression = compression
         self.level = level
+        self.strategy = strategy
         self.pool = pool
         self.pool_cpu_s = 0.0             # compression CPU spent in pool threads
         self._base = ds.shape[0]          # first row of the partial (tail) chunk; a chunk boundary
@@ -56,6 +69,7 @@ class ChunkAppender:
             raise ValueError(f"{ds.name}: can only append to a dataset that ends on a chunk boundary")
         self._tail = np.empty((0, self.n_columns))
         self._tail_stored = True
+        self._tail_packed = True          # the stored tail went through the filters (compressed)
         self._pending: list[np.ndarray] = []
         self._pending_rows = 0
         self.stored_rows = self._base     # rows inside the dataset's extent, i.e. visible to readers
@@ -71,41 +85,73 @@ class ChunkAppender:
             self._pending.append(rows)
             self._pending_rows += rows.shape[0]
 
-    def store(self, partial: bool) -> None:
-        """Write every full chunk; with ``partial`` also the last, incomplete one (padded with NaN)."""
+    def store(self, partial: bool, compress_partial: bool = False) -> None:
+        """Write every full chunk; with ``partial`` also the last, incomplete one (padded with NaN),
+        uncompressed unless ``compress_partial`` (at close)."""
+        cr = self.chunk_rows
         if self._pending:
-            buf = np.concatenate([self._tail, *self._pending]) if len(self._tail) else (
-                self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending))
+            if not partial and len(self._tail) + self._pending_rows < cr:
+                return                    # nothing full yet: leave the rows queued, copy nothing
+            pieces, rest = self._cut([self._tail, *self._pending])
             self._pending, self._pending_rows = [], 0
             self._tail_stored = False
-        elif self._tail_stored or not partial:
+        elif not partial or (self._tail_stored and (self._tail_packed or not compress_partial)):
             return
         else:
-            buf = self._tail
-        cr = self.chunk_rows
-        n_full = len(buf) // cr
-        rest = buf[n_full * cr:]
-        pieces = [buf[i * cr:(i + 1) * cr] for i in range(n_full)]
+            pieces, rest = [], self._tail
+        n_full = len(pieces)
         write_tail = partial and len(rest) > 0
+        payloads = self._encode(pieces)
+        masks = [0] * len(payloads)
         if write_tail:
-            pad = np.full((cr - len(rest), self.n_columns), np.nan)
-            pieces.append(np.concatenate([rest, pad]))
-        if pieces:
-            payloads = self._encode(pieces)
+            tail = np.concatenate([rest, np.full((cr - len(rest), self.n_columns), np.nan)])
+            if compress_partial or self.compression == "none":
+                payloads.append(encode_chunk(tail, self.compression, self.level, self.strategy)[0])
+                masks.append(0)
+            else:
+                payloads.append(np.ascontiguousarray(tail, dtype="<f8").tobytes())
+                masks.append(SKIP_ALL_FILTERS)
+        if payloads:
             extent = self._base + n_full * cr + (len(rest) if write_tail else 0)
             if extent > self.ds.shape[0]:
                 self.ds.resize((extent, self.n_columns))   # a chunk must lie inside the extent to be written
-            for k, data in enumerate(payloads):
-                self.ds.id.write_direct_chunk((self._base + k * cr, 0), data, 0)
+            for k, (data, mask) in enumerate(zip(payloads, masks, strict=True)):
+                self.ds.id.write_direct_chunk((self._base + k * cr, 0), data, mask)
             self.stored_rows = max(self.stored_rows, extent)
         self._base += n_full * cr
-        self._tail = np.array(rest, copy=True) if n_full else rest
+        self._tail = rest
         self._tail_stored = write_tail or len(rest) == 0
+        self._tail_packed = len(rest) == 0 or (write_tail and masks[-1] == 0)
+
+    def _cut(self, arrays: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """Full chunks and the remainder from consecutive row arrays, copying only across block edges."""
+        cr = self.chunk_rows
+        full: list[np.ndarray] = []
+        part: list[np.ndarray] = []
+        part_rows = 0
+        for a in arrays:
+            i = 0
+            while i < len(a):
+                piece = a[i:i + cr - part_rows]
+                i += len(piece)
+                if part_rows == 0 and len(piece) == cr:
+                    full.append(piece)    # a whole chunk inside one block: no copy
+                    continue
+                part.append(piece)
+                part_rows += len(piece)
+                if part_rows == cr:
+                    full.append(np.concatenate(part))
+                    part, part_rows = [], 0
+        rest = np.concatenate(part) if len(part) > 1 else (part[0] if part else np.empty((0, self.n_columns)))
+        return full, rest
 
     def _encode(self, pieces: list[np.ndarray]) -> list[bytes]:
+        if not pieces:
+            return []
         if self.pool is None or len(pieces) < 2:
-            return [encode_chunk(p, self.compression, self.level)[0] for p in pieces]
-        results = list(self.pool.map(encode_chunk, pieces, [self.compression] * len(pieces),
-                                     [self.level] * len(pieces)))
+            return [encode_chunk(p, self.compression, self.level, self.strategy)[0] for p in pieces]
+        n = len(pieces)
+        results = list(self.pool.map(encode_chunk, pieces, [self.compression] * n, [self.level] * n,
+                                     [self.strategy] * n))
         self.pool_cpu_s += sum(cpu for _, cpu in results)
         return [data for data, _ in results]

@@ -25,6 +25,9 @@ class LoggingSettings:
     compression: str = q("", "Chunk compression: gzip (with byte shuffle, readable everywhere) or none",
                          choices=("gzip", "none"), default="gzip")
     compression_level: int = q("", "gzip level: 1 fastest, 9 smallest", 1, 9, default=1)
+    deflate_strategy: str = q("", "rle: run-length matches only, about twice as fast for a percent or two "
+                              "more bytes; default: zlib's usual matching (both are plain deflate)",
+                              choices=("rle", "default"), default="rle")
     compress_threads: int = q("", "Threads compressing chunks in parallel; 0 compresses in the writer thread",
                               0, 16, default=2)
     bus_capture: str = q("", "Raw CAN traffic beside the log: none, blf or asc (<log>.blf / <log>.asc)",

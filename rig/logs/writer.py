@@ -84,9 +84,9 @@ class LogWriter:
         self._pool = ThreadPoolExecutor(s.compress_threads, thread_name_prefix="log-compress") \
             if s.compress_threads > 0 else None
         self._control = ChunkAppender(self._file[fmt.CONTROL_GROUP][fmt.DATA], s.compression,
-                                      s.compression_level, self._pool)
+                                      s.compression_level, self._pool, s.deflate_strategy)
         self._truth = ChunkAppender(self._file[fmt.TRUTH_GROUP][fmt.DATA], s.compression, s.compression_level,
-                                    self._pool) if self.truth_channels else None
+                                    self._pool, s.deflate_strategy) if self.truth_channels else None
         self._events_ds = self._file[fmt.EVENTS]
         self._status_ds = self._file[fmt.STATUS]
         self._pending_events: list[tuple] = []
@@ -192,29 +192,32 @@ class LogWriter:
         try:
             while True:
                 stopping = self._stop.is_set()
+                rows_before = self._control.rows
                 self._consume(self._inbox.take())
                 if self._subscription is not None:
                     self._consume(self._subscription.get_all(timeout=0))
+                busy = self._control.rows - rows_before >= self._control.chunk_rows   # backlog: no nap
                 self._note_drops()
                 self._control.store(partial=False)
                 if self._truth:
                     self._truth.store(partial=False)
                 now = time.monotonic()
                 if stopping or now >= next_flush:
-                    self._flush()
+                    self._flush(final=stopping)
                     next_flush = now + s.flush_interval_s
                 self._thread_cpu_s = time.thread_time() - cpu0
                 if stopping:
                     return
-                self._stop.wait(min(s.poll_interval_s, max(0.0, next_flush - time.monotonic())))
+                if not busy:
+                    self._stop.wait(min(s.poll_interval_s, max(0.0, next_flush - time.monotonic())))
         except BaseException as exc:  # noqa: BLE001 - kept and raised by close()
             self._error = exc
             self._thread_cpu_s = time.thread_time() - cpu0
 
-    def _flush(self) -> None:
-        self._control.store(partial=True)
+    def _flush(self, final: bool = False) -> None:
+        self._control.store(partial=True, compress_partial=final)
         if self._truth:
-            self._truth.store(partial=True)
+            self._truth.store(partial=True, compress_partial=final)
         if self._pending_events:
             n = self._events_ds.shape[0]
             records = np.array(self._pending_events, dtype=fmt.EVENT_DTYPE)
