@@ -11,7 +11,7 @@ import pytest
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_INDEX
 from rig.config import RigConfig, load_config
-from rig.errors import ProcedureError, RigError, TransitionError
+from rig.errors import ProcedureError, RigError, TransitionError, TransportError
 from rig.lifecycle import State
 from rig.limits import DetectorSpec, LimitsConfig, limits_config
 from rig.pacing import Pacer
@@ -520,3 +520,49 @@ def test_realtime_requests_are_noted_whether_granted_or_not():
         assert notes["mlockall"].granted or "memory not locked" in notes["mlockall"].message
     finally:
         session.restore()
+
+
+class FailingBackend(SimBackend):
+    """The simulator, whose link fails (or whose operator presses Ctrl-C) after ``after`` reads."""
+
+    def __init__(self, config: RigConfig, after: int, exc: BaseException) -> None:
+        super().__init__(config)
+        self.after, self.exc, self.reads = after, exc, 0
+        self.commands: list = []
+
+    def read(self):
+        self.reads += 1
+        if self.reads > self.after:
+            raise self.exc
+        return super().read()
+
+    def write(self, command) -> None:
+        self.commands.append(command)
+        super().write(command)
+
+
+@pytest.mark.parametrize(("exc", "status", "state"), [
+    (TransportError("can0: bus-off"), "tripped", State.TRIPPED),
+    (KeyboardInterrupt(), "estopped", State.ESTOPPED),
+])
+def test_a_failing_backend_or_ctrl_c_leaves_the_rig_safe(config, exc, status, state):
+    backend = FailingBackend(config, after=900, exc=exc)
+    sup = Supervisor(config, backend)
+    sub = sup.stream.subscribe("test", maxsize=1_000_000)
+    with pytest.raises(type(exc)):
+        sup.run(SHORT)
+    assert sup.state is state
+    assert sup.last_result.status == status
+    last = backend.commands[-1]
+    assert (last.valve_command, last.solenoid_energise) == (0.0, False)
+    assert not backend.rig.outputs_enabled
+    _, _, events = collect(sub)
+    assert [e.kind for e in events][-2:] == ["error", "run_end"]
+
+
+def test_close_from_armed_makes_safe_and_disconnects(config):
+    sup, backend, _ = make(config)
+    arm(sup)
+    sup.close()
+    assert sup.state is State.OFF
+    assert not backend.rig.outputs_enabled and not backend._open
