@@ -267,7 +267,13 @@ def _build(source: str, path: str, table: Any, cls: type) -> Any:
                 continue
             raise ConfigError(f"{source}: {key_path}: missing ({f.metadata.get('doc', '')})")
         kwargs[name] = _check_value(source, key_path, table[name], hints[name], dict(f.metadata))
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a section's own cross-checks: make sure the message names the file
+        msg = str(exc)
+        if msg.startswith(f"{source}:"):
+            raise
+        raise ConfigError(f"{source}: {msg}") from exc
 
 
 CORE_SECTIONS = [f.name for f in fields(RigConfig) if f.name not in ("extra", "source", "text")]

@@ -123,3 +123,12 @@ def test_any_value_for_any_key_is_accepted_or_refused_with_its_key(row, value):
         parse_config(text, source="f.toml")
     except ConfigError as exc:
         assert str(exc).startswith("f.toml: ")
+
+
+def test_a_section_cross_check_names_the_file():
+    text = default_config_text().replace('name = "force_high"\nchannel = "force"',
+                                         'name = "force_high"\nchannel = "forse"', 1)
+    with pytest.raises(ConfigError) as err:
+        parse_config(text, source="lab.toml")
+    assert str(err.value).startswith("lab.toml: ")
+    assert "forse" in str(err.value)
