@@ -77,44 +77,55 @@ class EnvelopeSet:
 
 class CycleAverage:
     """The mean waveform over whole cycles in phase bins, phase from the first sample pushed:
-    rig.analysis.cycles.cycle_average of the same rows (when they hold whole cycles)."""
+    rig.analysis.cycles.cycle_average of the same rows (when they hold whole cycles).
 
-    def __init__(self, frequency_Hz: float, bins: int = CYCLE_BINS) -> None:
+    Several channels sampled together share one phase computation: ``push(t, {name: x})``."""
+
+    def __init__(self, frequency_Hz: float, names: Sequence[str], bins: int = CYCLE_BINS) -> None:
         self.f = float(frequency_Hz)
         self.bins = bins
+        self.names = tuple(names)
         self._t0: float | None = None
-        self._sums = np.zeros(bins)
-        self._counts = np.zeros(bins, dtype=np.int64)
-        self.bad = 0
+        self._sums = {n: np.zeros(bins) for n in self.names}
+        self._counts = {n: np.zeros(bins, dtype=np.int64) for n in self.names}
+        self.bad = dict.fromkeys(self.names, 0)
 
-    def push(self, t: np.ndarray, x: np.ndarray) -> None:
+    def push(self, t: np.ndarray, values: Mapping[str, np.ndarray]) -> None:
         if t.size == 0:
             return
         if self._t0 is None:
             self._t0 = float(t[0])
-        self.bad += int(np.count_nonzero(~np.isfinite(x)))
         phase = np.mod((t - self._t0) * self.f, 1.0)
         idx = np.minimum((phase * self.bins).astype(np.int64), self.bins - 1)
-        self._sums += np.bincount(idx, weights=x, minlength=self.bins)
-        self._counts += np.bincount(idx, minlength=self.bins)
+        counts = np.bincount(idx, minlength=self.bins)
+        for name in self.names:
+            x = values.get(name)
+            if x is None:
+                continue
+            s = np.bincount(idx, weights=x, minlength=self.bins)
+            if not np.isfinite(s).all():
+                self.bad[name] += int(np.count_nonzero(~np.isfinite(x)))
+            self._sums[name] += s
+            self._counts[name] += counts
 
-    def waveform(self) -> np.ndarray:
-        if self.bad:
-            raise AnalysisError(f"{self.bad} samples are not finite (NaN or inf): no cycle average")
-        if (self._counts == 0).any():
+    def waveform(self, name: str) -> np.ndarray:
+        if self.bad[name]:
+            raise AnalysisError(f"{self.bad[name]} samples are not finite (NaN or inf): no cycle average")
+        if (self._counts[name] == 0).any():
             raise AnalysisError(f"{self.bins} phase bins at {self.f:g} Hz leave some bins empty: too few samples")
-        return self._sums / self._counts
+        return self._sums[name] / self._counts[name]
 
-    def amplitude(self) -> float:
+    def amplitude(self, name: str) -> float:
         """Half the peak-to-peak of the cycle-averaged waveform (the paper's "+/-" reading)."""
-        w = self.waveform()
+        w = self.waveform(name)
         return 0.5 * float(w.max() - w.min())
 
 
 class Moments:
     """Count, mean, rms, min, max and max |x| of a signal (non-finite samples counted apart)."""
 
-    def __init__(self) -> None:
+    def __init__(self, track_abs: bool = False) -> None:
+        self.track_abs = track_abs            # mean |x| costs a pass: only when asked for
         self.n = 0
         self.bad = 0
         self._sum = 0.0
@@ -124,16 +135,19 @@ class Moments:
         self.max = -math.inf
 
     def push(self, x: np.ndarray) -> None:
-        ok = np.isfinite(x)
-        if not ok.all():
+        total = float(x.sum())
+        if not math.isfinite(total):          # a NaN or inf somewhere (a finite sum means none)
+            ok = np.isfinite(x)
             self.bad += int(x.size - np.count_nonzero(ok))
             x = x[ok]
+            total = float(x.sum())
         if x.size == 0:
             return
         self.n += x.size
-        self._sum += float(x.sum())
+        self._sum += total
         self._sumsq += float(x @ x)
-        self._abssum += float(np.abs(x).sum())
+        if self.track_abs:
+            self._abssum += float(np.abs(x).sum())
         self.min = min(self.min, float(x.min()))
         self.max = max(self.max, float(x.max()))
 
@@ -147,8 +161,8 @@ class Moments:
 
     @property
     def mean_abs(self) -> float:
-        """Mean of |x|: rig.analysis.mean_abs_flow over the same rows."""
-        return self._abssum / self.n if self.n else math.nan
+        """Mean of |x|: rig.analysis.mean_abs_flow over the same rows (needs ``track_abs``)."""
+        return self._abssum / self.n if self.n and self.track_abs else math.nan
 
     @property
     def max_abs(self) -> float:

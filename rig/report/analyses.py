@@ -150,10 +150,10 @@ class SineAnalysis(Analysis):
         self.t_a, self.t_b, self.k = window
         self.area_m2 = area_m2
         self.truth_flow = truth_flow
-        self.avg = {c: CycleAverage(frequency_Hz) for c in SINE_CHANNELS}
+        self.avg = CycleAverage(frequency_Hz, SINE_CHANNELS)
         self.fits: dict[str, PullFeed] | None = None
-        self.flow_truth = Moments()
-        self.flow_velocity = Moments()
+        self.flow_truth = Moments(track_abs=True)
+        self.flow_velocity = Moments(track_abs=True)
         self.rows = 0
 
     def windows(self) -> list[Window]:
@@ -174,12 +174,11 @@ class SineAnalysis(Analysis):
         if self.fits is None:
             self.fits = self._start()
         self.rows += t.size
+        self.avg.push(t, c)
         for name in SINE_CHANNELS:
             x = c.get(name)
-            if x is None:
-                continue
-            self.avg[name].push(t, x)
-            self.fits[name].push((t, x))
+            if x is not None:
+                self.fits[name].push((t, x))
         if "velocity" in c:
             self.flow_velocity.push(c["velocity"] * self.area_m2)
         if self.truth_flow and "actuator_flow" in c:
@@ -194,9 +193,9 @@ class SineAnalysis(Analysis):
         for name in SINE_CHANNELS:
             u = UNITS[name]
             try:
-                o.figures[f"{name}_amplitude_{u}"] = _f(self.avg[name].amplitude())
+                o.figures[f"{name}_amplitude_{u}"] = _f(self.avg.amplitude(name))
                 if name in WAVEFORM_CHANNELS:
-                    o.series.setdefault("waveforms", {})[name] = self.avg[name].waveform()
+                    o.series.setdefault("waveforms", {})[name] = self.avg.waveform(name)
             except AnalysisError as exc:
                 o.figures[f"{name}_amplitude_{u}"] = None
                 errors[name] = str(exc)
@@ -273,7 +272,8 @@ class RampAnalysis(Analysis):
     def outcome(self) -> Outcome:
         o = Outcome()
         names = ("ramp_max_error_N", "ramp_rms_error_N", "ramp_overshoot_pct", "ramp_settling_time_s", "ramp_lag_s",
-                 "ramp_step_height_N", "ramp_final_N", "ramp_start_s", "ramp_end_s", "ramp_settle_window_s")
+                 "ramp_step_height_N", "ramp_initial_N", "ramp_final_N", "ramp_start_s", "ramp_end_s",
+                 "ramp_settle_window_s")
         o.figures.update({k: None for k in names})
         if self.buf.overflowed:
             o.notes.append(f"ramp window longer than {MAX_BUFFER_S:g} s: not analysed")
@@ -288,8 +288,10 @@ class RampAnalysis(Analysis):
             return o
         final = self.final_N if self.final_N is not None else float(c[-1])
         settle = float(t[-1]) - t1
+        before = np.flatnonzero(t < t0 - 0.5 * self.dt)
+        initial = float(c[before[-1]]) if before.size else None   # the command in force before the ramp
         try:
-            rm = ramp_metrics(t, c, y, t0, t1, final, settle_window_s=settle)
+            rm = ramp_metrics(t, c, y, t0, t1, final, settle_window_s=settle, initial_value=initial)
         except AnalysisError as exc:
             o.notes.append(f"ramp metrics: {exc}")
             return o
@@ -297,6 +299,7 @@ class RampAnalysis(Analysis):
                           "ramp_overshoot_pct": rm.overshoot_pct, "ramp_settling_time_s":
                               None if rm.settling_time_s is None else round(rm.settling_time_s, 9),
                           "ramp_lag_s": rm.lag_s, "ramp_step_height_N": rm.step_height, "ramp_final_N": final,
+                          "ramp_initial_N": final - rm.step_height,
                           "ramp_start_s": t0, "ramp_end_s": t1, "ramp_settle_window_s": settle})
         o.series["ramp"] = {"t_s": t, "command_N": c, "force_N": y}
         return o

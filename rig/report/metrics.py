@@ -241,13 +241,14 @@ def analyse_log(log: Any, path: Path, sha256: str, slug: str,
         n = next(iter(chunk.values())).shape[0] if chunk else 0
         if n == 0:
             continue
-        c = dict(chunk)
+        # contiguous copies: faster to compute on, and the reader's block is freed at once
+        c = {k: np.ascontiguousarray(v) for k, v in chunk.items()}
         if "time" not in c:
             c["time"] = (row0 + np.arange(n)) * dt + t_first
         if truth is not None:
             tc = next(truth, None)
             if tc is not None and tc["actuator_flow"].shape[0] == n:
-                c["actuator_flow"] = tc["actuator_flow"]
+                c["actuator_flow"] = np.ascontiguousarray(tc["actuator_flow"])
         if "force" in c and "force_command" in c:
             c["force_error"] = c["force"] - c["force_command"]
         flow = c.get("actuator_flow")

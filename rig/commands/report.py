@@ -1,0 +1,55 @@
+"""``rig report LOG_OR_DIR... --out DIR``: an offline report from test logs.
+
+Writes DIR/report.html (self-contained: figures embedded, opens offline), DIR/figures/*.png,
+DIR/summary.json and CSV tables (summary.csv, pairs.csv, paper.csv, acceptance.csv). A log cut
+short is reported as incomplete; a file that is not a rig log, or is damaged, is named on
+stderr and the others are still reported. Exit 0 when every input was reported, 1 when any
+failed (docs/reports.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rig.cli import EXIT_FAILED, EXIT_OK
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "report", help="make an offline HTML report, figures, summary.json and CSV from test logs",
+        description="Report test logs: what was run, time histories, steady-state amplitudes, speed "
+        "compensation pairs (reduction factor, residual force, artificial stiffness against the passive "
+        "stiffness), Figure 8 ramp, Figure 9 frequency response, flow, acceptance limits, events and trips, "
+        "and the campaign beside the paper's values. A report is a pure function of the logs: the same logs "
+        "regenerate the same files. Exit 0 when every input was reported, 1 when any input could not be "
+        "(the message names it; the other logs are still reported).",
+        epilog="example: rig report runs/paper/ --out reports/paper")
+    p.add_argument("inputs", nargs="+", metavar="LOG_OR_DIR",
+                   help="log files, or directories searched recursively for *.h5 / *.hdf5")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory to write the report into (created)")
+    p.add_argument("--title", default="Test report", help="title of the HTML report")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.report.build import build_report
+
+    tty = sys.stderr.isatty() and not args.quiet
+
+    def progress(msg: str) -> None:
+        if tty:
+            print(f"\r\033[K{msg}", end="", file=sys.stderr, flush=True)
+
+    outcome = build_report(args.inputs, args.out, title=args.title, progress=progress)
+    if tty:
+        print("\r\033[K", end="", file=sys.stderr, flush=True)
+    for f in outcome.failures:
+        print(f"rig report: {f.message}", file=sys.stderr)
+    incomplete = sum(1 for t in outcome.tests if not t.info.get("complete"))
+    if not args.quiet or outcome.failures:
+        note = f", {incomplete} incomplete" if incomplete else ""
+        failed = f", {len(outcome.failures)} input(s) failed" if outcome.failures else ""
+        print(f"{outcome.out_dir / 'report.html'}: {len(outcome.tests)} log(s) reported{note}{failed}")
+    return EXIT_OK if outcome.ok else EXIT_FAILED
