@@ -213,6 +213,18 @@ def test_subscription_overflow_is_recorded_too(tmp_path: Path) -> None:
     assert kinds == ["state", "overflow"]
 
 
+def test_submitted_items_keep_their_order_with_stream_items(tmp_path: Path) -> None:
+    path = tmp_path / "order.h5"
+    stream = Stream()
+    w = LogWriter(path, RunInfo(), settings=FAST)
+    w.start(stream.subscribe("log"))
+    for k in range(20):
+        (stream.publish if k % 2 else w.submit)(Event(k * 1e-3, "info", "", f"event {k}"))
+    w.close("completed")
+    with open_log(path) as log:
+        assert [e.message for e in log.events] == [f"event {k}" for k in range(20)]
+
+
 def test_bad_blocks_and_backwards_time_are_events_not_silence(tmp_path: Path) -> None:
     path = tmp_path / "bad.h5"
     w = LogWriter(path, RunInfo(), settings=FAST)

@@ -135,6 +135,7 @@ def test_sigkill_mid_run_keeps_every_flushed_row_and_recovers(tmp_path: Path,
         assert "never closed" in log.incomplete_note
         n = log.rows
         assert n >= flushed                       # nothing the writer had flushed is lost
+        assert log.metadata["rows"] >= flushed    # the status table's counters were live too
         got = np.column_stack([log.channels[c.name].values for c in CONTROL_CHANNELS])
         np.testing.assert_array_equal(got, known_rows(0, n, NC))      # every row present is exact
         truth = np.column_stack([log.truth[c.name].values for c in TRUTH_CHANNELS])

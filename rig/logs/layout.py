@@ -31,7 +31,7 @@ def utc_now() -> str:
 
 
 def _channel_table(group: h5py.Group, channels: Sequence[Channel], chunk_rows: int, settings: LoggingSettings,
-                   rate_Hz: float, start_utc: str, description: str) -> h5py.Dataset:
+                   rate_Hz: float, start_utc: str, description: str, time_reference: str = "") -> h5py.Dataset:
     names = [c.name for c in channels]
     if len(set(names)) != len(names):
         raise LogError(f"{group.file.filename}: duplicate channel names in {names}")
@@ -48,7 +48,8 @@ def _channel_table(group: h5py.Group, channels: Sequence[Channel], chunk_rows: i
     ds.attrs["units"] = [c.unit for c in channels]
     ds.attrs["descriptions"] = [c.description for c in channels]
     ds.attrs["time_unit"] = "s"
-    ds.attrs["time_reference"] = "run start; monotonic clock (column 'time')"
+    ds.attrs["time_reference"] = time_reference or ("run start; monotonic clock (column 'time')"
+                                                    if fmt.TIME_CHANNEL in names else "row i at i / rate_Hz")
     return ds
 
 
@@ -117,7 +118,8 @@ def create_log_file(path: Path, info: RunInfo, channels: Sequence[Channel], trut
         if truth_channels:
             _channel_table(f.create_group(fmt.TRUTH_GROUP), truth_channels, settings.chunk_rows, settings,
                            info.rate_Hz, start_utc, "Simulator truth (the model's true values): NOT measurements. "
-                           "Row i belongs to row i of /control/data.")
+                           "Row i belongs to row i of /control/data.",
+                           time_reference=f"row i was sampled with row i of /{fmt.CONTROL_GROUP}/{fmt.DATA}")
         f.create_dataset(fmt.EVENTS, shape=(0,), maxshape=(None,), dtype=fmt.EVENT_DTYPE, chunks=(fmt.EVENT_CHUNK,),
                          compression="gzip", compression_opts=4, shuffle=True)
         _provenance(f, info, software)

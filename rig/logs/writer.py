@@ -108,7 +108,16 @@ class LogWriter:
 
     # --- the loop's side: cheap and non-blocking ---------------------------------------------------------
     def submit(self, item: Item) -> bool:
-        """Hand a SampleBlock or Event to the writer; False when the block was dropped (queue full)."""
+        """Hand a SampleBlock or Event to the writer; False when the block was dropped (queue full).
+
+        With a subscription attached, the item joins that queue, so the log keeps the order in
+        which stream items and submitted items arrived.
+        """
+        sub = self._subscription
+        if sub is not None:
+            before = sub.dropped_blocks
+            sub.put(item)
+            return sub.dropped_blocks == before
         return self._inbox.put(item)
 
     def start(self, subscription: Subscription | None = None) -> None:
