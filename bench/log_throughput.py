@@ -129,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         "bench": "log_throughput", "quick": args.quick, "seconds": seconds, "channels": N_CHANNELS,
         "rows_per_s": round(fast["rows_per_s"]), "rows_per_s_target": 200_000,
         "rows_per_s_inline_compression": round(inline["rows_per_s"]),
+        "rows_per_writer_cpu_s": round(fast["rows"] / fast["writer_cpu_s"]),   # independent of other load
         "raw_MB_per_s": round(fast["MB_per_s"], 1), "stored_fraction": round(fast["compression_ratio"], 3),
         "cpu_share_1kHz_percent": round(rate["cpu_share_percent"], 3), "cpu_share_target_percent": 2.0,
         "process_cpu_share_1kHz_percent": round(rate["process_cpu_share_percent"], 2),
