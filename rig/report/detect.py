@@ -3,8 +3,9 @@ procedure the report can read (a Python procedure, a foreign recorder).
 
 Best effort on the decimated commands of a :class:`~rig.report.survey.Survey`, split where speed
 compensation switches: a regular oscillation of the position command is a sine disturbance
-(its steady cycles only), of the force command a sine force; a run of changing force command
-without oscillation is a ramp. What is not recognised is reported as one ``unknown`` span.
+(its steady cycles only); a stretch where the force command moves one way is a ramp, one where
+it oscillates a sine force (one frequency) or a sweep (frequency unknown: statistics only).
+What is not recognised is reported as one ``unknown`` span.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from rig.report.survey import Survey
 MIN_POSITION_AMPLITUDE_M = 0.5e-3
 MIN_FORCE_AMPLITUDE_N = 200.0
 MIN_RAMP_STEP_N = 1000.0
+MIN_RATE_N_S = 50.0         # slower than this the force command counts as holding
+MERGE_GAP_S = 0.05
 REGULARITY = 0.05           # crossing intervals within 5 % of their mean: one frequency
 STEADY_FRACTION = 0.97      # cycles with at least this share of the largest amplitude are steady
 
@@ -57,17 +60,29 @@ def _oscillation(t: np.ndarray, x: np.ndarray, min_amplitude: float) -> dict | N
             "amplitude": float(np.median(amps[i0:i1])), "cycles": float(i1 - i0)}
 
 
-def _ramps(t: np.ndarray, fc: np.ndarray) -> list[tuple[float, float, float]]:
-    """(start, end, final force) of each stretch where the force command moves."""
+def _force_stretches(t: np.ndarray, fc: np.ndarray) -> list[tuple[str, int, int]]:
+    """(ramp | oscillation, first index, end index) of each stretch where the force command moves;
+    stretches closer than ``MERGE_GAP_S`` are one (an oscillation's derivative passes zero at each peak)."""
     if t.size < 3 or float(fc.max() - fc.min()) < MIN_RAMP_STEP_N:
         return []
     rate = np.diff(fc) / np.diff(t)
-    moving = np.abs(rate) > 0.02 * float(np.abs(rate).max())
+    moving = np.abs(rate) > max(MIN_RATE_N_S, 1e-4 * float(np.abs(rate).max()))
     edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(np.int8), [0]])))
+    runs = [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    merged: list[list[int]] = []
+    for a, b in runs:
+        if merged and t[a] - t[merged[-1][1]] < MERGE_GAP_S:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
     out = []
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
-        if abs(fc[b] - fc[a]) >= MIN_RAMP_STEP_N:
-            out.append((float(t[a]), float(t[b]), float(fc[b])))
+    for a, b in merged:
+        r = rate[a:b][moving[a:b]]
+        one_way = max(np.mean(r > 0), np.mean(r < 0)) >= 0.95
+        if one_way and abs(fc[b] - fc[a]) >= MIN_RAMP_STEP_N:
+            out.append(("ramp", a, b))
+        elif not one_way:
+            out.append(("oscillation", a, b))
     return out
 
 
@@ -81,26 +96,26 @@ def detect_spans(s: Survey, log_end_s: float) -> list[Span]:
     for a, b in _regions(s):
         t = s.t_s[a:b]
         comp = bool(np.mean(s.compensation[a:b]) > 0.5)
-        found = False
         dist = _oscillation(t, s.position_command_m[a:b], MIN_POSITION_AMPLITUDE_M)
         if dist and dist["regular"]:
             add(f"disturbance {dist['frequency_Hz']:.3g} Hz (detected)", "sine_disturbance", dist["t0"], dist["t1"],
                 {"amplitude_m": dist["amplitude"], "frequency_Hz": dist["frequency_Hz"], "cycles": dist["cycles"],
                  "taper_cycles": 0.0}, comp)
-            found = True
-        force = _oscillation(t, s.force_command_N[a:b], MIN_FORCE_AMPLITUDE_N)
-        if not found and force is not None:
-            if force["regular"]:
-                add(f"force sine {force['frequency_Hz']:.3g} Hz (detected)", "sine_force", force["t0"], force["t1"],
-                    {"amplitude_N": force["amplitude"], "frequency_Hz": force["frequency_Hz"],
-                     "cycles": force["cycles"], "taper_cycles": 0.0}, comp)
-            else:
-                add("force sweep (detected)", "sweep", float(t[0]), float(t[-1]), {}, comp)
-            found = True
-        if not found:
-            for t0, t1, final in _ramps(t, s.force_command_N[a:b]):
+        fc = s.force_command_N[a:b]
+        for what, i, j in _force_stretches(t, fc):
+            t0, t1 = float(t[i]), float(t[min(j, t.size - 1)])
+            if what == "ramp":
+                final = float(fc[j])
                 add(f"ramp to {final:.0f} N (detected)", "ramp", t0, min(t1, log_end_s),
                     {"force_N": final, "duration_s": t1 - t0}, comp)
+                continue
+            osc = _oscillation(t[i:j + 1], fc[i:j + 1], MIN_FORCE_AMPLITUDE_N)
+            if osc and osc["regular"]:
+                add(f"force sine {osc['frequency_Hz']:.3g} Hz (detected)", "sine_force", osc["t0"], osc["t1"],
+                    {"amplitude_N": osc["amplitude"], "frequency_Hz": osc["frequency_Hz"], "cycles": osc["cycles"],
+                     "taper_cycles": 0.0}, comp)
+            elif osc is not None:
+                add("force sweep (detected)", "sweep", t0, t1, {}, comp)
     if not spans and s.t_s.size:
         add("whole run (nothing recognised)", "unknown", float(s.t_s[0]), log_end_s, {},
             bool(np.mean(s.compensation) > 0.5) if s.compensation.size else False)
