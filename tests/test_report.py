@@ -332,3 +332,23 @@ def test_bad_inputs_are_named_and_the_others_reported(tmp_path: Path, report, ca
 def test_all_good_inputs_exit_0(tmp_path: Path, report) -> None:
     assert main(["report", str(report["log"]), "--out", str(tmp_path / "o"), "-q"]) == EXIT_OK
     assert (tmp_path / "o" / "report.html").exists()
+
+
+def test_a_log_damaged_inside_is_named_and_leaves_no_threads(tmp_path: Path, report) -> None:
+    import threading
+
+    bad = tmp_path / "damaged.h5"
+    bad.write_bytes(report["log"].read_bytes())
+    with h5py.File(bad, "r") as f:
+        ds = f["control"]["data"]
+        info = ds.id.get_chunk_info(ds.id.get_num_chunks() // 2)
+        offset, size = info.byte_offset, info.size
+    raw = bytearray(bad.read_bytes())
+    raw[offset:offset + size] = b"\xff" * size          # one compressed block of rows turned to garbage
+    bad.write_bytes(bytes(raw))
+    before = threading.active_count()
+    outcome = build_report([bad, report["log"]], tmp_path / "out")
+    assert [Path(f.path).name for f in outcome.failures] == ["damaged.h5"]
+    assert "damaged.h5" in outcome.failures[0].message
+    assert [t.path.name for t in outcome.tests] == ["synthetic.h5"]
+    assert threading.active_count() == before

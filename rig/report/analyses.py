@@ -70,6 +70,9 @@ class Analysis:
     def outcome(self) -> Outcome:
         return Outcome()
 
+    def abort(self) -> None:
+        """Release what the analysis holds (worker threads) when the pass stops early."""
+
 
 def _f(x: float | None) -> float | None:
     """A figure as stored: finite float, or None for 'not available'."""
@@ -183,6 +186,13 @@ class SineAnalysis(Analysis):
             self.flow_velocity.push(c["velocity"] * self.area_m2)
         if self.truth_flow and "actuator_flow" in c:
             self.flow_truth.push(c["actuator_flow"])
+
+    def abort(self) -> None:
+        for feed in (self.fits or {}).values():
+            try:
+                feed.result()
+            except Exception:  # noqa: BLE001 - stopping: the result is not wanted
+                pass
 
     def outcome(self) -> Outcome:
         o = Outcome()

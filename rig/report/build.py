@@ -73,7 +73,10 @@ def build_report(inputs: Sequence[str | Path], out_dir: str | Path, *, title: st
         say(f"reading {path}")
         try:
             with log:
-                result = analyse_log(log, path, file_sha256(path), slug_for(path, taken))
+                def rows_done(done: int, total: int, name: str = path.name) -> None:
+                    say(f"reading {name}: {100.0 * done / max(total, 1):3.0f} %")
+
+                result = analyse_log(log, path, file_sha256(path), slug_for(path, taken), progress=rows_done)
                 complete = log.complete
             tests.append(result)
             statuses[str(path)] = "reported" if complete else "reported (incomplete)"

@@ -236,29 +236,12 @@ def analyse_log(log: Any, path: Path, sha256: str, slug: str,
     env = EnvelopeSet(log.rows, [n for n in PLOT_CHANNELS])
     control = log.iter_chunks(wanted, rows=CHUNK_ROWS)
     truth = log.iter_chunks(["actuator_flow"], rows=CHUNK_ROWS, truth=True) if truth_flow else None
-    row0 = 0
-    for chunk in control:
-        n = next(iter(chunk.values())).shape[0] if chunk else 0
-        if n == 0:
-            continue
-        # contiguous copies: faster to compute on, and the reader's block is freed at once
-        c = {k: np.ascontiguousarray(v) for k, v in chunk.items()}
-        if "time" not in c:
-            c["time"] = (row0 + np.arange(n)) * dt + t_first
-        if truth is not None:
-            tc = next(truth, None)
-            if tc is not None and tc["actuator_flow"].shape[0] == n:
-                c["actuator_flow"] = np.ascontiguousarray(tc["actuator_flow"])
-        if "force" in c and "force_command" in c:
-            c["force_error"] = c["force"] - c["force_command"]
-        flow = c.get("actuator_flow")
-        c["flow"] = flow if flow is not None and np.isfinite(flow).all() else (
-            c["velocity"] * area if "velocity" in c else np.full(n, np.nan))
-        env.push(row0, c["time"], c)
-        _route(windows, c["time"], c, 0.5 * dt)
-        row0 += n
-        if progress is not None:
-            progress(row0, log.rows)
+    try:
+        _read_pass(log, control, truth, windows, env, t_first, dt, area, progress)
+    except BaseException:
+        for _, _, a in analyses:
+            a.abort()
+        raise
 
     results: list[SpanResult] = []
     for k, sp in enumerate(spans):
@@ -291,6 +274,34 @@ def analyse_log(log: Any, path: Path, sha256: str, slug: str,
     traces = {n: env.trace(n) for n in PLOT_CHANNELS if env.has(n)}
     return TestResult(path, slug, sha256, desc, results, acceptance, ev_rows[:MAX_EVENTS], len(ev_rows), trips,
                       traces, notes, source)
+
+
+def _read_pass(log: Any, control: Any, truth: Any, windows: list[an.Window], env: EnvelopeSet, t_first: float,
+               dt: float, area: float, progress: Callable[[int, int], None] | None) -> None:
+    """The one pass: blocks of rows, derived channels, envelopes, and each window's rows to its analysis."""
+    row0 = 0
+    for chunk in control:
+        n = next(iter(chunk.values())).shape[0] if chunk else 0
+        if n == 0:
+            continue
+        # contiguous copies: faster to compute on, and the reader's block is freed at once
+        c = {k: np.ascontiguousarray(v) for k, v in chunk.items()}
+        if "time" not in c:
+            c["time"] = (row0 + np.arange(n)) * dt + t_first
+        if truth is not None:
+            tc = next(truth, None)
+            if tc is not None and tc["actuator_flow"].shape[0] == n:
+                c["actuator_flow"] = np.ascontiguousarray(tc["actuator_flow"])
+        if "force" in c and "force_command" in c:
+            c["force_error"] = c["force"] - c["force_command"]
+        flow = c.get("actuator_flow")
+        c["flow"] = flow if flow is not None and np.isfinite(flow).all() else (
+            c["velocity"] * area if "velocity" in c else np.full(n, np.nan))
+        env.push(row0, c["time"], c)
+        _route(windows, c["time"], c, 0.5 * dt)
+        row0 += n
+        if progress is not None:
+            progress(row0, log.rows)
 
 
 def event_row(e: Any) -> dict[str, Any]:
