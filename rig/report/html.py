@@ -44,7 +44,11 @@ def fmt(x: Any, digits: int = 4) -> str:
     if isinstance(x, bool):
         return "yes" if x else "no"
     if isinstance(x, float):
+        if 1e4 <= abs(x) < 1e15:
+            return f"{x:,.0f}"                # 232,000 as the paper writes it, not 2.32e+05
         return f"{x:.{digits}g}"
+    if isinstance(x, int) and abs(x) >= 10_000:
+        return f"{x:,}"
     return str(x)
 
 

@@ -79,7 +79,7 @@ def comparison(tests: Sequence[TestResult], pairs: Sequence[Pair]) -> list[dict[
             continue
         key = f"reduction_factor_{force_key(pr.case.force_N)}_{frequency_key(pr.case.frequency_Hz)}"
         (to, so), (tn, sn) = pr.off, pr.on
-        where = so.span.name if to is tn else f"{so.span.name} / {tn.slug}: {sn.span.name}"
+        where = f"{so.span.name} / {sn.span.name}" if to is tn else f"{so.span.name} / {tn.slug}: {sn.span.name}"
         found.setdefault(key, []).append({"measured": pr.figures.get("reduction_factor"), "test": to.slug,
                                           "segment": where, "segment_index": so.span.index})
     rows: list[dict[str, Any]] = []
