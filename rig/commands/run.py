@@ -297,9 +297,8 @@ def _verdict_text(v: Verdict) -> str:
     return v.message
 
 
-def run_job(job: Job, total: int, sup: Any, config: RigConfig, env: Envelope, out_dir: Path, log: Path,
-            campaign: str, operator: str, backend: str, progress: Progress | None,
-            interrupts: Interrupts) -> Outcome:
+def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, campaign: str, operator: str,
+            backend: str, progress: Progress | None, interrupts: Interrupts) -> Outcome:
     """Run one test with its own log; whatever happens, the log is closed with its status."""
     from rig.logs import LogWriter, RunInfo, config_as_dict
 
@@ -396,7 +395,7 @@ def run(args: argparse.Namespace) -> int:
 
     def say(line: str) -> None:
         if progress is not None:
-            progress.message(line) if progress.tty else None
+            progress.clear()
         print(line, flush=True)
 
     interrupts = Interrupts()
@@ -417,20 +416,20 @@ def run(args: argparse.Namespace) -> int:
                 if done is not None:
                     counts["SKIPPED"] += 1
                     verdict = done.verdict.upper() or "OK"
-                    print(f"test {job.number}/{total} {job.name}: SKIPPED (completed in an earlier run: {verdict}; "
-                          f"log {done.log})", flush=True)
+                    say(f"test {job.number}/{total} {job.name}: SKIPPED (completed in an earlier run: {verdict}; "
+                        f"log {done.log})")
                     if verdict == "FAIL":
                         codes.append(EXIT_FAILED)
                     continue
                 if state is not None and state.changed(job.name, job.procedure.sha256):
-                    print(f"test {job.number}/{total} {job.name}: its procedure changed since it completed: "
-                          "running it again", flush=True)
+                    say(f"test {job.number}/{total} {job.name}: its procedure changed since it completed: "
+                        "running it again")
                 log = log_path(out_dir, job.number if state is not None else None, job.name)
                 if state is not None:
                     state.start(job.name, job.procedure.sha256, log)
                 try:
-                    outcome = run_job(job, total, sup, config, env, out_dir, log, name if state else "",
-                                      operator, args.backend, progress, interrupts)
+                    outcome = run_job(job, sup, config, env, log, name if state else "", operator,
+                                      args.backend, progress, interrupts)
                 except (LogError, RigError) as exc:
                     if state is not None:
                         state.finish(job.name, "error", "", str(exc))
@@ -457,13 +456,13 @@ def run(args: argparse.Namespace) -> int:
                    f"{counts['SKIPPED']} skipped" + (f", {left} not run" if left else "")
                    + f"; logs and state in {out_dir}")
         print(summary, flush=True)
-    if backend_failed := EXIT_BACKEND in codes:
+    if EXIT_BACKEND in codes:
         print("rig: backend error: see the test's result above", file=sys.stderr)
-    return _worst(codes) if not backend_failed else EXIT_BACKEND
+    return _worst(codes)
 
 
 def _worst(codes: list[int]) -> int:
-    for code in (EXIT_ABORTED, EXIT_TRIPPED, EXIT_BACKEND, EXIT_LOG, EXIT_INVALID, EXIT_FAILED):
+    for code in (EXIT_ABORTED, EXIT_BACKEND, EXIT_TRIPPED, EXIT_LOG, EXIT_INVALID, EXIT_FAILED):
         if code in codes:
             return code
     return EXIT_OK

@@ -79,11 +79,16 @@ class Progress:
             self._clear()
 
     def message(self, text: str) -> None:
-        """A line of its own (a result, a note), without leaving a half-drawn bar behind."""
+        """A line of its own (a note), without leaving a half-drawn bar behind."""
         with self._lock:
             self._clear()
             self.out.write(text + "\n")
             self.out.flush()
+
+    def clear(self) -> None:
+        """Wipe the bar before another stream (stdout) writes to the same terminal."""
+        with self._lock:
+            self._clear()
 
     # -- drawing -----------------------------------------------------------------------------------
     def _elapsed(self) -> float:
