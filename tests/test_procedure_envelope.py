@@ -42,14 +42,14 @@ cycles = 10
 
 
 def test_more_flow_than_the_servovalve_has_is_refused() -> None:
-    """+/-12.5 mm at 5 Hz needs A 2 pi f X = 66 l/min; at 70 kN only 2.8 MPa is left across the
-    valve, which then passes 58 l/min * sqrt(2.8 / 3) = 56 l/min."""
+    """+/-12.5 mm at 5 Hz needs A 2 pi f X = 66 l/min; at 70 kN only 28.06 - 0.2 - 25.0 = 2.86 MPa is
+    left across the valve, which then passes 58 l/min * sqrt(2.86 / 3) = 56.6 l/min."""
     with pytest.raises(ProcedureError) as info:
         check(loads(FLOW_HUNGRY, "flow.toml", CFG), CFG)
     assert str(info.value) == (
         "flow.toml: segment[1].frequency_Hz = 5: needs 66.0 l/min (A |v|) while the force is 70000 N, but the "
-        "servovalve passes 56.0 l/min at that load pressure (servovalve.rated_flow_m3_s 58 l/min at 3 MPa drop; "
-        "2.80 MPa left)")
+        "servovalve passes 56.6 l/min at that load pressure (servovalve.rated_flow_m3_s 58 l/min at 3 MPa drop; "
+        "2.86 MPa left)")
 
 
 def test_same_disturbance_at_zero_force_fits() -> None:
