@@ -225,6 +225,12 @@ class LimitChecker:
         self._same = np.zeros(n, dtype=np.int64)
         self._count = np.zeros(n, dtype=np.int64)
 
+    def pending_cycles(self) -> np.ndarray:
+        """Consecutive violating cycles per detector, in ``detectors`` order (0: clear; at or beyond
+        ``persistence_cycles``: fired and still violated). A copy, safe to take from another thread
+        (the loop replaces the array each cycle rather than changing it); the terminal UI shows it."""
+        return self._count.copy()
+
     def check(self, row: np.ndarray, state: State, status: int = 0) -> list[Firing]:
         """Check all detectors on this cycle's ``row`` (CONTROL_CHANNELS order); return those that fired."""
         a = self._a
