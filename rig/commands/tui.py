@@ -1,0 +1,59 @@
+"""``rig tui [FILE]``: the terminal UI: watch the rig, check and run procedures, stop at once.
+
+Live (default): opens the backend, runs the supervisor on its own thread and shows it; closing
+the UI during a run stops the rig safely. ``--watch LOG``: shows a run that ``rig run`` is
+logging in another terminal, by reading its log live; closing leaves that run alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rig.backend import backend_names
+from rig.cli import EXIT_OK
+from rig.config import load_config
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "tui", help="terminal UI: state, live values and plots, limits, events; arm, run, hold, stop",
+        description="The terminal UI for test engineers. Shows the supervisor state (large, coloured), live "
+        "readouts and plots, limit detectors, events, the procedure or campaign queue and loop health; checks "
+        "a procedure or campaign as 'rig check' does and runs it. Keys: a arm, r run, h hold, c resume, "
+        "s stop, d disarm, k acknowledge a trip and reset, SPACE emergency stop (every screen, every state), "
+        "1/2/3 screens, q quit (stops a live run safely first). Works in an 80x24 terminal and over SSH.",
+        epilog="examples: rig tui procedures/paper/fig08_ramp.toml --backend sim    "
+        "rig tui --watch out/run.h5   (while 'rig run' writes out/run.h5 in another terminal)")
+    p.add_argument("file", nargs="?", help="procedure or campaign file to load and check at start")
+    p.add_argument("--backend", default="sim", choices=backend_names(),
+                   help="backend to open (default: sim, the in-process simulated demonstrator)")
+    p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
+    p.add_argument("--watch", metavar="LOG", help="watch the run logging to LOG (read-only; commands refused)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="sim only: run the simulated rig as fast as it computes instead of at real time")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.tui.app import RigApp
+    from rig.tui.bridge import Bridge, LiveBridge, WatchBridge
+
+    config = load_config(args.config) if args.config or not args.watch else None
+    bridge: Bridge
+    if args.watch:
+        bridge = WatchBridge(args.watch, config)
+        factory = None
+    else:
+        assert config is not None
+        realtime = False if args.lockstep else True
+
+        def factory(name: str) -> LiveBridge:
+            return LiveBridge.create(config, name, realtime=realtime)
+
+        bridge = factory(args.backend)
+    app = RigApp(bridge, file=args.file, bridge_factory=factory)
+    try:
+        code = app.run()
+    finally:
+        app.bridge.close()     # also after a crash of the UI: a live rig is stopped safely
+    return EXIT_OK if code is None else int(code)

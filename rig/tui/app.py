@@ -1,0 +1,185 @@
+"""The terminal UI for test engineers: ``rig tui``.
+
+The app holds one bridge (:mod:`rig.tui.bridge`): a live supervisor on its own thread, or a log
+being written by another process. A textual timer polls the bridge at the UI rate; the view it
+returns goes into the reactive ``view`` attribute, which the screen on show draws. Keys send
+operator commands through the bridge; their outcome (accepted, or refused with the supervisor's
+reason) is on the message line of every screen. The emergency stop is one key (space), bound with
+priority at the app level, so it acts from every screen and dialog, whatever has focus.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from textual.app import App
+from textual.binding import Binding
+from textual.reactive import reactive
+
+from rig.errors import RigError
+from rig.tui.bridge import Bridge, LiveBridge
+from rig.tui.screens import AckResetDialog, LimitsScreen, MonitorScreen, SetupScreen
+from rig.tui.view import RigView
+from rig.tui.widgets import ESTOP_KEY
+
+UI_RATE_HZ = 20.0
+QUIT_TIMEOUT_S = 15.0      # after asking for a safe stop on quit, leave anyway (closing makes it an estop)
+
+BridgeFactory = Callable[[str], LiveBridge]
+
+
+class RigApp(App[int]):
+    """See the module docstring."""
+
+    CSS_PATH = "rig.tcss"
+    TITLE = "rig"
+    ENABLE_COMMAND_PALETTE = False
+    MODES = {"monitor": MonitorScreen, "limits": LimitsScreen, "setup": SetupScreen}
+    DEFAULT_MODE = "monitor"
+    BINDINGS = [
+        Binding(ESTOP_KEY, "estop", "E-STOP", priority=True, show=False),
+        Binding("a", "command('arm')", "arm"),
+        Binding("r", "command('run')", "run"),
+        Binding("h", "command('hold')", "hold"),
+        Binding("c", "command('resume')", "resume"),
+        Binding("s", "command('stop')", "stop"),
+        Binding("d", "command('disarm')", "disarm"),
+        Binding("k", "reset", "ack+reset"),
+        Binding("q", "quit", "quit"),
+        Binding("1", "switch_mode('monitor')", "monitor", show=False),
+        Binding("2", "switch_mode('limits')", "limits", show=False),
+        Binding("3", "switch_mode('setup')", "setup", show=False),
+    ]
+
+    view: reactive[RigView | None] = reactive(None, always_update=True)
+    message: reactive[tuple[str, bool]] = reactive(("keys: a arm, r run, h hold, c resume, s stop, d disarm, "
+                                                     "k reset, 1-3 screens", True))
+    plan_text: reactive[str] = reactive("no file loaded: type a path above and press Enter (f: file field, "
+                                        "o: browse)")
+
+    def __init__(self, bridge: Bridge, *, ui_rate_Hz: float = UI_RATE_HZ, file: str | None = None,
+                 bridge_factory: BridgeFactory | None = None, poll: bool = True) -> None:
+        super().__init__()
+        self.bridge: Bridge = bridge
+        self.ui_rate_Hz = ui_rate_Hz
+        self.file_path = file or ""
+        self.backend_choice = bridge.source if bridge.mode == "live" else ""
+        self.bridge_factory = bridge_factory
+        self.polling = poll
+        self._quit_deadline: float | None = None
+        self.exit_code = 0
+
+    @property
+    def window_rows(self) -> int:
+        f = self.bridge.feed
+        return int(round(f.window_s * f.rate_Hz))
+
+    # -- life ------------------------------------------------------------------------------------
+    def on_mount(self) -> None:
+        self.bridge.start()
+        if self.bridge.queue is not None:
+            self.plan_text = self.bridge.queue.plan_text
+        self.tick()
+        self.set_interval(1.0 / self.ui_rate_Hz, self.tick, name="ui-poll")
+        if self.file_path:
+            self.load_file(self.file_path)
+
+    def on_unmount(self) -> None:
+        self.bridge.close()          # live: stops the rig safely; watch: leaves the run alone
+
+    def tick(self) -> None:
+        """Drain the bridge, show what changed, finish a quit once the rig is safe."""
+        if not self.polling:
+            return
+        view = self.bridge.poll()
+        if view is not self.view:
+            self.view = view
+        msgs = self.bridge.messages
+        last = None
+        while msgs:
+            last = msgs.popleft()
+        if last is not None:
+            self.message = (last.text, last.ok)
+        if self._quit_deadline is not None and (self.bridge.safe or time.monotonic() > self._quit_deadline):
+            self.exit(self.exit_code)
+
+    def pause(self) -> None:
+        """Stop redrawing from the feed (snapshots): the bridge is still drained when resumed."""
+        self.polling = False
+
+    # -- actions ---------------------------------------------------------------------------------
+    def action_command(self, name: str) -> None:
+        self.bridge.command(name)
+
+    def action_estop(self) -> None:
+        self.bridge.command("estop")
+        self.message = ("EMERGENCY STOP sent", False)
+
+    def action_reset(self) -> None:
+        view = self.view
+        if view is None or view.state not in ("tripped", "estopped"):
+            self.bridge.command("reset")      # the supervisor says why it is refused
+            return
+        self.push_screen(AckResetDialog(view.state, view.trip_reason), self._acknowledged)
+
+    def _acknowledged(self, ok: bool | None) -> None:
+        if ok:
+            self.bridge.command("reset")
+            self.message = ("trip acknowledged: reset sent", True)
+        else:
+            self.message = ("reset cancelled: the trip is not acknowledged", False)
+
+    async def action_quit(self) -> None:
+        """Quit; during a live run, first stop the rig safely (ramp down, de-energise)."""
+        if self.bridge.mode == "live" and not self.bridge.safe:
+            if self._quit_deadline is None:
+                self._quit_deadline = time.monotonic() + QUIT_TIMEOUT_S
+                self.bridge.command("stop")
+                self.message = ("quitting: stopping the rig safely first (ramp down, de-energise)", False)
+            return
+        self.exit(self.exit_code)
+
+    # -- setup -----------------------------------------------------------------------------------
+    def load_file(self, path: str) -> bool:
+        """Load and check a procedure or campaign (the same check as 'rig check'); it becomes the queue."""
+        if not path:
+            self.message = ("load refused: no file given", False)
+            return False
+        self.file_path = path
+        try:
+            queue = self.bridge.load(path)
+        except (RigError, OSError) as exc:
+            self.plan_text = f"check failed:\n{exc}"
+            self.message = (f"check failed: {exc}", False)
+            return False
+        self.plan_text = queue.plan_text
+        n = len(queue.items)
+        self.message = (f"checked {Path(path).name}: {n} test(s), may run (arm, then run)", True)
+        self.tick()
+        return True
+
+    def change_backend(self, name: str) -> bool:
+        """Close this backend and open ``name``; only while the rig is in a safe state."""
+        b = self.bridge
+        if not isinstance(b, LiveBridge) or self.bridge_factory is None:
+            self.message = ("backend change refused: this UI cannot open another backend", False)
+            return False
+        if not b.safe or b.feed.run_active:
+            self.message = (f"backend change refused in state {b.state.label}: stop and disarm first", False)
+            return False
+        try:
+            new = self.bridge_factory(name)
+        except RigError as exc:
+            self.message = (f"backend {name!r} refused: {exc}", False)
+            return False
+        queue = b.queue
+        b.close()
+        new.queue = queue
+        new.start()
+        self.bridge = new
+        self.backend_choice = name
+        self.message = (f"backend {name} open", True)
+        self.tick()
+        return True

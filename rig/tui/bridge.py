@@ -1,0 +1,395 @@
+"""The only place the terminal UI meets the rig: a live supervisor, or a log being written elsewhere.
+
+:class:`LiveBridge` owns a :class:`~rig.supervisor.Supervisor` running on its own thread. The UI
+subscribes to the supervisor's stream with a bounded :class:`~rig.stream.Subscription` and drains
+it on a textual timer (:meth:`LiveBridge.poll`), so publishing never waits for the UI: a slow UI
+loses plot rows (counted, shown as dropped), never loop time, and events are never dropped.
+Operator commands go to the supervisor's thread-safe queue; their futures are looked at on the
+next poll, in the UI thread, so no callback ever runs UI code on the loop's thread. Closing the
+bridge stops the rig safely (the supervisor's ``stop_thread``: ramp to zero, de-energise, or an
+emergency stop if that takes too long) and closes the backend.
+
+:class:`WatchBridge` reads a log that ``rig run`` is writing in another process (HDF5 SWMR live
+reading through :mod:`rig.logs`). It cannot command that run: every command is refused with a
+message saying so, and closing it leaves the run alone.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections import deque
+from concurrent.futures import Future
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.backend import Backend, make_backend
+from rig.channels import CONTROL_INDEX
+from rig.config import RigConfig, parse_config
+from rig.errors import LogError, RigError, TransitionError
+from rig.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
+from rig.limits import LimitChecker
+from rig.stream import Event, SampleBlock
+from rig.supervisor import Supervisor
+from rig.supervisor_config import SupervisorSettings, supervisor_settings
+from rig.tui.feed import PLOTS, READOUTS, Feed
+from rig.tui.queue import EMPTY_QUEUE, QueueView, RunQueue
+from rig.tui.stepping import SteppedClock
+from rig.tui.view import PlotData, RigView, limit_views
+
+UI_QUEUE_BLOCKS = 256          # blocks the UI's subscription holds between two polls (50 rows each)
+LOOP_SWITCH_INTERVAL_S = 2e-4  # GIL hand-over interval while the loop shares this process with the UI
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """The outcome of an operator action, for the message line."""
+
+    text: str
+    ok: bool
+
+
+def _refused(text: str) -> Future[str]:
+    f: Future[str] = Future()
+    f.set_exception(TransitionError(text))
+    return f
+
+
+def _plots(feed: Feed) -> tuple[PlotData, ...]:
+    w = feed.window()
+    out = []
+    for p in PLOTS:
+        ref = w[CONTROL_INDEX[p.reference]] * p.scale if p.reference else None
+        out.append(PlotData(p, w[CONTROL_INDEX[p.channel]] * p.scale, ref))
+    return tuple(out)
+
+
+def _readouts(feed: Feed) -> tuple[tuple[str, str, str], ...]:
+    return tuple((r.label, r.text(feed.value(r.channel)), "" if r.unit == "on/off" else r.unit) for r in READOUTS)
+
+
+def _segment_text(feed: Feed, queue: RunQueue | None) -> str:
+    s = feed.segment
+    if s is None:
+        return ""
+    item = queue.current if queue is not None else None
+    n = len(item.plan.segments) if item is not None else 0
+    return f"{s.index + 1}/{n} {s.name} ({s.kind})" if n else f"{s.index + 1} {s.name} ({s.kind})"
+
+
+class LiveBridge:
+    """A supervisor on its own thread, seen and driven by the UI."""
+
+    mode = "live"
+
+    def __init__(self, config: RigConfig, backend: Backend, *, backend_name: str | None = None,
+                 realtime: bool | None = None, settings: SupervisorSettings | None = None,
+                 clock: SteppedClock | None = None, window_s: float = 5.0,
+                 ui_queue_blocks: int = UI_QUEUE_BLOCKS) -> None:
+        self.config = config
+        self.backend = backend
+        self.source = backend_name or backend.name
+        self.clock = clock
+        pacer_factory = None
+        if clock is not None:   # the thread runs only the cycles granted (headless tests, frozen snapshots)
+            realtime, pacer_factory = True, clock.pacer
+            settings = clock.settings(settings or supervisor_settings(config))
+        self.supervisor = Supervisor(config, backend, realtime=realtime, settings=settings,
+                                     pacer_factory=pacer_factory)
+        self._sub = self.supervisor.stream.subscribe("tui", maxsize=ui_queue_blocks)
+        self.feed = Feed(self.supervisor.rate_Hz, window_s, paced=self.supervisor.realtime)
+        self.queue: RunQueue | None = None
+        self._pending: list[tuple[str, Future[str]]] = []
+        self.messages: deque[Message] = deque(maxlen=50)
+        self._campaign = False       # run the queue's tests one after another
+        self._auto = ""              # campaign sequencing: "arm" (next test) | "run" (armed for it) | ""
+        self._switch_interval: float | None = None
+        self._view: RigView | None = None
+        self._dirty = False
+        self.started = False
+        self.closed = False
+
+    @classmethod
+    def create(cls, config: RigConfig, backend_name: str, **kw: Any) -> LiveBridge:
+        """A bridge on the backend registered under ``backend_name`` (rig.backend.BACKENDS)."""
+        return cls(config, make_backend(backend_name, config), backend_name=backend_name, **kw)
+
+    # -- life ------------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Connect the backend and start the loop on its own thread."""
+        if self.started:
+            return
+        self.started = True
+        # The loop shares the GIL with the UI: hand it over quickly, so that neither waits the default
+        # 5 ms for the other (a paced loop's lateness; a lockstep loop that never sleeps starving the UI).
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, LOOP_SWITCH_INTERVAL_S))
+        self.supervisor.start_thread()
+
+    def close(self) -> None:
+        """Stop the rig safely and disconnect; safe to call twice."""
+        if self.closed:
+            return
+        self.closed = True
+        if self.clock is not None:
+            self.clock.release()       # let a stepped loop run its safe stop to the end
+        try:
+            self.supervisor.close()    # stop_thread: stop ramp, de-energise (estop if too slow); then off
+        finally:
+            self.supervisor.stream.unsubscribe(self._sub)
+            if self._switch_interval is not None:
+                sys.setswitchinterval(self._switch_interval)
+
+    @property
+    def state(self) -> State:
+        return self.supervisor.state
+
+    @property
+    def safe(self) -> bool:
+        return self.supervisor.state in SAFE_STATES
+
+    @property
+    def loop_error(self) -> BaseException | None:
+        """What ended the loop thread on its own, if anything did (the rig was made safe first)."""
+        return self.supervisor.thread_error
+
+    # -- commands --------------------------------------------------------------------------------------
+    def command(self, name: str) -> Future[str]:
+        """Send an operator command (rig.lifecycle.OPERATOR_TRIGGERS); the future says accepted or why not."""
+        if name not in OPERATOR_TRIGGERS:
+            return self._track(name, _refused(f"unknown command {name!r} (known: {', '.join(OPERATOR_TRIGGERS)})"))
+        op = self.supervisor.operator
+        if name in ("stop", "disarm", "estop"):
+            self._campaign, self._auto = False, ""
+        if name == "run":
+            q = self.queue
+            run = q.next_run(self.config) if q is not None else None
+            if run is None and self.state is State.ARMED:   # otherwise the supervisor says why not
+                why = "every test of the queue has run (load the file again to repeat it)" if q is not None \
+                    else "no procedure loaded (choose and check a file on the setup screen, key 3)"
+                return self._track(name, _refused(f"run refused: {why}"))
+            self._campaign = q is not None and len(q.items) > 1
+            return self._track(name, op.run(run))
+        return self._track(name, getattr(op, name)())
+
+    def load(self, path: str | Path) -> RunQueue:
+        """Load and check a procedure or campaign file (ProcedureError if refused); it becomes the queue."""
+        if self.supervisor.state in (State.RUNNING, State.HOLDING, State.STOPPING) or self.feed.run_active:
+            raise TransitionError(f"load refused in state {self.supervisor.state.label}: a test is running "
+                                  "(stop it first)")
+        queue = RunQueue.load(path, self.config)
+        self.queue = queue
+        self._dirty = True
+        self._campaign, self._auto = False, ""
+        return queue
+
+    def _track(self, label: str, fut: Future[str]) -> Future[str]:
+        self._dirty = True
+        self._pending.append((label, fut))
+        return fut
+
+    def _collect(self) -> None:
+        still = []
+        for label, fut in self._pending:
+            if not fut.done():
+                still.append((label, fut))
+                continue
+            self._dirty = True
+            exc = fut.exception()
+            if exc is None:
+                self.messages.append(Message(f"{label}: {fut.result()}", True))
+            else:
+                self.messages.append(Message(str(exc), False))
+                if self._auto or self._campaign:
+                    self._campaign, self._auto = False, ""
+        self._pending = still
+
+    # -- polling -----------------------------------------------------------------------------------------
+    def poll(self) -> RigView:
+        """Drain the stream, advance the campaign, return what to show. Call in the UI thread."""
+        self._collect()             # commands were answered before the events they caused
+        items = self._sub.get_all()
+        feed = self.feed
+        for item in items:
+            if isinstance(item, SampleBlock):
+                feed.add_rows(item.rows)
+            else:
+                feed.add_event(item)
+                self._on_event(item)
+        self._sequence()
+        if items or self._view is None or self._dirty:   # nothing new: the same view, nothing to redraw
+            self._view, self._dirty = self.view(), False
+        return self._view
+
+    def _on_event(self, ev: Event) -> None:
+        if ev.kind == "run_end":
+            self.messages.append(Message(ev.message, ev.data.get("status") == "completed"))
+        q = self.queue
+        if q is None:
+            return
+        cur = q.current
+        if ev.kind == "run_start" and cur is not None and ev.data.get("procedure") == cur.name:
+            q.started()
+        elif ev.kind == "run_end" and cur is not None and cur.status == "running":
+            status = str(ev.data.get("status", ""))
+            moved = q.ended(status, str(ev.data.get("reason", "")))
+            if moved and self._campaign and not q.finished:
+                self._auto = "arm"
+            else:
+                self._campaign, self._auto = False, ""
+
+    def _sequence(self) -> None:
+        """Campaign: after a completed test, arm again and run the next one (operator stop ends this)."""
+        if not self._auto or self.queue is None:
+            return
+        state = self.supervisor.state
+        if state in (State.TRIPPED, State.ESTOPPED):
+            self._campaign, self._auto = False, ""
+        elif self._auto == "arm" and state is State.READY:
+            self._auto = "run"
+            self._track("arm (next test)", self.supervisor.operator.arm())
+        elif self._auto == "run" and state is State.ARMED:
+            self._auto = ""
+            run = self.queue.next_run(self.config)
+            if run is not None:
+                self._track(f"run {run.name}", self.supervisor.operator.run(run))
+
+    def view(self) -> RigView:
+        feed = self.feed
+        lim = self.supervisor.limits
+        queue = self._queue_view()
+        return RigView(
+            mode=self.mode, source=self.source, state=feed.state, trip_state=feed.trip_state,
+            trip_reason=feed.trip_reason, time_s=feed.time_s, readouts=_readouts(feed), plots=_plots(feed),
+            events=tuple(feed.events), events_seen=feed.events_seen,
+            limits=limit_views(lim.detectors, feed.state, feed.fired, lim.pending_cycles()),
+            queue=queue, health=feed.health(),
+            note="campaign running" if self._campaign else "")
+
+    def _queue_view(self) -> QueueView:
+        if self.queue is None:
+            return EMPTY_QUEUE
+        return self.queue.view(self.feed.run_running_s, _segment_text(self.feed, self.queue), self.feed.run_active)
+
+
+class WatchBridge:
+    """A log that another process is writing, read live; commands are refused, closing leaves the run."""
+
+    mode = "watch"
+
+    def __init__(self, path: str | Path, config: RigConfig | None = None, window_s: float = 5.0) -> None:
+        from rig.logs import format as fmt
+        from rig.logs import open_log
+
+        self.path = Path(path)
+        self.source = str(path)
+        self._fmt = fmt
+        self.log = open_log(self.path)
+        try:
+            if config is None:
+                text = self.log.run_info.config_text
+                config = parse_config(text, f"{self.path}:provenance/config_text") if text else None
+        except RigError:
+            config = None
+        if config is None:
+            from rig.config import load_config
+
+            config = load_config()
+        self.config = config
+        self._limits = LimitChecker.from_config(config)
+        self.feed = Feed(self.log.rate_Hz, window_s)
+        self._window_rows = int(window_s * self.log.rate_Hz)
+        names = [c.name for c in self.log.channel_info]
+        self._columns = [names.index(c) if c in names else -1 for c in CONTROL_INDEX]
+        self._row = 0
+        self._event = 0
+        self.queue: RunQueue | None = None
+        self.messages: deque[Message] = deque(maxlen=50)
+        self._pending: list[tuple[str, Future[str]]] = []
+        self._view: RigView | None = None
+        self.started = False
+        self.closed = False
+
+    def start(self) -> None:
+        self.started = True
+
+    def close(self) -> None:
+        """Close the log file; the run that writes it goes on."""
+        if not self.closed:
+            self.closed = True
+            self.log.close()
+
+    @property
+    def safe(self) -> bool:
+        return True           # nothing here can leave the rig unsafe: the run is controlled elsewhere
+
+    def command(self, name: str) -> Future[str]:
+        where = "the terminal running it" if name != "estop" else \
+            "the terminal running it (Ctrl-C there) or the rig's emergency stop button"
+        f = _refused(f"{name} refused: this UI only watches {self.path.name}; it cannot command that run. "
+                     f"Use {where}.")
+        self._pending.append((name, f))
+        return f
+
+    def load(self, path: str | Path) -> RunQueue:
+        raise TransitionError("load refused: this UI only watches a log; run procedures with 'rig run' or 'rig tui'")
+
+    def poll(self) -> RigView:
+        fmt = self._fmt
+        log = self.log
+        seen = (self.feed.rows_seen, self.feed.events_seen)
+        try:
+            n = log.refresh()
+            if n > self._row:
+                lo = max(self._row, n - self._window_rows)
+                block = log.file[fmt.CONTROL_GROUP][fmt.DATA][lo:n]
+                self.feed.add_rows(self._reorder(block))
+                self._row = n
+            ds = log.file[fmt.EVENTS]
+            m = ds.shape[0]
+            if m > self._event:
+                for rec in ds[self._event:m]:
+                    if not rec["kind"]:
+                        break          # a row an interrupted write left as fill
+                    ev = fmt.decode_event(rec)
+                    self.feed.add_event(ev)
+                    self._event += 1
+                    if ev.kind == "run_end":
+                        self.messages.append(Message(f"watched {ev.message}", ev.data.get("status") == "completed"))
+        except (OSError, KeyError, LogError) as exc:
+            self.messages.append(Message(f"{self.path}: cannot read the log: {exc}", False))
+        for label, fut in self._pending:
+            self.messages.append(Message(str(fut.exception()) if fut.exception() else label, False))
+        self._pending = []
+        if self._view is None or seen != (self.feed.rows_seen, self.feed.events_seen):
+            self._view = self.view()
+        return self._view
+
+    def _reorder(self, block: np.ndarray) -> np.ndarray:
+        """Log columns into the CONTROL_CHANNELS order the feed uses (NaN for a channel the log lacks)."""
+        out = np.full((block.shape[0], len(self._columns)), math.nan)
+        for i, c in enumerate(self._columns):
+            if c >= 0:
+                out[:, i] = block[:, c]
+        return out
+
+    def view(self) -> RigView:
+        feed = self.feed
+        status = self.log.status
+        note = f"log {status}" + (f": {self.log.reason}" if self.log.reason else "")
+        name = feed.run_name or self.log.run_info.test_name
+        title = f"watching {name}" if name else "watching"
+        seg = _segment_text(feed, None)
+        queue = QueueView(title, (), -1, seg if feed.run_active else "", math.nan, math.nan, math.nan)
+        return RigView(
+            mode=self.mode, source=self.source, state=feed.state, trip_state=feed.trip_state,
+            trip_reason=feed.trip_reason, time_s=feed.time_s, readouts=_readouts(feed), plots=_plots(feed),
+            events=tuple(feed.events), events_seen=feed.events_seen,
+            limits=limit_views(self._limits.detectors, feed.state, feed.fired, None),
+            queue=queue, health=feed.health(), note=note)
+
+
+Bridge = LiveBridge | WatchBridge
