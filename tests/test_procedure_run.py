@@ -217,9 +217,12 @@ def test_ctrl_c_stops_safely_and_closes_the_log_as_aborted(tmp_path: Path) -> No
     log = open_log(out / "long.h5")
     assert log.status == "aborted" and log.reason.startswith("SIGINT (Ctrl-C): stopped safely")
     events = [(e.kind, e.message) for e in log.events]
-    i_stop = events.index(("state", "running -> stopping: stop by operator"))
+    # the loop records who asked, in order: the request, then the transition it caused
+    i_req = events.index(("operator", "SIGINT in rig run stop"))
+    i_stop = events.index(("state", "running -> stopping: stop by SIGINT in rig run"))
+    assert i_req < i_stop
     after = [m for _, m in events[i_stop:]]
-    assert any(m.startswith("SIGINT received: safe stop requested") for m in after)
+    assert any(m.startswith("SIGINT received: safe stop requested") for _, m in events)
     assert "shutoff valve de-energised" in after
     assert any(m.startswith("stopping -> ready: de-energised: bypass open") for m in after)
     ch = log.channels

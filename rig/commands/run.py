@@ -104,10 +104,11 @@ class Interrupts:
         if sup is None:
             return
         try:   # only queue a request: the loop acts on it at its next cycle
+            source = f"{self.signal_name} in rig run"
             if self.count == 1:
-                sup.operator.stop()
+                sup.operator.stop(source=source)
             else:
-                sup.operator.estop()
+                sup.operator.estop(source=source)
         except RigError:
             pass
 

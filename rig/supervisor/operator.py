@@ -50,39 +50,40 @@ class CommandQueue:
 
 
 class Operator:
-    """The operator's buttons. Each returns a Future; ``.result(timeout)`` raises if refused."""
+    """The operator's buttons. Each returns a Future; ``.result(timeout)`` raises if refused.
+    ``source`` names who pressed it (the UI, a signal, a script) in the event the loop records."""
 
     def __init__(self, commands: CommandQueue) -> None:
         self._commands = commands
 
-    def arm(self) -> Future[str]:
+    def arm(self, source: str = "operator") -> Future[str]:
         """Energise the shutoff valve and close the force loop at zero force (from ready)."""
-        return self._commands.put("arm")
+        return self._commands.put("arm", source=source)
 
-    def run(self, procedure: Any) -> Future[str]:
+    def run(self, procedure: Any, source: str = "operator") -> Future[str]:
         """Start a procedure (from armed): force command ramps in from zero."""
-        return self._commands.put("run", procedure)
+        return self._commands.put("run", procedure, source=source)
 
-    def hold(self) -> Future[str]:
+    def hold(self, source: str = "operator") -> Future[str]:
         """Freeze the running procedure at its present commands."""
-        return self._commands.put("hold")
+        return self._commands.put("hold", source=source)
 
-    def resume(self) -> Future[str]:
+    def resume(self, source: str = "operator") -> Future[str]:
         """Continue a held procedure from where it was frozen."""
-        return self._commands.put("resume")
+        return self._commands.put("resume", source=source)
 
-    def stop(self) -> Future[str]:
+    def stop(self, source: str = "operator") -> Future[str]:
         """End the procedure: ramp force to zero, then de-energise (from arming, armed, running, holding)."""
-        return self._commands.put("stop")
+        return self._commands.put("stop", source=source)
 
-    def disarm(self) -> Future[str]:
+    def disarm(self, source: str = "operator") -> Future[str]:
         """Leave armed without running: ramp to zero (it is zero), then de-energise."""
-        return self._commands.put("disarm")
+        return self._commands.put("disarm", source=source)
 
-    def reset(self) -> Future[str]:
+    def reset(self, source: str = "operator") -> Future[str]:
         """Clear a trip or emergency stop once the rig is depressurised with the bypass open."""
-        return self._commands.put("reset")
+        return self._commands.put("reset", source=source)
 
-    def estop(self) -> Future[str]:
+    def estop(self, source: str = "operator") -> Future[str]:
         """Emergency stop from any state: solenoid off and valve zero at the next cycle."""
-        return self._commands.put("estop")
+        return self._commands.put("estop", source=source)
