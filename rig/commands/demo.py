@@ -47,5 +47,5 @@ def run(args: argparse.Namespace) -> int:
     table = format_table(figures)
     print(table)
     (out / "paper_table.txt").write_text(table + "\n", encoding="utf-8")
-    print(f"rig demo: done. Open {report / 'index.html'} in a browser.")
+    print(f"rig demo: done. Open {report / 'report.html'} in a browser.")
     return EXIT_OK
