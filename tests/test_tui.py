@@ -12,13 +12,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from textual.widgets import Input, Static
+from textual.widgets import Input, Select, Static
 
 from rig.channels import CONTROL_INDEX as C
 from rig.config import RigConfig, load_config
 from rig.lifecycle import State
 from rig.tui.app import RigApp
 from rig.tui.bridge import LiveBridge
+from rig.tui.lines import LinesWidget
 from rig.tui.screens import AckResetDialog, FileDialog
 from rig.tui.stepping import SteppedClock
 from rig.tui.widgets import LimitsTable, MessageBar
@@ -172,7 +173,7 @@ async def test_arm_and_run_a_short_procedure_to_completion(config, tmp_path):
         assert app.message == ("run completed: procedure completed", True)
         assert app.view.queue.items == (("tui-short", "completed", pytest.approx(1.0)),)
         assert rig.banner_word() == "READY"
-        assert "all 1 test(s) done" in str(app.screen.query_one("#queue", Static).content)
+        assert "all 1 test(s) done" in app.screen.query_one("#queue", LinesWidget).plain
         assert feed.segment is not None and feed.segment.name == "down"
 
 
@@ -188,13 +189,13 @@ async def test_the_monitor_shows_readouts_with_units_and_progress(config, tmp_pa
         assert labels["force cmd"] == ("  +10.00", "kN") and labels["supply"][1] == "MPa"
         assert abs(float(labels["force"][0]) - 10.0) < 0.5
         assert labels["speed comp"][1] == ""
-        text = str(app.screen.query_one("#readouts", Static).content)
-        assert "force cmd    +10.00 kN\n" in text and re.search(r"\nsupply +28\.\d\d MPa\n", text)
+        text = app.screen.query_one("#readouts", LinesWidget).plain
+        assert " force cmd    +10.00 kN\n" in text and re.search(r"\n supply +28\.\d\d MPa\n", text)
         q = app.view.queue
         assert q.segment == "2/2 hold 10 kN (hold)" and 0 < q.progress < 0.01
         assert q.time_left_s == pytest.approx(600.3 - rig.bridge.feed.run_running_s)
-        health = str(app.screen.query_one("#health", Static).content)
-        assert health.startswith("loop 1000 Hz  late 0.00/0.00 ms  overruns 0  missed 0  dropped 0")
+        health = app.screen.query_one("#health", LinesWidget).plain
+        assert health == " loop 1000 Hz  late 0.00/0.00 ms  overruns 0  missed 0  dropped 0"
 
 
 async def test_hold_freezes_the_procedure_and_resume_continues_it(config, tmp_path):
@@ -243,7 +244,7 @@ async def test_a_fault_trips_the_rig_and_a_reset_needs_an_acknowledgement(config
         rig.reach("tripped")
         assert rig.banner_word() == "TRIPPED"
         assert "p1_validity" in app.view.trip_reason
-        assert "last tripped: p1_validity" in str(app.screen.query_one("#state-info", Static).content)
+        assert "last tripped: p1_validity" in app.screen.query_one("#state-info", LinesWidget).plain
         assert feed.run_ends[-1]["status"] == "tripped"
         await pilot.press("2")
         assert str(app.screen.query_one(LimitsTable).get_cell("p1_validity", "state")) == "fired"
@@ -388,3 +389,33 @@ async def test_closing_the_ui_during_a_run_stops_the_rig_safely(config, tmp_path
     assert bridge.closed and bridge.supervisor.state is State.OFF
     result = bridge.supervisor.last_result
     assert result is not None and result.status == "stopped" and result.reason == "supervisor shutting down"
+
+
+# -- choosing the backend --------------------------------------------------------------------------------------
+async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "long.toml", LONG))
+    app, old = rig.app, rig.bridge
+    made: list[LiveBridge] = []
+
+    def factory(name: str) -> LiveBridge:
+        made.append(LiveBridge(config, SimBackend(config), backend_name=name, clock=SteppedClock(1000.0)))
+        return made[-1]
+
+    app.bridge_factory = factory
+    async with app.run_test(size=(80, 24)) as pilot:
+        await rig.arm_and_run(pilot)
+        await pilot.press("3")
+        select = app.screen.query_one("#backend", Select)
+        select.value = "can-virtual"
+        await pilot.pause()
+        assert app.message == ("backend change refused in state running: stop and disarm first", False)
+        assert select.value == "sim" and app.bridge is old and not made
+        await pilot.press("s")
+        rig.reach("ready")
+        select.value = "can-virtual"
+        await pilot.pause()
+        assert app.message == ("backend can-virtual open", True)
+        assert app.bridge is made[0] and old.closed and old.supervisor.state is State.OFF
+        assert app.bridge.queue is old.queue                     # the checked file stays loaded
+        assert app.view.source == "can-virtual" and "live: can-virtual" in app.screen.query_one(
+            "#state-info", LinesWidget).plain

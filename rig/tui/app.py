@@ -16,7 +16,7 @@ from pathlib import Path
 
 from textual.app import App
 from textual.binding import Binding
-from textual.reactive import reactive
+from textual.reactive import var
 
 from rig.errors import RigError
 from rig.tui.bridge import Bridge, LiveBridge
@@ -24,7 +24,7 @@ from rig.tui.screens import AckResetDialog, LimitsScreen, MonitorScreen, SetupSc
 from rig.tui.view import RigView
 from rig.tui.widgets import ESTOP_KEY
 
-UI_RATE_HZ = 20.0
+UI_RATE_HZ = 10.0          # drain, view and redraw: plots move by about one dot column per tick
 QUIT_TIMEOUT_S = 15.0      # after asking for a safe stop on quit, leave anyway (closing makes it an estop)
 
 BridgeFactory = Callable[[str], LiveBridge]
@@ -53,10 +53,11 @@ class RigApp(App[int]):
         Binding("3", "switch_mode('setup')", "setup", show=False),
     ]
 
-    view: reactive[RigView | None] = reactive(None, always_update=True)
-    message: reactive[tuple[str, bool]] = reactive(("keys: a arm, r run, h hold, c resume, s stop, d disarm, "
+    # var: the screens watch these and redraw their own widgets; the app itself never repaints for them
+    view: var[RigView | None] = var(None, always_update=True)
+    message: var[tuple[str, bool]] = var(("keys: a arm, r run, h hold, c resume, s stop, d disarm, "
                                                      "k reset, 1-3 screens", True))
-    plan_text: reactive[str] = reactive("no file loaded: type a path above and press Enter (f: file field, "
+    plan_text: var[str] = var("no file loaded: type a path above and press Enter (f: file field, "
                                         "o: browse)")
 
     def __init__(self, bridge: Bridge, *, ui_rate_Hz: float = UI_RATE_HZ, file: str | None = None,
@@ -65,6 +66,7 @@ class RigApp(App[int]):
         self.bridge: Bridge = bridge
         self.ui_rate_Hz = ui_rate_Hz
         self.file_path = file or ""
+        self._initial_file = file
         self.backend_choice = bridge.source if bridge.mode == "live" else ""
         self.bridge_factory = bridge_factory
         self.polling = poll
@@ -79,12 +81,13 @@ class RigApp(App[int]):
     # -- life ------------------------------------------------------------------------------------
     def on_mount(self) -> None:
         self.bridge.start()
-        if self.bridge.queue is not None:
+        if self.bridge.queue is not None:      # loaded before the UI started
             self.plan_text = self.bridge.queue.plan_text
+            self.file_path = self.file_path or self.bridge.queue.source
         self.tick()
         self.set_interval(1.0 / self.ui_rate_Hz, self.tick, name="ui-poll")
-        if self.file_path:
-            self.load_file(self.file_path)
+        if self._initial_file:
+            self.load_file(self._initial_file)
 
     def on_unmount(self) -> None:
         self.bridge.close()          # live: stops the rig safely; watch: leaves the run alone

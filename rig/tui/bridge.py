@@ -109,6 +109,7 @@ class LiveBridge:
         self._switch_interval: float | None = None
         self._view: RigView | None = None
         self._dirty = False
+        self._loop_error_shown = False
         self.started = False
         self.closed = False
 
@@ -211,6 +212,10 @@ class LiveBridge:
     def poll(self) -> RigView:
         """Drain the stream, advance the campaign, return what to show. Call in the UI thread."""
         self._collect()             # commands were answered before the events they caused
+        err = self.supervisor.thread_error
+        if err is not None and not self._loop_error_shown:
+            self._loop_error_shown = self._dirty = True
+            self.messages.append(Message(f"the control loop stopped (the rig was made safe): {err!r}", False))
         items = self._sub.get_all()
         feed = self.feed
         for item in items:
@@ -267,7 +272,8 @@ class LiveBridge:
             events=tuple(feed.events), events_seen=feed.events_seen,
             limits=limit_views(lim.detectors, feed.state, feed.fired, lim.pending_cycles()),
             queue=queue, health=feed.health(),
-            note="campaign running" if self._campaign else "")
+            note="LOOP STOPPED" if self.supervisor.thread_error is not None else
+            ("campaign running" if self._campaign else ""))
 
     def _queue_view(self) -> QueueView:
         if self.queue is None:
@@ -285,7 +291,7 @@ class WatchBridge:
         from rig.logs import open_log
 
         self.path = Path(path)
-        self.source = str(path)
+        self.source = self.path.name
         self._fmt = fmt
         self.log = open_log(self.path)
         try:
@@ -307,6 +313,12 @@ class WatchBridge:
         self._row = 0
         self._event = 0
         self.queue: RunQueue | None = None
+        try:    # the procedure as the log stores it, checked again, gives the progress and time left
+            text = self.log.run_info.procedure_text
+            if text:
+                self.queue = RunQueue.from_text(text, f"{self.path.name}:procedure_text", self.config)
+        except (RigError, ValueError, OSError):
+            self.queue = None     # a Python procedure, or text this version cannot read: no time left
         self.messages: deque[Message] = deque(maxlen=50)
         self._pending: list[tuple[str, Future[str]]] = []
         self._view: RigView | None = None
@@ -357,6 +369,11 @@ class WatchBridge:
                     ev = fmt.decode_event(rec)
                     self.feed.add_event(ev)
                     self._event += 1
+                    if self.queue is not None and self.queue.current is not None:
+                        if ev.kind == "run_start":
+                            self.queue.started()
+                        elif ev.kind == "run_end":
+                            self.queue.ended(str(ev.data.get("status", "")), str(ev.data.get("reason", "")))
                     if ev.kind == "run_end":
                         self.messages.append(Message(f"watched {ev.message}", ev.data.get("status") == "completed"))
         except (OSError, KeyError, LogError) as exc:
@@ -380,10 +397,13 @@ class WatchBridge:
         feed = self.feed
         status = self.log.status
         note = f"log {status}" + (f": {self.log.reason}" if self.log.reason else "")
-        name = feed.run_name or self.log.run_info.test_name
-        title = f"watching {name}" if name else "watching"
-        seg = _segment_text(feed, None)
-        queue = QueueView(title, (), -1, seg if feed.run_active else "", math.nan, math.nan, math.nan)
+        seg = _segment_text(feed, self.queue)
+        if self.queue is not None:
+            queue = self.queue.view(feed.run_running_s, seg, feed.run_active)
+        else:
+            name = feed.run_name or self.log.run_info.test_name
+            title = f"watching {name}" if name else "watching"
+            queue = QueueView(title, (), -1, seg if feed.run_active else "", math.nan, math.nan, math.nan)
         return RigView(
             mode=self.mode, source=self.source, state=feed.state, trip_state=feed.trip_state,
             trip_reason=feed.trip_reason, time_s=feed.time_s, readouts=_readouts(feed), plots=_plots(feed),

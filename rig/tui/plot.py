@@ -8,13 +8,15 @@ envelope instead of aliasing. A reference series (a command) is drawn dim under 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
-from rich.text import Text
-from textual.reactive import reactive
-from textual.widget import Widget
+
+from rig.tui.feed import PlotSpec
+from rig.tui.lines import LinesWidget, Run
 
 _BRAILLE = np.array([chr(0x2800 + i) for i in range(256)], dtype=object)
+TITLE, LINE, REFERENCE = ".braille-plot--title", ".braille-plot--line", ".braille-plot--reference"
 # bit of the dot at (row 0..3, column 0..1) of a braille cell
 _BITS = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]], dtype=np.int32)
 
@@ -55,72 +57,79 @@ def y_range(values: np.ndarray, reference: np.ndarray | None, min_span: float) -
     if finite.size == 0:
         return -min_span / 2, min_span / 2
     lo, hi = float(finite.min()), float(finite.max())
-    span = max(hi - lo, min_span)
+    span = max(hi - lo, min_span, 1e-6 * max(abs(lo), abs(hi)))   # never narrower than the float spacing
     mid = (hi + lo) / 2
     return mid - 0.55 * span, mid + 0.55 * span
 
 
-class BraillePlot(Widget):
-    """The last seconds of one channel (bright) and its command (dim), with the y range in the title."""
+def plot_lines(values: np.ndarray, reference: np.ndarray | None, capacity: int, width: int, height: int,
+               title: str, unit: str, min_span: float) -> list[list[Run]]:
+    """The plot as lines of (text, style) runs: a title line with the value and y range, then the dots."""
+    lo, hi = y_range(values, reference, min_span)
+    last = values[-1] if values.size else math.nan
+    head = f"{title} {unit}"
+    span = f"{lo:+.1f}..{hi:+.1f}" if values.size else "no data"
+    now = f"{last:+.2f}" if math.isfinite(last) else ""
+    gap = max(1, width - len(head) - len(span) - len(now) - 2)
+    lines: list[list[Run]] = [[(f"{head} {now}{' ' * gap}{span}"[:width], TITLE)]]
+    rows = max(0, height - 1)
+    if rows == 0 or width <= 0:
+        return lines
+    # a window not yet full is drawn at the right: the time axis stays the same
+    used = min(2 * width, max(1, math.ceil(2 * width * values.size / max(capacity, 1))))
+    grid = np.zeros((4 * rows, 2 * width), dtype=bool)
+    grid[:, 2 * width - used:] = dot_grid(values, used, 4 * rows, lo, hi)
+    main = braille_codes(grid)
+    if reference is not None:
+        grid[:] = False
+        grid[:, 2 * width - used:] = dot_grid(reference, used, 4 * rows, lo, hi)
+        back = braille_codes(grid)
+    else:
+        back = np.zeros_like(main)
+    for r in range(rows):
+        m = main[r]
+        chars = _BRAILLE[np.where(m > 0, m, back[r])]
+        bright = m > 0
+        cuts = np.flatnonzero(np.diff(bright.astype(np.int8))) + 1     # runs of one style
+        line: list[Run] = []
+        for a, b in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [width])), strict=True):
+            line.append(("".join(chars[a:b]), LINE if bright[a] else REFERENCE))
+        lines.append(line)
+    return lines
+
+
+class BraillePlots(LinesWidget):
+    """Plots stacked in one widget, sharing its height: each the last seconds of one channel (bright)
+    and its command (dim), with the value and the y range in its title line. One widget rather than
+    one per plot: a redraw then repaints one region, not three widgets and their container."""
 
     DEFAULT_CSS = """
-    BraillePlot { height: 4; }
+    BraillePlots { height: 12; }
     """
     COMPONENT_CLASSES = {"braille-plot--title", "braille-plot--line", "braille-plot--reference"}
 
-    data: reactive[tuple[np.ndarray, np.ndarray | None, int] | None] = reactive(None, always_update=True)
-
-    def __init__(self, title: str, unit: str, min_span: float, *, name: str | None = None, id: str | None = None,
+    def __init__(self, specs: Sequence[PlotSpec], *, name: str | None = None, id: str | None = None,
                  classes: str | None = None) -> None:
         super().__init__(name=name, id=id, classes=classes)
-        self.title = title
-        self.unit = unit
-        self.min_span = min_span
+        self.specs = tuple(specs)
+        self._data: tuple[tuple[np.ndarray, np.ndarray | None], ...] = tuple((np.empty(0), None) for _ in specs)
+        self._capacity = 1
 
-    def show(self, values: np.ndarray, reference: np.ndarray | None, capacity: int) -> None:
-        """Draw ``values`` (and ``reference``) as the newest part of a window of ``capacity`` samples."""
-        self.data = (values, reference, capacity)
+    def show(self, series: Sequence[tuple[np.ndarray, np.ndarray | None]], capacity: int) -> None:
+        """Draw each plot's (values, reference) as the newest part of a window of ``capacity`` samples."""
+        self._data = tuple(series)
+        self._capacity = capacity
+        self._draw()
 
-    def render(self) -> Text:
-        w, h = self.size.width, self.size.height
-        title_style = self.get_component_rich_style("braille-plot--title")
-        line_style = self.get_component_rich_style("braille-plot--line")
-        ref_style = self.get_component_rich_style("braille-plot--reference")
-        values, ref, capacity = self.data if self.data is not None else (np.empty(0), None, 1)
-        lo, hi = y_range(values, ref, self.min_span)
-        last = values[-1] if values.size else math.nan
-        head = f"{self.title} {self.unit}"
-        span = f"{lo:+.1f}..{hi:+.1f}" if values.size else "no data"
-        now = f"{last:+.2f}" if math.isfinite(last) else ""
-        gap = max(1, w - len(head) - len(span) - len(now) - 2)
-        out = Text(no_wrap=True, overflow="crop")
-        out.append(f"{head} {now}{' ' * gap}{span}"[:w] + "\n", style=title_style)
-        rows = max(0, h - 1)
-        if rows == 0 or w <= 0:
-            return out
-        # a window not yet full is drawn at the right: the time axis stays the same
-        used = min(2 * w, max(1, math.ceil(2 * w * values.size / max(capacity, 1))))
-        grid = np.zeros((4 * rows, 2 * w), dtype=bool)
-        grid[:, 2 * w - used:] = dot_grid(values, used, 4 * rows, lo, hi)
-        main = braille_codes(grid)
-        if ref is not None:
-            grid[:] = False
-            grid[:, 2 * w - used:] = dot_grid(ref, used, 4 * rows, lo, hi)
-            back = braille_codes(grid)
-        else:
-            back = np.zeros_like(main)
-        for r in range(rows):
-            m, b = main[r], back[r]
-            chars = _BRAILLE[np.where(m > 0, m, b)]
-            bright = m > 0
-            # runs of the same style: one span per run
-            i = 0
-            while i < w:
-                j = i + 1
-                while j < w and bright[j] == bright[i]:
-                    j += 1
-                out.append("".join(chars[i:j]), style=line_style if bright[i] else ref_style)
-                i = j
-            if r < rows - 1:
-                out.append("\n")
-        return out
+    def _draw(self) -> None:
+        size = self.content_size
+        n = len(self.specs)
+        lines: list[list[Run]] = []
+        for k, (spec, (values, ref)) in enumerate(zip(self.specs, self._data, strict=True)):
+            h = size.height * (k + 1) // n - size.height * k // n
+            lines += plot_lines(values, ref, self._capacity, size.width, h, spec.title, spec.unit, spec.min_span)
+        self.show_lines(lines)
+
+    def on_resize(self) -> None:
+        super().on_resize()
+        self._draw()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig.config import RigConfig
-from rig.procedure import CampaignPlan, Plan, Procedure, check, load
+from rig.procedure import Campaign, CampaignPlan, Plan, Procedure, check, load, loads
 from rig.segment import Segment, SegmentResult
 
 PENDING = "pending"
@@ -74,7 +74,15 @@ class RunQueue:
     @classmethod
     def load(cls, path: str | Path, config: RigConfig) -> RunQueue:
         """Load and check a procedure or campaign file; ProcedureError if refused (file, key, value, range)."""
-        target = load(path, config)
+        return cls._checked(load(path, config), str(path), config)
+
+    @classmethod
+    def from_text(cls, text: str, source: str, config: RigConfig) -> RunQueue:
+        """The queue of a procedure's TOML text (as a log stores it), checked the same way."""
+        return cls._checked(loads(text, source=source, config=config), source, config)
+
+    @classmethod
+    def _checked(cls, target: Procedure | Campaign, path: str, config: RigConfig) -> RunQueue:
         plan = check(target, config)
         if isinstance(plan, CampaignPlan):
             items = [QueueItem(t.name, t.origin, p) for t, p in plan.tests]
@@ -119,7 +127,7 @@ class RunQueue:
         items = tuple((i.name, i.status, i.duration_s) for i in self.items)
         if item is None:
             return QueueView(self.title, items, self.cursor, "", 1.0, 0.0, 0.0)
-        done = running_s if active else 0.0
+        done = running_s if item.status != PENDING else 0.0   # an ended test shows how far it got
         d = item.duration_s
         progress = min(1.0, done / d) if d > 0 else (1.0 if active else 0.0)
         left = max(0.0, d - done)

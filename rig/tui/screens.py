@@ -96,7 +96,7 @@ class MonitorScreen(RigScreen):
     def show_view(self, view: RigView) -> None:
         super().show_view(view)
         self.query_one("#readouts", Readouts).show(view)
-        self.query_one("#plots", Plots).show(view, self.rig_app.window_rows)
+        self.query_one("#plots", Plots).show_view(view, self.rig_app.window_rows)
         self.query_one("#queue", QueuePanel).show(view)
         self.query_one("#health", HealthBar).show(view)
 

@@ -27,6 +27,7 @@ class SteppedClock:
         self._granted = 0
         self._done = 0
         self._free = False
+        self._waiting = False
         self._cv = threading.Condition()
 
     def clock_ns(self) -> int:
@@ -35,7 +36,10 @@ class SteppedClock:
     def sleep_until_ns(self, deadline_ns: int) -> None:
         with self._cv:
             while self._done >= self._granted and not self._free:
+                self._waiting = True
+                self._cv.notify_all()
                 self._cv.wait()
+            self._waiting = False
             self._done += 1
             self._now = max(self._now, deadline_ns)
             self._cv.notify_all()
@@ -48,9 +52,15 @@ class SteppedClock:
             return self._granted
 
     def wait_done(self, target: int, timeout_s: float | None = None) -> bool:
-        """Block until the loop has used its grants up to ``target`` (True) or the timeout passed."""
+        """Block until the loop has run ``target`` cycles and waits for the next grant (True), or the
+        timeout passed. A command sent after this returns is applied in the next granted cycle."""
         with self._cv:
-            return self._cv.wait_for(lambda: self._done >= target or self._free, timeout_s)
+            return self._cv.wait_for(lambda: self._free or (self._done >= target and self._waiting), timeout_s)
+
+    def step(self, cycles: int, timeout_s: float = 30.0) -> None:
+        """Grant ``cycles`` and wait until they have run."""
+        if not self.wait_done(self.grant(cycles), timeout_s):
+            raise TimeoutError(f"the loop did not run {cycles} granted cycles within {timeout_s} s")
 
     @property
     def cycles_done(self) -> int:

@@ -11,18 +11,29 @@ import math
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal
 from textual.widgets import DataTable, Footer, RichLog, Static
 
 from rig.lifecycle import State
 from rig.stream import Event
 from rig.tui.feed import PLOTS
-from rig.tui.plot import BraillePlot
+from rig.tui.lines import LinesWidget, Run
+from rig.tui.plot import BraillePlots
 from rig.tui.queue import QueueView
 from rig.tui.view import RigView
 
 STATE_CLASSES = tuple(f"-{s.label}" for s in State)
 ESTOP_KEY = "space"
+
+
+def set_text(widget: Static, text: Text | str) -> None:
+    """Show ``text`` in a fixed-size Static: repaint only if it changed, never re-run the layout."""
+    key = text.plain if isinstance(text, Text) else text
+    spans = tuple(text.spans) if isinstance(text, Text) else ()
+    if getattr(widget, "_shown_key", None) == (key, spans):
+        return
+    widget._shown_key = (key, spans)  # type: ignore[attr-defined]
+    widget.update(text, layout=False)
 
 
 def _fmt_s(seconds: float) -> str:
@@ -58,7 +69,7 @@ class StateBanner(Horizontal):
 
     def compose(self) -> ComposeResult:
         yield Static(id="state-word")
-        yield Static(id="state-info")
+        yield LinesWidget(id="state-info")
 
     def show(self, view: RigView) -> None:
         word = self.query_one("#state-word", Static)
@@ -67,81 +78,66 @@ class StateBanner(Horizontal):
         if not word.has_class(cls):
             word.remove_class(*STATE_CLASSES)
             word.add_class(cls)
-        word.update(" ".join(label.upper()))
+        set_text(word, " ".join(label.upper()))
         mode = "live" if view.mode == "live" else "watching"
-        t = f"{mode}: {view.source}"
-        if math.isfinite(view.time_s):
-            t += f"   t = {view.time_s:.1f} s"
+        t = f"{mode}: {view.source}"       # the run time is on the queue line: this line stays still
         if view.note:
             t += f"   {view.note}"
         q = view.queue
         test = q.title if q.current < 0 or not q.items else \
             f"{q.title}: {q.items[min(q.current, len(q.items) - 1)][0]}" if len(q.items) > 1 else q.title
         trip = f"last {view.trip_state}: {view.trip_reason}" if view.trip_reason else "no trip"
-        text = Text(no_wrap=True, overflow="ellipsis")
-        text.append(t + "\n")
-        text.append(f"test: {test}\n")
-        text.append(trip, style="bold red" if view.state in ("tripped", "estopped") else "")
-        self.query_one("#state-info", Static).update(text)
+        self.query_one("#state-info", LinesWidget).show_lines([
+            [(t, "")], [(f"test: {test}", "")],
+            [(trip, "bold red" if view.state in ("tripped", "estopped") else "")]])
 
 
-class Readouts(Static):
+class Readouts(LinesWidget):
     """Live values with their units."""
 
     def show(self, view: RigView) -> None:
-        t = Text(no_wrap=True, overflow="crop")
-        for i, (label, value, unit) in enumerate(view.readouts):
-            t.append(f"{label:<10}", style="dim")
-            t.append(f"{value:>9}", style="bold")
-            t.append(f" {unit}")
-            if i < len(view.readouts) - 1:
-                t.append("\n")
-        self.update(t)
+        self.show_lines([[(f" {label:<10}", "dim"), (f"{value:>9}", "bold"), (f" {unit}", "")]
+                         for label, value, unit in view.readouts])
 
 
-class Plots(Vertical):
-    """The last seconds of force (and its command), pressure differential and position."""
+class Plots(BraillePlots):
+    """The last seconds of force (and its command), pressure differential and position (and its setpoint)."""
 
-    def compose(self) -> ComposeResult:
-        for p in PLOTS:
-            yield BraillePlot(p.title, p.unit, p.min_span, id=f"plot-{p.title}")
+    def __init__(self, **kw: object) -> None:
+        super().__init__(PLOTS, **kw)  # type: ignore[arg-type]
 
-    def show(self, view: RigView, capacity: int) -> None:
-        for pd in view.plots:
-            self.query_one(f"#plot-{pd.spec.title}", BraillePlot).show(pd.values, pd.reference, capacity)
+    def show_view(self, view: RigView, capacity: int) -> None:
+        self.show([(pd.values, pd.reference) for pd in view.plots], capacity)
 
 
-def queue_line(q: QueueView, width: int = 30) -> Text:
-    t = Text(no_wrap=True, overflow="ellipsis")
+def queue_lines(q: QueueView, time_s: float = math.nan, width: int = 30) -> list[list[Run]]:
+    """The queue panel: the test and its segment; a progress bar, percentage, time left, run time."""
+    clock: Run = (f"  t = {time_s:.1f} s" if math.isfinite(time_s) else "", "dim")
     if q.current < 0:
-        t.append(q.title, style="dim")
+        first: list[Run] = [(f" {q.title}", "dim")]
         if q.segment:
-            t.append(f"   segment {q.segment}")
-        return t
+            first.append((f"   segment {q.segment}", ""))
+        return [first, [clock]]
     n = len(q.items)
     if q.current >= n:
-        t.append(f"{q.title}: all {n} test(s) done")
-        return t
+        return [[(f" {q.title}: all {n} test(s) done", "")], [clock]]
     name, status, _ = q.items[q.current]
-    t.append(f"test {q.current + 1}/{n} {name} [{status}]")
+    first = [(f" test {q.current + 1}/{n} {name} [{status}]", "")]
     if q.segment:
-        t.append(f"  seg {q.segment}")
-    t.append("\n")
+        first.append((f"  seg {q.segment}", ""))
     frac = 0.0 if not math.isfinite(q.progress) else q.progress
     full = int(round(frac * width))
-    t.append("█" * full, style="bold green")
-    t.append("░" * (width - full), style="dim")
-    t.append(f" {frac * 100:3.0f}%  left {_fmt_s(q.time_left_s)}")
+    tail = f" {frac * 100:3.0f}%  left {_fmt_s(q.time_left_s)}"
     if n > 1:
-        t.append(f"  queue {_fmt_s(q.queue_left_s)}")
-    return t
+        tail += f"  queue {_fmt_s(q.queue_left_s)}"
+    return [first, [(" ", ""), ("█" * full, "bold green"), ("░" * (width - full), "dim"), (tail, ""), clock]]
 
 
-class QueuePanel(Static):
+class QueuePanel(LinesWidget):
     """The test running (or next), its segment, progress and time left."""
 
     def show(self, view: RigView) -> None:
-        self.update(queue_line(view.queue))
+        self.show_lines(queue_lines(view.queue, view.time_s))
 
 
 class QueueList(Static):
@@ -161,33 +157,26 @@ class QueueList(Static):
             t.append(f"      {_fmt_s(dur)}  {status}", style="dim")
             if i < len(q.items) - 1:
                 t.append("\n")
-        self.update(t)
+        set_text(self, t)
 
 
-class HealthBar(Static):
+class HealthBar(LinesWidget):
     """Loop health: achieved rate, lateness, overruns, missed and dropped frames."""
 
     def show(self, view: RigView) -> None:
         h = view.health
-        t = Text(no_wrap=True, overflow="ellipsis")
         if h is None or not math.isfinite(h.rate_Hz):
-            t.append("loop: no data yet", style="dim")
-            self.update(t)
+            self.show_lines([[(" loop: no data yet", "dim")]])
             return
-        t.append("loop ", style="dim")
-        t.append(f"{h.rate_Hz:.0f} Hz")
+        line: list[Run] = [(" loop ", "dim"), (f"{h.rate_Hz:.0f} Hz", "")]
         if h.paced:
-            t.append("  late ", style="dim")
-            t.append(f"{h.lateness_mean_s * 1e3:.2f}/{h.lateness_max_s * 1e3:.2f} ms")
-            t.append("  overruns ", style="dim")
-            t.append(str(h.overruns), style="bold red" if h.overruns else "")
+            line += [("  late ", "dim"), (f"{h.lateness_mean_s * 1e3:.2f}/{h.lateness_max_s * 1e3:.2f} ms", ""),
+                     ("  overruns ", "dim"), (str(h.overruns), "bold red" if h.overruns else "")]
         else:
-            t.append(" lockstep (simulated time)", style="dim")
-        t.append("  missed ", style="dim")
-        t.append(str(h.missed_frames), style="bold yellow" if h.missed_frames else "")
-        t.append("  dropped ", style="dim")
-        t.append(str(h.dropped_rows), style="bold yellow" if h.dropped_rows else "")
-        self.update(t)
+            line.append((" lockstep (simulated time)", "dim"))
+        line += [("  missed ", "dim"), (str(h.missed_frames), "bold yellow" if h.missed_frames else ""),
+                 ("  dropped ", "dim"), (str(h.dropped_rows), "bold yellow" if h.dropped_rows else "")]
+        self.show_lines([line])
 
 
 class MessageBar(Static):
@@ -196,7 +185,7 @@ class MessageBar(Static):
     def say(self, text: str, ok: bool) -> None:
         self.set_class(not ok, "-refused")
         self.set_class(ok, "-accepted")
-        self.update(Text(text, no_wrap=True, overflow="ellipsis"))
+        set_text(self, Text(text, no_wrap=True, overflow="ellipsis"))
 
 
 class LimitsTable(DataTable):

@@ -1,0 +1,130 @@
+"""CPU cost of the terminal UI's redraws at the chosen UI rate, while a test runs.
+
+    python bench/tui_cost.py [--quick] [--seconds 20] [--rate 20]
+
+Runs ``rig tui`` as the command does (simulated rig paced at real time on its own thread, the
+UI polling it at ``--rate`` Hz) headless at 80x24 on the monitor screen (the plots: the most
+expensive screen), runs the paper's Figure 13 procedure and measures, over ``--seconds`` of the
+run, the CPU time of the UI thread (``time.thread_time()`` in that thread: the stream drain, the
+view, every widget update and the compositor's redraw). The headless driver does not write to a
+terminal; that write is the terminal emulator's work, not this process's. Also reports what the
+loop saw meanwhile: its worst lateness and its overruns, and the rows the UI dropped.
+
+Target: under 10 % of one core. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from rig.channels import CONTROL_INDEX  # noqa: E402
+from rig.config import load_config  # noqa: E402
+from rig.lifecycle import State  # noqa: E402
+from rig.stream import SampleBlock  # noqa: E402
+from rig.tui.app import UI_RATE_HZ, RigApp  # noqa: E402
+from rig.tui.bridge import LiveBridge  # noqa: E402
+
+PROCEDURE = ROOT / "procedures" / "paper" / "fig13_33kN_0p5Hz.toml"
+TARGET = 0.10
+
+
+async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
+    config = load_config()
+    bridge = LiveBridge.create(config, "sim", realtime=True)
+    app = RigApp(bridge, ui_rate_Hz=rate_Hz, file=str(PROCEDURE))
+    ticks = 0
+    tick = app.tick
+
+    def counted() -> None:
+        nonlocal ticks
+        ticks += 1
+        tick()
+
+    app.tick = counted  # type: ignore[method-assign]
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("a")
+        while bridge.supervisor.state is not State.ARMED:
+            await asyncio.sleep(0.05)
+        await pilot.press("r")
+        while bridge.supervisor.state is not State.RUNNING:
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)                 # the plots fill, the procedure is well under way
+        app.polling = ui                         # baseline: the same process and run, no UI redraws
+        pacer = bridge.supervisor.pacer
+        over0 = pacer.overruns if pacer else 0
+        ticks0, drop0 = ticks, bridge.feed.dropped_rows
+        loop = bridge.supervisor.stream.subscribe("bench", maxsize=1_000_000)   # the loop's own timing
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        await asyncio.sleep(seconds)
+        cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
+        n_ticks = ticks - ticks0
+        state = bridge.supervisor.state.label
+        overruns = (pacer.overruns - over0) if pacer else None
+        bridge.supervisor.stream.unsubscribe(loop)
+        blocks = [it.rows for it in loop.get_all() if isinstance(it, SampleBlock)]
+        await pilot.press("s")
+    rows = np.vstack(blocks)
+    late = rows[:, CONTROL_INDEX["lateness"]]
+    period = rows[:, CONTROL_INDEX["period"]]
+    fraction = cpu / wall
+    return {
+        "bench": "tui_cost",
+        "ui_rate_Hz": rate_Hz,
+        "screen": "monitor 80x24",
+        "measured_s": round(wall, 3),
+        "state_during": state,
+        "ticks": n_ticks,
+        "ticks_per_s": round(n_ticks / wall, 2),
+        "ui_thread_cpu_s": round(cpu, 4),
+        "ui_cpu_fraction_of_core": round(fraction, 4),
+        "ms_per_tick": round(1e3 * cpu / max(n_ticks, 1), 3),
+        "target_fraction": TARGET,
+        "ok": fraction < TARGET,
+        "loop_cycles_during": int(rows.shape[0]),
+        "loop_overruns_during": overruns,
+        "loop_lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 3),
+        "loop_lateness_max_ms": round(float(late.max()) * 1e3, 3),
+        "loop_period_max_ms": round(float(period.max()) * 1e3, 3),
+        "loop_trips_during": state != "running",
+        "ui_dropped_rows": bridge.feed.dropped_rows - drop0,
+        "realtime_notes": bridge.supervisor.realtime_notes,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="measure 4 s instead of 20")
+    p.add_argument("--seconds", type=float, default=None, help="seconds of the run to measure (default 20)")
+    p.add_argument("--rate", type=float, default=UI_RATE_HZ, help=f"UI rate in Hz (default {UI_RATE_HZ:g})")
+    args = p.parse_args(argv)
+    seconds = args.seconds if args.seconds is not None else (4.0 if args.quick else 20.0)
+    base = asyncio.run(measure(seconds, args.rate, ui=False))
+    result = asyncio.run(measure(seconds, args.rate))
+    result["baseline_no_ui"] = {k: base[k] for k in ("ui_cpu_fraction_of_core", "loop_overruns_during",
+                                                     "loop_lateness_p99_ms", "loop_lateness_max_ms",
+                                                     "loop_period_max_ms")}
+    print(f"UI thread at {args.rate:g} Hz: {100 * result['ui_cpu_fraction_of_core']:.1f} % of one core "
+          f"({result['ms_per_tick']:.2f} ms CPU per tick, {result['ticks']} ticks in {result['measured_s']:.1f} s); "
+          f"loop meanwhile: {result['loop_overruns_during']} overruns in {result['loop_cycles_during']} cycles, "
+          f"lateness p99 {result['loop_lateness_p99_ms']} ms, max {result['loop_lateness_max_ms']} ms",
+          file=sys.stderr)
+    b = result["baseline_no_ui"]
+    print(f"baseline without UI redraws: {100 * b['ui_cpu_fraction_of_core']:.1f} % in the UI thread; loop "
+          f"{b['loop_overruns_during']} overruns, lateness p99 {b['loop_lateness_p99_ms']} ms, max "
+          f"{b['loop_lateness_max_ms']} ms", file=sys.stderr)
+    print(json.dumps(result))
+    return 0 if result["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
