@@ -335,3 +335,18 @@ def test_paper_flow_for_20mm_at_half_a_hertz():
     velocity = 2 * np.pi * 0.5 * 0.020 * np.cos(2 * np.pi * 0.5 * t)
     q = flow_from_velocity(velocity, 2.8e-3)
     assert mean_abs_flow(t, q, 0.5) * 60e3 == pytest.approx(6.7, rel=1e-2)
+
+
+def test_oscillation_amplitude_reads_a_distorted_wave_and_ignores_noise():
+    from rig.analysis.cycles import oscillation_amplitude
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 4.0, 1e-3)
+    wave = 100.0 * np.sin(2 * np.pi * 2.0 * t) + 30.0 * np.sin(2 * np.pi * 6.0 * t + 0.4)
+    exact = 0.5 * (wave.max() - wave.min())
+    noisy = wave + rng.normal(0.0, 20.0, t.size)
+    assert oscillation_amplitude(t, wave, 2.0) == pytest.approx(exact, rel=0.01)
+    # noise of a fifth of the amplitude moves the reading by well under its own size
+    assert oscillation_amplitude(t, noisy, 2.0) == pytest.approx(exact, rel=0.04)
+    raw_half_p2p = 0.5 * (noisy.max() - noisy.min())
+    assert raw_half_p2p > 1.3 * exact

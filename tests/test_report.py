@@ -51,7 +51,10 @@ def half_p2p_of_cycle_average(t: np.ndarray, x: np.ndarray, f: float, bins: int 
     phase = np.mod((t - t[0]) * f, 1.0)
     idx = np.minimum((phase * bins).astype(int), bins - 1)
     wave = np.array([x[idx == b].mean() for b in range(bins)])
-    return 0.5 * float(wave.max() - wave.min())
+    spec = np.fft.rfft(wave)          # the documented reading keeps the wave's first 10 harmonics
+    spec[11:] = 0.0
+    smooth = np.fft.irfft(spec, n=bins)
+    return 0.5 * float(smooth.max() - smooth.min())
 
 
 def lstsq_amplitude(t: np.ndarray, x: np.ndarray, f: float) -> tuple[float, float]:

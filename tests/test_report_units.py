@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from test_report_synth import DT, PROCEDURE, RESIDUAL_N, make_signals, write_log
 
 from rig.analysis import AnalysisError, mean_abs_flow, sine_fit, sine_fit_chunks
-from rig.analysis.cycles import cycle_average
+from rig.analysis.cycles import cycle_average, waveform_amplitude
 from rig.logs import open_log
 from rig.report.accumulators import CycleAverage, EnvelopeSet, Moments
 from rig.report.feed import PullFeed
@@ -62,7 +62,7 @@ def test_cycle_average_streamed_equals_rig_analysis(f: float) -> None:
     for a, b in splits(t.size, [777, 1500, 2222, 3999]):
         ca.push(t[a:b], {"x": x[a:b]})
     ref = cycle_average(t, x, f)
-    amp = 0.5 * (ref.max() - ref.min())
+    amp = waveform_amplitude(ref)
     if (1 / f / DT).is_integer():      # whole cycles are whole numbers of samples: the same rows, the same result
         np.testing.assert_allclose(ca.waveform("x"), ref, rtol=1e-12)
         assert ca.amplitude("x") == pytest.approx(amp, rel=1e-12)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.analysis import AnalysisError
+from rig.analysis.cycles import waveform_amplitude
 
 ENVELOPE_COLUMNS = 1200     # about one per pixel column of a time-history figure
 CYCLE_BINS = 200            # as rig.analysis.cycles.cycle_average
@@ -116,9 +117,9 @@ class CycleAverage:
         return self._sums[name] / self._counts[name]
 
     def amplitude(self, name: str) -> float:
-        """Half the peak-to-peak of the cycle-averaged waveform (the paper's "+/-" reading)."""
-        w = self.waveform(name)
-        return 0.5 * float(w.max() - w.min())
+        """Half the peak-to-peak of the cycle-averaged waveform (the paper's "+/-" reading), as
+        rig.analysis.cycles.oscillation_amplitude reads it."""
+        return waveform_amplitude(self.waveform(name))
 
 
 class Moments:
