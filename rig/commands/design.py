@@ -13,7 +13,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "at 10 Hz. With --tune, apply section 5's procedure (60 deg phase margin, at least 8 dB gain margin, "
         "inner loop first) and print the gains as TOML to paste into a configuration.")
     p.add_argument("--config", help="rig configuration file (default: the paper's demonstrator)")
-    p.add_argument("--force", type=float, default=0.0, help="operating force in N (default 0)")
+    p.add_argument("--force", type=float, action="append", default=None,
+                   help="operating force in N (repeatable; default: 0, 5000, 33000 and 55000 N, the range the "
+                   "gains are designed for)")
     p.add_argument("--no-compensation", action="store_true", help="analyse with speed compensation off")
     p.add_argument("--tune", action="store_true", help="design the gains, then analyse them")
     p.set_defaults(func=run)
@@ -30,26 +32,32 @@ def _fmt(m) -> str:
 def run(args: argparse.Namespace) -> int:
 
     from rig.config import load_config
-    from rig.control.design import analyse, design_gains
+    from rig.control.design import DESIGN_FORCES_N, analyse, design_gains, worst
     from rig.control.law import LawParams
 
     cfg = load_config(args.config)
     lp = LawParams.from_config(cfg)
     if args.tune:
         lp, steps = design_gains(cfg)
-        print("# section 5 design, inner loop first")
+        print("# section 5 design, inner loop first, margins held at 0, 5, 33 and 55 kN")
         for st in steps:
             print(f"#   {st.loop:12s} {st.parameter} = {st.value:.4g}  (limited by {st.limited_by})")
         print("[control]")
         print(f"derivative_gain_s_N = {lp.derivative_gain_s_N:.3g}")
         print(f"proportional_gain_1_N = {lp.proportional_gain_1_N:.3g}")
         print(f"integrator_gain_1_N_s = {lp.integrator_gain_1_N_s:.3g}")
-    rep = analyse(cfg, lp, force_N=args.force, compensation=not args.no_compensation)
-    print(f"operating point {rep.operating_force_N:g} N, speed compensation "
-          f"{'off' if args.no_compensation else 'on'}")
-    print(f"  derivative loop    {_fmt(rep.derivative)}")
-    print(f"  proportional loop  {_fmt(rep.proportional)}")
-    print(f"  external loop      {_fmt(rep.external)}")
-    bw = "not reached" if rep.bandwidth_Hz is None else f"{rep.bandwidth_Hz:.1f} Hz"
-    print(f"  closed loop: -3 dB bandwidth {bw}, phase at 10 Hz {rep.phase_10Hz_deg:.1f} deg")
+    forces = tuple(args.force) if args.force else DESIGN_FORCES_N
+    reps = [analyse(cfg, lp, force_N=f, compensation=not args.no_compensation) for f in forces]
+    for rep in reps:
+        print(f"operating point {rep.operating_force_N:g} N, speed compensation "
+              f"{'off' if args.no_compensation else 'on'}")
+        print(f"  derivative loop    {_fmt(rep.derivative)}")
+        print(f"  proportional loop  {_fmt(rep.proportional)}")
+        print(f"  external loop      {_fmt(rep.external)}")
+        bw = "not reached" if rep.bandwidth_Hz is None else f"{rep.bandwidth_Hz:.1f} Hz"
+        print(f"  closed loop: -3 dB bandwidth {bw}, phase at 10 Hz {rep.phase_10Hz_deg:.1f} deg")
+    if len(reps) > 1:
+        for name in ("derivative", "proportional", "external"):
+            m = worst([getattr(r, name) for r in reps])
+            print(f"worst {name:12s} {_fmt(m)}")
     return 0

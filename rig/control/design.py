@@ -243,56 +243,79 @@ class DesignStep:
     limited_by: str   # "phase margin" or "gain margin"
 
 
-def _loop_of(cfg: RigConfig, lp: LawParams, name: str, x0: np.ndarray, w: np.ndarray,
+# Operating points the gains must hold at (section 5 asks for the margins; X is meant to keep the
+# loop gain alike across loads, but the bypass orifice's damping is not): zero force, Figure 9's
+# +/-5 kN, Figures 13-14's 33 kN, Figure 8's 55 kN.
+DESIGN_FORCES_N = (0.0, 5000.0, 33000.0, 55000.0)
+
+
+def worst(ms: list[Margins]) -> Margins:
+    """The smallest gain margin and the smallest phase margin of several operating points."""
+    g = min(ms, key=lambda m: m.gain_margin_dB)
+    p = min(ms, key=lambda m: m.phase_margin_deg)
+    return Margins(g.gain_margin_dB, g.phase_crossover_Hz, p.phase_margin_deg, p.gain_crossover_Hz)
+
+
+def _loop_of(cfg: RigConfig, lp: LawParams, name: str, points: list[tuple[float, np.ndarray]], w: np.ndarray,
              compensation: bool = True) -> Margins:
-    _, loops, _ = loop_responses(cfg, lp, 0.0, x0, w, compensation=compensation)
-    return margins(w, loops[name])
+    ms = []
+    for force, x0 in points:
+        _, loops, _ = loop_responses(cfg, lp, force, x0, w, compensation=compensation)
+        ms.append(margins(w, loops[name]))
+    return worst(ms)
 
 
-def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, x0: np.ndarray, w: np.ndarray,
-                lo: float, hi: float) -> tuple[LawParams, DesignStep]:
-    """Largest gain in [lo, hi] with phase margin >= 60 deg and gain margin >= 8 dB (bisection, log scale)."""
+def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, points: list[tuple[float, np.ndarray]],
+                w: np.ndarray, lo: float, hi: float) -> tuple[LawParams, DesignStep]:
+    """Largest gain in [lo, hi] with phase margin >= 60 deg and gain margin >= 8 dB at every operating
+    point (bisection, log scale)."""
     import dataclasses
 
-    def ok(g: float) -> tuple[bool, Margins]:
-        m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, x0, w)
-        return (m.phase_margin_deg >= TARGET_PM_DEG and m.gain_margin_dB >= MIN_GM_DB), m
+    def ok(g: float) -> bool:
+        m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, points, w)
+        return m.phase_margin_deg >= TARGET_PM_DEG and m.gain_margin_dB >= MIN_GM_DB
 
-    good, _ = ok(lo)
-    if not good:
-        lo_m = _loop_of(cfg, dataclasses.replace(lp, **{param: lo}), loop, x0, w)
+    if not ok(lo):
+        lo_m = _loop_of(cfg, dataclasses.replace(lp, **{param: lo}), loop, points, w)
         return dataclasses.replace(lp, **{param: lo}), DesignStep(loop, param, lo, lo_m, "lower bound")
     a, b = math.log(lo), math.log(hi)
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (a + b)
-        if ok(math.exp(mid))[0]:
+        if ok(math.exp(mid)):
             a = mid
         else:
             b = mid
     g = math.exp(a)
-    m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, x0, w)
+    m = _loop_of(cfg, dataclasses.replace(lp, **{param: g}), loop, points, w)
     limited = "phase margin" if abs(m.phase_margin_deg - TARGET_PM_DEG) < 1.0 else "gain margin"
     return dataclasses.replace(lp, **{param: g}), DesignStep(loop, param, g, m, limited)
 
 
-def design_gains(cfg: RigConfig, include_derivative: bool = True) -> tuple[LawParams, list[DesignStep]]:
+def design_gains(cfg: RigConfig, include_derivative: bool = True,
+                 forces_N: tuple[float, ...] = DESIGN_FORCES_N) -> tuple[LawParams, list[DesignStep]]:
     """Section 5's procedure: derivative loop first, then proportional, then external; with the speed
-    compensation on, as the rig runs."""
+    compensation on, as the rig runs; the margins must hold at every force in ``forces_N``."""
     import dataclasses
 
-    x0 = operating_point(cfg, 0.0)
-    w = frequency_grid(1.0 / cfg.control.rate_Hz, 900)
+    points = [(f, operating_point(cfg, f)) for f in forces_N]
+    w = frequency_grid(1.0 / cfg.control.rate_Hz, 600)
     lp = LawParams.from_config(cfg)
     lp = dataclasses.replace(lp, derivative_gain_s_N=0.0, proportional_gain_1_N=0.0, integrator_gain_1_N_s=1e-12)
     steps = []
     if include_derivative:
-        lp, st = _solve_gain(cfg, lp, "derivative", "derivative_gain_s_N", x0, w, 1e-12, 1e-5)
+        lp, st = _solve_gain(cfg, lp, "derivative", "derivative_gain_s_N", points, w, 1e-12, 1e-5)
         steps.append(st)
-    lp, st = _solve_gain(cfg, lp, "proportional", "proportional_gain_1_N", x0, w, 1e-9, 1e-3)
+    lp, st = _solve_gain(cfg, lp, "proportional", "proportional_gain_1_N", points, w, 1e-9, 1e-3)
     steps.append(st)
-    lp, st = _solve_gain(cfg, lp, "external", "integrator_gain_1_N_s", x0, w, 1e-8, 1.0)
+    lp, st = _solve_gain(cfg, lp, "external", "integrator_gain_1_N_s", points, w, 1e-8, 1.0)
     steps.append(st)
     return lp, steps
+
+
+def analyse_range(cfg: RigConfig, lp: LawParams | None = None, forces_N: tuple[float, ...] = DESIGN_FORCES_N,
+                  compensation: bool = True) -> list[LoopReport]:
+    """analyse() at each operating force."""
+    return [analyse(cfg, lp, force_N=f, compensation=compensation) for f in forces_N]
 
 
 @dataclass(frozen=True)
