@@ -8,7 +8,9 @@ expensive screen), runs the paper's Figure 13 procedure and measures, over ``--s
 run, the CPU time of the UI thread (``time.thread_time()`` in that thread: the stream drain, the
 view, every widget update and the compositor's redraw). The headless driver does not write to a
 terminal; that write is the terminal emulator's work, not this process's. Also reports what the
-loop saw meanwhile: its worst lateness and its overruns, and the rows the UI dropped.
+loop saw meanwhile (its lateness and overruns, with the loop-timing limit detectors set to
+indicate so that a stall of the machine does not trip the run halfway), the rows the UI dropped,
+and the same figures for a baseline: the same process and run with the UI not redrawing.
 
 Target: under 10 % of one core. The last line is one JSON object.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import sys
 import time
@@ -28,8 +31,9 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from rig.channels import CONTROL_INDEX  # noqa: E402
-from rig.config import load_config  # noqa: E402
+from rig.config import RigConfig, load_config  # noqa: E402
 from rig.lifecycle import State  # noqa: E402
+from rig.limits import LimitsConfig, limits_config  # noqa: E402
 from rig.stream import SampleBlock  # noqa: E402
 from rig.tui.app import UI_RATE_HZ, RigApp  # noqa: E402
 from rig.tui.bridge import LiveBridge  # noqa: E402
@@ -38,8 +42,17 @@ PROCEDURE = ROOT / "procedures" / "paper" / "fig13_33kN_0p5Hz.toml"
 TARGET = 0.10
 
 
+def indicate_overruns(config: RigConfig) -> RigConfig:
+    """The configuration with the loop-timing detectors only indicating: a stall of this (virtual)
+    machine must not trip the run halfway and change what is being measured; the lateness figures
+    are reported instead."""
+    dets = tuple(dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d
+                 for d in limits_config(config).detector)
+    return dataclasses.replace(config, extra={**config.extra, "limits": LimitsConfig(dets)})
+
+
 async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
-    config = load_config()
+    config = indicate_overruns(load_config())
     bridge = LiveBridge.create(config, "sim", realtime=True)
     app = RigApp(bridge, ui_rate_Hz=rate_Hz, file=str(PROCEDURE))
     ticks = 0
@@ -82,7 +95,7 @@ async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
         "ui_rate_Hz": rate_Hz,
         "screen": "monitor 80x24",
         "measured_s": round(wall, 3),
-        "state_during": state,
+        "state_at_end": state,                    # running: nothing stopped the run meanwhile
         "ticks": n_ticks,
         "ticks_per_s": round(n_ticks / wall, 2),
         "ui_thread_cpu_s": round(cpu, 4),
@@ -95,7 +108,6 @@ async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
         "loop_lateness_p99_ms": round(float(np.percentile(late, 99)) * 1e3, 3),
         "loop_lateness_max_ms": round(float(late.max()) * 1e3, 3),
         "loop_period_max_ms": round(float(period.max()) * 1e3, 3),
-        "loop_trips_during": state != "running",
         "ui_dropped_rows": bridge.feed.dropped_rows - drop0,
         "realtime_notes": bridge.supervisor.realtime_notes,
     }

@@ -1,16 +1,18 @@
 """``rig tui [FILE]``: the terminal UI: watch the rig, check and run procedures, stop at once.
 
 Live (default): opens the backend, runs the supervisor on its own thread and shows it; closing
-the UI during a run stops the rig safely. ``--watch LOG``: shows a run that ``rig run`` is
-logging in another terminal, by reading its log live; closing leaves that run alone.
+the UI during a run (q, a hang-up of the SSH session, SIGTERM) stops the rig safely.
+``--watch LOG``: shows a run that ``rig run`` is logging in another terminal, by reading its log
+live; closing leaves that run alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 
 from rig.backend import backend_names
-from rig.cli import EXIT_OK
+from rig.cli import EXIT_ABORTED, EXIT_OK
 from rig.config import load_config
 
 
@@ -52,8 +54,15 @@ def run(args: argparse.Namespace) -> int:
 
         bridge = factory(args.backend)
     app = RigApp(bridge, file=args.file, bridge_factory=factory)
+
+    def _hangup(signum: int, frame: object) -> None:   # SSH dropped, or killed: close the UI, stop the rig
+        app.exit(EXIT_ABORTED)
+
+    previous = {sig: signal.signal(sig, _hangup) for sig in (signal.SIGHUP, signal.SIGTERM)}
     try:
         code = app.run()
     finally:
         app.bridge.close()     # also after a crash of the UI: a live rig is stopped safely
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return EXIT_OK if code is None else int(code)
