@@ -419,3 +419,16 @@ async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
         assert app.bridge.queue is old.queue                     # the checked file stays loaded
         assert app.view.source == "can-virtual" and "live: can-virtual" in app.screen.query_one(
             "#state-info", LinesWidget).plain
+
+
+async def test_a_second_quit_exits_at_once_and_the_rig_still_ends_safe(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "long.toml", LONG))
+    app, bridge = rig.app, rig.bridge
+    async with app.run_test(size=(80, 24)) as pilot:
+        await rig.arm_and_run(pilot)
+        await pilot.press("q")
+        await pilot.press("q")
+    assert bridge.closed and bridge.supervisor.state is State.OFF
+    result = bridge.supervisor.last_result
+    assert result is not None and result.status == "stopped"
+    assert not result.ok

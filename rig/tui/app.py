@@ -136,13 +136,13 @@ class RigApp(App[int]):
 
     async def action_quit(self) -> None:
         """Quit; during a live run, first stop the rig safely (ramp down, de-energise)."""
-        if self.bridge.mode == "live" and not self.bridge.safe:
-            if self._quit_deadline is None:
-                self._quit_deadline = time.monotonic() + QUIT_TIMEOUT_S
-                self.bridge.command("stop")
-                self.message = ("quitting: stopping the rig safely first (ramp down, de-energise)", False)
+        if self.bridge.mode == "live" and not self.bridge.safe and self._quit_deadline is None:
+            self._quit_deadline = time.monotonic() + QUIT_TIMEOUT_S
+            self.bridge.command("stop")
+            self.message = ("quitting: stopping the rig safely first (ramp down, de-energise); q again: "
+                            "quit now, the supervisor's shutdown then stops it", False)
             return
-        self.exit(self.exit_code)
+        self.exit(self.exit_code)       # a second q: closing the bridge still brings the rig to safe
 
     # -- setup -----------------------------------------------------------------------------------
     def load_file(self, path: str) -> bool:
