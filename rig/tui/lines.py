@@ -28,10 +28,6 @@ def _parse(style: str) -> Style:
 class LinesWidget(Widget):
     """Draws ``show_lines`` content, one Strip per line, cropped or padded to the widget's width."""
 
-    DEFAULT_CSS = """
-    LinesWidget { height: 1; }
-    """
-
     def __init__(self, *, name: str | None = None, id: str | None = None, classes: str | None = None) -> None:
         super().__init__(name=name, id=id, classes=classes)
         self._lines: tuple[tuple[Run, ...], ...] = ()

@@ -103,9 +103,6 @@ class BraillePlots(LinesWidget):
     and its command (dim), with the value and the y range in its title line. One widget rather than
     one per plot: a redraw then repaints one region, not three widgets and their container."""
 
-    DEFAULT_CSS = """
-    BraillePlots { height: 12; }
-    """
     COMPONENT_CLASSES = {"braille-plot--title", "braille-plot--line", "braille-plot--reference"}
 
     def __init__(self, specs: Sequence[PlotSpec], *, name: str | None = None, id: str | None = None,
