@@ -18,16 +18,12 @@ import argparse
 import os
 import signal
 import sys
-import threading
 from collections.abc import Generator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from rig.backend import backend_names, make_backend
-from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
 from rig.cli import (
     EXIT_ABORTED,
     EXIT_BACKEND,
@@ -39,19 +35,13 @@ from rig.cli import (
 )
 from rig.config import RigConfig, load_config
 from rig.errors import BackendError, LogError, ProcedureError, RigError
-from rig.lifecycle import State
 from rig.procedure import Campaign, Envelope, Procedure, check, load
-from rig.procedure.acceptance import AcceptanceTracker, Verdict
 from rig.procedure.envelope import guarded
 from rig.procedure.plan import CampaignPlan, Plan
 from rig.procedure.progress import Progress
-from rig.procedure.state import CampaignState, log_path, safe_name
+from rig.procedure.recording import Outcome, RunRecording, result_line, run_info, run_log_path
+from rig.procedure.state import CampaignState, safe_name
 from rig.segment import Segment
-from rig.stream import Event, SampleBlock, Subscription
-
-I_TIME, I_FC, I_F, I_STATE = (CONTROL_INDEX[n] for n in ("time", "force_command", "force", "state"))
-IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
-SUBSCRIPTION_BLOCKS = 1_000_000      # the reader keeps up; this only bounds memory if it cannot
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -113,85 +103,7 @@ class Interrupts:
             pass
 
 
-# --- the stream reader: log, acceptance, progress -------------------------------------------------
-
-class StreamReader(threading.Thread):
-    """Drains the supervisor's stream for one test: to the log writer (decimated per segment's
-    acquisition rate), the acceptance tracker and the progress line."""
-
-    def __init__(self, sub: Subscription, writer: Any, tracker: AcceptanceTracker, progress: Progress | None,
-                 segments: list[Segment], rate_Hz: float, interrupts: Interrupts) -> None:
-        super().__init__(name="rig-run-reader", daemon=True)
-        self.sub, self.writer, self.tracker, self.progress = sub, writer, tracker, progress
-        self.segments = segments
-        self.rate_Hz = rate_Hz
-        self.interrupts = interrupts
-        self._noted = interrupts.count
-        self._stop_flag = threading.Event()
-        self.segment = -1
-        self._seg_start = 0.0
-        self._ratio = 1
-        self.last_time = 0.0
-        self.error: BaseException | None = None
-
-    def finish(self) -> None:
-        self._stop_flag.set()
-        self.join()
-
-    def run(self) -> None:
-        try:
-            while True:
-                stopping = self._stop_flag.is_set()
-                items = self.sub.get_all(timeout=0.05)
-                for item in items:
-                    self._handle(item)
-                self._note_interrupts()
-                if stopping and not items:
-                    return
-        except BaseException as exc:  # noqa: BLE001 - reported by the caller after the run
-            self.error = exc
-
-    def _note_interrupts(self) -> None:
-        if self.interrupts.count != self._noted:
-            self._noted = self.interrupts.count
-            what = "safe stop" if self._noted == 1 else "emergency stop"
-            self.writer.submit(Event(self.last_time, "operator", "", f"{self.interrupts.signal_name} received: "
-                                     f"{what} requested by rig run", {"signal": self.interrupts.signal_name,
-                                                                      "count": self._noted}))
-
-    def _handle(self, item: Any) -> None:
-        if isinstance(item, SampleBlock):
-            self._block(item)
-            return
-        if item.kind == "segment":
-            data = item.data or {}
-            self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s)
-            self._seg_start = item.time_s
-            index = int(data.get("index", self.segment))
-            rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) \
-                else None
-            self._ratio = max(1, int(round(self.rate_Hz / rate))) if rate else 1
-            if self.progress is not None:
-                self.progress.segment_started(index, str(data.get("name", "")), item.time_s)
-        self.writer.submit(item)
-
-    def _block(self, block: SampleBlock) -> None:
-        rows = block.rows
-        if rows.shape[0] == 0:
-            return
-        t = rows[:, I_TIME]
-        inside = np.isin(rows[:, I_STATE], IN_PROCEDURE)
-        if self.segment >= 0 and inside.any():
-            self.tracker.add(self.segment, t[inside], rows[inside, I_FC], rows[inside, I_F])
-        if self._ratio > 1 and self.segment >= 0:
-            k = (t - self._seg_start) * self.rate_Hz / self._ratio
-            keep = ~inside | (np.abs(k - np.round(k)) < 1e-6)
-            block = SampleBlock(rows[keep], None if block.truth is None else block.truth[keep])
-        self.writer.submit(block)
-        self.last_time = float(t[-1])
-        if self.progress is not None:
-            self.progress.update(self.last_time)
-
+# --- the plan the supervisor runs -----------------------------------------------------------------
 
 class NamedPlan:
     """What the supervisor runs: the checked segments, under the test's name (for its events).
@@ -224,21 +136,6 @@ class NamedPlan:
 # --- one test -----------------------------------------------------------------------------------
 
 @dataclass
-class Outcome:
-    status: str            # completed | stopped | tripped | aborted | error
-    verdict: str           # PASS | FAIL | OK | STOPPED | TRIPPED | ABORTED | ERROR
-    reason: str
-    duration_s: float
-    verdicts: list[Verdict] = field(default_factory=list)
-    exit_code: int = EXIT_OK
-
-    @property
-    def log_status(self) -> str:
-        """The log's final status (rig.logs FINAL_STATUSES): a procedure error ends as 'aborted'."""
-        return "aborted" if self.status == "error" else self.status
-
-
-@dataclass
 class Job:
     number: int
     name: str
@@ -247,78 +144,16 @@ class Job:
     parameters: dict[str, Any]
 
 
-def _log_status(run_status: str, interrupted: bool) -> str:
-    if run_status == "completed":
-        return "completed"
-    if interrupted and run_status in ("stopped", "estopped"):
-        return "aborted"
-    if run_status in ("tripped", "estopped"):
-        return "tripped"
-    if run_status == "stopped":
-        return "stopped"
-    return "aborted"   # a procedure error ended it: the supervisor stopped safely
-
-
-def _outcome(run_status: str, reason: str, duration_s: float, verdicts: list[Verdict], interrupted: bool,
-             backend_failed: bool) -> Outcome:
-    status = _log_status(run_status, interrupted)
-    if backend_failed:
-        return Outcome("tripped", "TRIPPED", reason, duration_s, verdicts, EXIT_BACKEND)
-    if status == "completed":
-        if not verdicts:
-            return Outcome(status, "OK", reason, duration_s, verdicts, EXIT_OK)
-        ok = all(v.passed for v in verdicts)
-        return Outcome(status, "PASS" if ok else "FAIL", reason, duration_s, verdicts, EXIT_OK if ok else EXIT_FAILED)
-    if status == "aborted" and interrupted:
-        return Outcome(status, "ABORTED", reason, duration_s, verdicts, EXIT_ABORTED)
-    if status == "tripped":
-        return Outcome(status, "TRIPPED", reason, duration_s, verdicts, EXIT_TRIPPED)
-    if status == "stopped":
-        return Outcome(status, "STOPPED", reason, duration_s, verdicts, EXIT_FAILED)
-    return Outcome("error", "ERROR", reason, duration_s, verdicts, EXIT_INVALID)
-
-
-def _result_line(job: Job, total: int, out: Outcome, log: Path) -> str:
-    head = f"test {job.number}/{total} {job.name}: {out.verdict}"
-    if out.status == "completed":
-        head += f" in {out.duration_s:.1f} s"
-        if out.verdicts:
-            shown = [v for v in out.verdicts if not v.passed] or out.verdicts
-            head += ", " + "; ".join(_verdict_text(v) for v in shown)
-    else:
-        head += f" after {out.duration_s:.1f} s: {out.reason}"
-    return f"{head}; log {log}"
-
-
-def _verdict_text(v: Verdict) -> str:
-    if v.passed:
-        lim = v.criterion.max_residual_force_N
-        limit = f" <= {lim:g} N" if lim is not None else ""
-        return f"{v.segment}: |F - Fc| {v.residual_force_N:.0f} N{limit}"
-    return v.message
-
-
 def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, campaign: str, operator: str,
             backend: str, progress: Progress | None, interrupts: Interrupts) -> Outcome:
     """Run one test with its own log; whatever happens, the log is closed with its status."""
-    from rig.logs import LogWriter, RunInfo, config_as_dict
-
     proc = job.procedure
-    logging_settings = config.extra.get("logging")
-    has_truth = getattr(sup.backend, "truth_row", None) is not None
-    info = RunInfo(test_name=job.name, campaign=campaign, procedure_name=proc.name, procedure_text=proc.text,
-                   config_text=config.text, config_parsed=config_as_dict(config), operator=operator,
-                   backend=backend, seed=config.simulation.seed if backend == "sim" else None,
-                   rate_Hz=config.control.rate_Hz, parameters=dict(job.parameters),
-                   notes=f"{proc.source}; sha256 {proc.sha256}")
-    writer = LogWriter(log, info, channels=CONTROL_CHANNELS, truth_channels=TRUTH_CHANNELS if has_truth else None,
-                       settings=logging_settings)
-    writer.start()
-    tracker = AcceptanceTracker(proc.acceptance)
+    info = run_info(proc, config, test_name=job.name, campaign=campaign, operator=operator, backend=backend,
+                    parameters=job.parameters)
     yielded: list[Segment] = []
-    sub = sup.stream.subscribe(f"rig run {job.name}", maxsize=SUBSCRIPTION_BLOCKS)
-    reader = StreamReader(sub, writer, tracker, progress, yielded, config.control.rate_Hz, interrupts)
-    reader.start()
+    rec = RunRecording(sup.stream, log, info, config, proc.acceptance, yielded,
+                       has_truth=getattr(sup.backend, "truth_row", None) is not None, progress=progress,
+                       interrupts=interrupts)
     if progress is not None:
         progress.test_started(job.number, job.name, job.plan.duration_s, len(job.plan.segments))
     backend_error: BaseException | None = None
@@ -339,27 +174,16 @@ def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, cam
             run_status, reason = "error", str(exc)
     finally:
         sup.flush()
-        reader.finish()
-        sup.stream.unsubscribe(sub)
+        rec.stop_reading()
         if progress is not None:
             progress.test_finished()
     res = sup.last_result
     duration = (res.end_time_s - res.start_time_s) if res is not None else 0.0
-    verdicts = tracker.verdicts() if run_status == "completed" else []
     if interrupts.count and run_status in ("stopped", "estopped"):
         how = "stopped safely" if run_status == "stopped" else "emergency stop"
         reason = f"{interrupts.signal_name} (Ctrl-C): {how} ({reason})"
-    out = _outcome(run_status, reason, duration, verdicts, interrupts.count > 0, backend_error is not None)
-    writer.submit(Event(reader.last_time, "result", "", f"rig run: {out.verdict}: {reason}",
-                        {"verdict": out.verdict, "status": out.status,
-                         "acceptance": [{"segment": v.segment, "passed": v.passed, "message": v.message,
-                                         "residual_force_N": v.residual_force_N,
-                                         "rms_force_error_N": v.rms_force_error_N} for v in verdicts]}))
-    try:
-        writer.close(out.log_status, reason)
-    finally:
-        if reader.error is not None:
-            raise LogError(f"{log}: reading the stream failed: {reader.error!r}") from reader.error
+    out = rec.close(run_status, reason, duration, interrupted=interrupts.count > 0,
+                    backend_failed=backend_error is not None)
     if other_error is not None:
         raise other_error
     return out
@@ -425,7 +249,7 @@ def run(args: argparse.Namespace) -> int:
                 if state is not None and state.changed(job.name, job.procedure.sha256):
                     say(f"test {job.number}/{total} {job.name}: its procedure changed since it completed: "
                         "running it again")
-                log = log_path(out_dir, job.number if state is not None else None, job.name)
+                log = run_log_path(out_dir, job.name, job.number if state is not None else None)
                 if state is not None:
                     state.start(job.name, job.procedure.sha256, log)
                 try:
@@ -440,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
                     state.finish(job.name, outcome.status, verdict, outcome.reason)
                 counts[outcome.verdict] = counts.get(outcome.verdict, 0) + 1
                 codes.append(outcome.exit_code)
-                say(_result_line(job, total, outcome, log))
+                say(result_line(job.number, total, job.name, outcome, log))
                 if outcome.exit_code in (EXIT_TRIPPED, EXIT_ABORTED, EXIT_BACKEND):
                     break
         finally:
