@@ -17,6 +17,7 @@ from textual.widgets import Input, Select, Static
 from rig.channels import CONTROL_INDEX as C
 from rig.config import RigConfig, load_config
 from rig.lifecycle import State
+from rig.logs import open_log
 from rig.tui.app import RigApp
 from rig.tui.bridge import LiveBridge
 from rig.tui.lines import LinesWidget
@@ -103,10 +104,11 @@ def write(tmp_path: Path, name: str, text: str) -> str:
 class Rig:
     """The app, its bridge and the simulated rig, with the loop's thread run in granted steps."""
 
-    def __init__(self, config: RigConfig, file: str | None = None) -> None:
+    def __init__(self, config: RigConfig, file: str | None = None, log_dir: Path | None = None) -> None:
         self.backend = SimBackend(config)
         self.clock = SteppedClock(config.control.rate_Hz)
-        self.bridge = LiveBridge(config, self.backend, backend_name="sim", clock=self.clock)
+        self.bridge = LiveBridge(config, self.backend, backend_name="sim", clock=self.clock, log_dir=log_dir,
+                                 operator="tess")
         self.app = RigApp(self.bridge, file=file)
 
     @property
@@ -389,6 +391,74 @@ async def test_closing_the_ui_during_a_run_stops_the_rig_safely(config, tmp_path
     assert bridge.closed and bridge.supervisor.state is State.OFF
     result = bridge.supervisor.last_result
     assert result is not None and result.status == "stopped" and result.reason == "supervisor shutting down"
+
+
+# -- logs ------------------------------------------------------------------------------------------------------
+async def test_a_test_run_from_the_ui_leaves_a_log_like_rig_run(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "short.toml", SHORT), log_dir=tmp_path / "logs")
+    app = rig.app
+    log_file = tmp_path / "logs" / "tui-short.h5"
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("3")
+        assert f"logs: one HDF5 log per test in {tmp_path / 'logs'}" in str(
+            app.screen.query_one("#setup-note", Static).content)
+        await pilot.press("1")
+        await rig.arm_and_run(pilot)
+        assert app.message == (f"test 1/1 tui-short started; log {log_file}", True)
+        rig.run_until(lambda: app.message[0].startswith("test 1/1 tui-short: OK in"), "the log closed")
+        text, ok = app.message                                # the run's time includes its safe stop
+        assert ok and re.fullmatch(rf"test 1/1 tui-short: OK in 1\.\d s; log {re.escape(str(log_file))}", text)
+        assert rig.bridge.logs == (log_file,)
+    log = open_log(log_file)
+    assert (log.status, log.reason) == ("completed", "procedure completed")
+    info = log.run_info
+    assert (info.test_name, info.procedure_name, info.operator, info.backend) == ("tui-short",) * 2 + ("tess", "sim")
+    assert info.procedure_text == SHORT and info.config_text == config.text and info.seed == config.simulation.seed
+    assert log.rows >= 1000                                   # the 1 s procedure, then the safe stop
+    assert log.channels["force_command"].values.max() == pytest.approx(10000.0)
+    kinds = [e.kind for e in log.events]
+    assert kinds[0] == "run_start" and kinds.count("segment") == 3 and kinds[-2:] == ["run_end", "result"]
+    assert log.events[-1].message == "rig tui: OK: procedure completed"
+
+
+async def test_a_campaign_from_the_ui_logs_each_test_under_its_number(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "campaign.toml", CAMPAIGN), log_dir=tmp_path)
+    app = rig.app
+    async with app.run_test(size=(80, 24)) as pilot:
+        await rig.arm(pilot)
+        await pilot.press("r")
+        rig.run_until(lambda: app.message[0].startswith("test 2/2 second: OK"), "both logs closed")
+    assert rig.bridge.logs == (tmp_path / "01-first.h5", tmp_path / "02-second.h5")
+    for path, name in zip(rig.bridge.logs, ("first", "second"), strict=True):
+        log = open_log(path)
+        assert (log.status, log.run_info.test_name, log.run_info.campaign) == ("completed", name, "tui-two")
+
+
+async def test_closing_the_ui_mid_run_closes_the_log_as_aborted(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "long.toml", LONG), log_dir=tmp_path)
+    app, bridge = rig.app, rig.bridge
+    async with app.run_test(size=(80, 24)) as pilot:
+        await rig.arm_and_run(pilot)
+        rig.run_for(0.5)
+        app.exit()                       # the terminal went away mid-run
+    assert bridge.closed and bridge.supervisor.state is State.OFF
+    log = open_log(tmp_path / "tui-long.h5")
+    assert log.complete and log.status == "aborted"
+    assert log.reason == "rig tui closed during the run: stopped safely (supervisor shutting down)"
+    assert log.duration_s >= 0.5 and log.events[-1].data["verdict"] == "ABORTED"
+
+
+async def test_a_trip_closes_the_log_as_tripped(config, tmp_path):
+    rig = Rig(config, write(tmp_path, "long.toml", LONG), log_dir=tmp_path)
+    app, backend = rig.app, rig.backend
+    async with app.run_test(size=(80, 24)) as pilot:
+        await rig.arm_and_run(pilot)
+        backend.inject(Fault("sensor_dropout", start_s=backend.rig.t_s + 0.01, duration_s=0.05, channel="p1"))
+        rig.reach("tripped")
+        rig.run_until(lambda: app.message[0].startswith("test 1/1 tui-long: TRIPPED"), "the log closed")
+        assert not app.message[1] and app.message[0].endswith(f"; log {tmp_path / 'tui-long.h5'}")
+    log = open_log(tmp_path / "tui-long.h5")
+    assert log.status == "tripped" and log.reason.startswith("p1_validity")
 
 
 # -- choosing the backend --------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """``rig tui [FILE]``: the terminal UI: watch the rig, check and run procedures, stop at once.
 
 Live (default): opens the backend, runs the supervisor on its own thread and shows it; closing
-the UI during a run (q, a hang-up of the SSH session, SIGTERM) stops the rig safely.
+the UI during a run (q, a hang-up of the SSH session, SIGTERM) stops the rig safely. Every test
+it runs is logged as ``rig run`` logs it: one HDF5 log per test in ``--out`` (default out/tui).
 ``--watch LOG``: shows a run that ``rig run`` is logging in another terminal, by reading its log
 live; closing leaves that run alone.
 """
@@ -23,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "readouts and plots, limit detectors, events, the procedure or campaign queue and loop health; checks "
         "a procedure or campaign as 'rig check' does and runs it. Keys: a arm, r run, h hold, c resume, "
         "s stop, d disarm, k acknowledge a trip and reset, SPACE emergency stop (every screen, every state), "
-        "1/2/3 screens, q quit (stops a live run safely first). Works in an 80x24 terminal and over SSH.",
+        "1/2/3 screens, q quit (stops a live run safely first). Every test it runs leaves an HDF5 log in --out, "
+        "named and closed as 'rig run' does. Works in an 80x24 terminal and over SSH.",
         epilog="examples: rig tui procedures/paper/fig08_ramp.toml --backend sim    "
         "rig tui --watch out/run.h5   (while 'rig run' writes out/run.h5 in another terminal)")
     p.add_argument("file", nargs="?", help="procedure or campaign file to load and check at start")
@@ -31,6 +33,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="backend to open (default: sim, the in-process simulated demonstrator)")
     p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
     p.add_argument("--watch", metavar="LOG", help="watch the run logging to LOG (read-only; commands refused)")
+    p.add_argument("--out", metavar="DIR", default="out/tui",
+                   help="live: directory for the logs, one per test run (default: out/tui)")
+    p.add_argument("--operator", metavar="NAME", help="live: operator recorded in the logs (default: the "
+                   "campaign's operator, else $USER)")
     p.add_argument("--lockstep", action="store_true",
                    help="sim only: run the simulated rig as fast as it computes instead of at real time")
     p.set_defaults(func=run)
@@ -50,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         realtime = False if args.lockstep else True
 
         def factory(name: str) -> LiveBridge:
-            return LiveBridge.create(config, name, realtime=realtime)
+            return LiveBridge.create(config, name, realtime=realtime, log_dir=args.out, operator=args.operator or "")
 
         bridge = factory(args.backend)
     app = RigApp(bridge, file=args.file, bridge_factory=factory)

@@ -9,6 +9,11 @@ next poll, in the UI thread, so no callback ever runs UI code on the loop's thre
 bridge stops the rig safely (the supervisor's ``stop_thread``: ramp to zero, de-energise, or an
 emergency stop if that takes too long) and closes the backend.
 
+Every test a live bridge runs is logged as ``rig run`` logs it (:mod:`rig.procedure.recording`):
+one HDF5 log per test in ``log_dir``, subscribed just before the run command is sent and closed
+by its own reader thread at the run's end with the final status (completed, stopped, tripped,
+aborted), also when the UI is closed mid-run (then 'aborted').
+
 :class:`WatchBridge` reads a log that ``rig run`` is writing in another process (HDF5 SWMR live
 reading through :mod:`rig.logs`). It cannot command that run: every command is refused with a
 message saying so, and closing it leaves the run alone.
@@ -17,10 +22,11 @@ message saying so, and closing it leaves the run alone.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections import deque
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,16 +38,19 @@ from rig.config import RigConfig, parse_config
 from rig.errors import LogError, RigError, TransitionError
 from rig.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
 from rig.limits import LimitChecker
+from rig.procedure.recording import RunRecording, result_line, run_info, run_log_path
 from rig.stream import Event, SampleBlock
 from rig.supervisor import Supervisor
 from rig.supervisor_config import SupervisorSettings, supervisor_settings
 from rig.tui.feed import PLOTS, READOUTS, Feed
-from rig.tui.queue import EMPTY_QUEUE, QueueView, RunQueue
+from rig.tui.queue import EMPTY_QUEUE, QueuedRun, QueueView, RunQueue
 from rig.tui.stepping import SteppedClock
 from rig.tui.view import PlotData, RigView, limit_views
 
 UI_QUEUE_BLOCKS = 256          # blocks the UI's subscription holds between two polls (50 rows each)
 LOOP_SWITCH_INTERVAL_S = 2e-4  # GIL hand-over interval while the loop shares this process with the UI
+LOG_CLOSE_TIMEOUT_S = 10.0     # closing the UI: wait this long for a test's log to be closed by its reader
+SOURCE = "rig tui"             # names the UI in the logs' result events
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +59,20 @@ class Message:
 
     text: str
     ok: bool
+
+
+@dataclass
+class _Logged:
+    """A test this bridge is logging: its recording, the run command's future, how to name it."""
+
+    rec: RunRecording
+    future: Future[str]
+    number: int
+    total: int
+    name: str
+    said_start: bool = False
+    said_end: bool = False
+    refused: list[str] = field(default_factory=list)
 
 
 def _refused(text: str) -> Future[str]:
@@ -88,11 +111,17 @@ class LiveBridge:
     def __init__(self, config: RigConfig, backend: Backend, *, backend_name: str | None = None,
                  realtime: bool | None = None, settings: SupervisorSettings | None = None,
                  clock: SteppedClock | None = None, window_s: float = 5.0,
-                 ui_queue_blocks: int = UI_QUEUE_BLOCKS) -> None:
+                 ui_queue_blocks: int = UI_QUEUE_BLOCKS, log_dir: str | Path | None = None,
+                 operator: str = "") -> None:
+        """``log_dir``: one HDF5 log per test there (``rig tui --out``); None: no logs (headless tests).
+        ``operator``: recorded in the logs (default: the campaign's operator, else $USER)."""
         self.config = config
         self.backend = backend
         self.source = backend_name or backend.name
         self.clock = clock
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self.operator = operator
+        self._logged: list[_Logged] = []
         pacer_factory = None
         if clock is not None:   # the thread runs only the cycles granted (headless tests, frozen snapshots)
             realtime, pacer_factory = True, clock.pacer
@@ -131,18 +160,49 @@ class LiveBridge:
         self.supervisor.start_thread()
 
     def close(self) -> None:
-        """Stop the rig safely and disconnect; safe to call twice."""
+        """Stop the rig safely and disconnect; safe to call twice. A test still running is stopped
+        and its log closed as 'aborted', with the reason."""
         if self.closed:
             return
         self.closed = True
+        if self.supervisor.state not in SAFE_STATES:
+            for lg in self._logged:
+                lg.rec.interrupted = f"{SOURCE} closed during the run"
         if self.clock is not None:
             self.clock.release()       # let a stepped loop run its safe stop to the end
         try:
             self.supervisor.close()    # stop_thread: stop ramp, de-energise (estop if too slow); then off
         finally:
-            self.supervisor.stream.unsubscribe(self._sub)
-            if self._switch_interval is not None:
-                sys.setswitchinterval(self._switch_interval)
+            try:
+                self._close_logs()
+            finally:
+                self.supervisor.stream.unsubscribe(self._sub)
+                if self._switch_interval is not None:
+                    sys.setswitchinterval(self._switch_interval)
+
+    def _close_logs(self) -> None:
+        """Wait for each open log's reader to close it at its run's end; close it here if that never came."""
+        for lg in self._logged:
+            rec = lg.rec
+            if rec.wait_closed(LOG_CLOSE_TIMEOUT_S):
+                continue
+            why = "; ".join(lg.refused) or f"{SOURCE} closed and the run's end never reached the log"
+            try:
+                rec.close("stopped", why, 0.0, interrupted=True)
+            except RigError:
+                pass      # on record in rec.error; nothing left to show it on
+
+    @property
+    def setup_notes(self) -> tuple[str, ...]:
+        """What the setup screen says about this bridge beside the file and backend."""
+        logs = f"logs: one HDF5 log per test in {self.log_dir}" if self.log_dir is not None else \
+            "logs: off (no log directory given)"
+        return (logs,)
+
+    @property
+    def logs(self) -> tuple[Path, ...]:
+        """The logs of the tests this bridge ran (or is running), in order."""
+        return tuple(lg.rec.path for lg in self._logged)
 
     @property
     def state(self) -> State:
@@ -173,8 +233,63 @@ class LiveBridge:
                     else "no procedure loaded (choose and check a file on the setup screen, key 3)"
                 return self._track(name, _refused(f"run refused: {why}"))
             self._campaign = q is not None and len(q.items) > 1
-            return self._track(name, op.run(run))
+            if run is None:
+                return self._track(name, op.run(run))     # the supervisor says why not
+            return self._run(name, run)
         return self._track(name, getattr(op, name)())
+
+    def _run(self, label: str, run: QueuedRun) -> Future[str]:
+        """Send 'run' for the queue's current test; armed, its log is opened first (it sees the run start)."""
+        if self.log_dir is None or self.state is not State.ARMED or self.queue is None:
+            return self._track(label, self.supervisor.operator.run(run))   # not logged, or refused anyway
+        try:
+            lg = self._open_log(self.queue, run)
+        except (RigError, OSError) as exc:
+            self._campaign, self._auto = False, ""
+            return self._track(label, _refused(f"run refused: the test's log cannot be written: {exc}"))
+        fut = self._track(label, self.supervisor.operator.run(run))
+        lg.future = fut
+        return fut
+
+    def _open_log(self, q: RunQueue, run: QueuedRun) -> _Logged:
+        assert self.log_dir is not None
+        item = q.current
+        assert item is not None
+        number, total = q.cursor + 1, len(q.items)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        path = run_log_path(self.log_dir, run.name, number if q.campaign else None)
+        info = run_info(run.procedure, self.config, test_name=run.name, campaign=q.campaign,
+                        operator=self.operator or q.operator or os.environ.get("USER", ""), backend=self.source,
+                        parameters=item.parameters)
+        rec = RunRecording(self.supervisor.stream, path, info, self.config, run.procedure.acceptance, run.yielded,
+                           has_truth=getattr(self.backend, "truth_row", None) is not None, source=SOURCE,
+                           close_at_run_end=True)
+        lg = _Logged(rec, Future(), number, total, run.name)
+        self._logged.append(lg)
+        return lg
+
+    def _watch_logs(self) -> None:
+        """Say where a test's log is when it starts and how it was closed when it ends (UI thread)."""
+        for lg in self._logged:
+            rec = lg.rec
+            if lg.said_end:
+                continue
+            fut = lg.future
+            if not rec.closed and fut.done() and fut.exception() is not None and rec.reader.run_end is None:
+                lg.refused.append(f"run refused: {fut.exception()}")   # nothing ran: the log says why
+                try:
+                    rec.close("error", lg.refused[-1], 0.0)
+                except RigError:
+                    pass
+            if not rec.closed:
+                continue
+            lg.said_end = self._dirty = True
+            if rec.error is not None:
+                self.messages.append(Message(f"test {lg.number}/{lg.total} {lg.name}: the log failed: {rec.error}",
+                                             False))
+            elif rec.outcome is not None and lg.said_start:
+                self.messages.append(Message(result_line(lg.number, lg.total, lg.name, rec.outcome, rec.path),
+                                             rec.outcome.ok))
 
     def load(self, path: str | Path) -> RunQueue:
         """Load and check a procedure or campaign file (ProcedureError if refused); it becomes the queue."""
@@ -224,6 +339,7 @@ class LiveBridge:
             else:
                 feed.add_event(item)
                 self._on_event(item)
+        self._watch_logs()
         self._sequence()
         if items or self._view is None or self._dirty:   # nothing new: the same view, nothing to redraw
             self._view, self._dirty = self.view(), False
@@ -232,6 +348,13 @@ class LiveBridge:
     def _on_event(self, ev: Event) -> None:
         if ev.kind == "run_end":
             self.messages.append(Message(ev.message, ev.data.get("status") == "completed"))
+        elif ev.kind == "run_start":
+            for lg in self._logged:
+                if not lg.said_start and not lg.said_end:
+                    lg.said_start = True
+                    self.messages.append(Message(f"test {lg.number}/{lg.total} {lg.name} started; log {lg.rec.path}",
+                                                 True))
+                    break
         q = self.queue
         if q is None:
             return
@@ -260,7 +383,7 @@ class LiveBridge:
             self._auto = ""
             run = self.queue.next_run(self.config)
             if run is not None:
-                self._track(f"run {run.name}", self.supervisor.operator.run(run))
+                self._run(f"run {run.name}", run)
 
     def view(self) -> RigView:
         feed = self.feed
@@ -327,6 +450,10 @@ class WatchBridge:
 
     def start(self) -> None:
         self.started = True
+
+    @property
+    def setup_notes(self) -> tuple[str, ...]:
+        return (f"watching {self.path}: read-only; its log is written by the process that runs the test",)
 
     def close(self) -> None:
         """Close the log file; the run that writes it goes on."""

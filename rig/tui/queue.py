@@ -3,7 +3,8 @@
 A procedure file is a queue of one test; a campaign file one test per campaign test. Loading a
 file is loading *and* checking it with the same functions as ``rig check`` (``rig.procedure.load``
 and ``rig.procedure.check``), so nothing runs that the envelope check refused. The supervisor is
-given each test as a :class:`QueuedRun`, an iterable of segments carrying the test's name.
+given each test as a :class:`QueuedRun`, an iterable of segments carrying the test's name, each
+segment checked again as it starts (as ``rig run`` does: a Python procedure may branch).
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ import math
 from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rig.config import RigConfig
 from rig.procedure import Campaign, CampaignPlan, Plan, Procedure, check, load, loads
+from rig.procedure.envelope import guarded
 from rig.segment import Segment, SegmentResult
 
 PENDING = "pending"
@@ -22,14 +25,18 @@ PENDING = "pending"
 
 @dataclass(frozen=True)
 class QueuedRun:
-    """One test as the supervisor runs it: iterating opens a fresh plan of the procedure."""
+    """One test as the supervisor runs it: iterating opens a fresh plan of the procedure, each
+    segment checked against the envelope before it starts; ``yielded`` collects them (for the log)."""
 
     name: str
     procedure: Procedure = field(repr=False)
     config: RigConfig = field(repr=False)
+    plan: Plan = field(repr=False)
+    yielded: list[Segment] = field(default_factory=list, repr=False)
 
     def __iter__(self) -> Generator[Segment, SegmentResult | None, None]:
-        return self.procedure.open(self.config)
+        self.yielded.clear()
+        return guarded(self.procedure, self.config, self.plan, None, self.yielded)
 
 
 @dataclass
@@ -39,6 +46,7 @@ class QueueItem:
     plan: Plan
     status: str = PENDING           # pending | running | completed | stopped | tripped | estopped | error
     reason: str = ""
+    parameters: dict[str, Any] = field(default_factory=dict)   # the campaign's grid values (logged)
 
     @property
     def duration_s(self) -> float:
@@ -64,11 +72,14 @@ EMPTY_QUEUE = QueueView("no procedure loaded", (), -1, "", math.nan, math.nan, m
 class RunQueue:
     """Tests loaded from one file, in order, with a cursor on the one to run next."""
 
-    def __init__(self, source: str, title: str, items: list[QueueItem], plan_text: str) -> None:
+    def __init__(self, source: str, title: str, items: list[QueueItem], plan_text: str, *, campaign: str = "",
+                 operator: str = "") -> None:
         self.source = source
         self.title = title
         self.items = items
         self.plan_text = plan_text      # the same table 'rig check' prints
+        self.campaign = campaign        # the campaign's name ("" for a lone procedure)
+        self.operator = operator        # the campaign's operator, if it names one
         self.cursor = 0
 
     @classmethod
@@ -85,12 +96,14 @@ class RunQueue:
     def _checked(cls, target: Procedure | Campaign, path: str, config: RigConfig) -> RunQueue:
         plan = check(target, config)
         if isinstance(plan, CampaignPlan):
-            items = [QueueItem(t.name, t.origin, p) for t, p in plan.tests]
+            items = [QueueItem(t.name, t.origin, p, parameters=dict(t.parameters)) for t, p in plan.tests]
             c = plan.campaign
-            return cls(str(path), f"campaign {c.name}", items, plan.table(segments=False))
+            return cls(str(path), f"campaign {c.name}", items, plan.table(segments=False), campaign=c.name,
+                       operator=c.operator)
         assert isinstance(plan, Plan)
         proc = plan.procedure
-        return cls(str(path), proc.name, [QueueItem(proc.name, str(path), plan)], plan.table())
+        return cls(str(path), proc.name, [QueueItem(proc.name, str(path), plan, parameters=dict(proc.parameters))],
+                   plan.table())
 
     @property
     def current(self) -> QueueItem | None:
@@ -104,7 +117,7 @@ class RunQueue:
         item = self.current
         if item is None:
             return None
-        return QueuedRun(item.name, item.plan.procedure, config)
+        return QueuedRun(item.name, item.plan.procedure, config, item.plan)
 
     def started(self) -> None:
         item = self.current

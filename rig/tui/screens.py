@@ -142,6 +142,7 @@ class SetupScreen(RigScreen):
             yield Select([(n, n) for n in names], value=app.backend_choice if app.backend_choice in names
                          else Select.NULL, allow_blank=app.backend_choice not in names, id="backend",
                          disabled=app.bridge.mode != "live", compact=True, type_to_search=False)
+        yield Static("\n".join(app.bridge.setup_notes), id="setup-note", markup=False)
         with Horizontal(id="setup-main"):
             with VerticalScroll(id="plan-box"):
                 yield Static(app.plan_text, id="plan", markup=False)
@@ -157,6 +158,10 @@ class SetupScreen(RigScreen):
     def show_view(self, view: RigView) -> None:
         super().show_view(view)
         self.query_one("#queue-list", QueueList).show(view)
+        note = self.query_one("#setup-note", Static)
+        text = "\n".join(self.rig_app.bridge.setup_notes)     # the bridge changes with the backend
+        if str(note.content) != text:
+            note.update(text)
 
     def action_focus_file(self) -> None:
         self.query_one("#file", Input).focus()
