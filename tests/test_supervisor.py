@@ -11,7 +11,7 @@ import pytest
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_INDEX
 from rig.config import RigConfig, load_config
-from rig.errors import ProcedureError, RigError, TransitionError, TransportError
+from rig.errors import ConfigError, ProcedureError, RigError, TransitionError, TransportError
 from rig.lifecycle import State
 from rig.limits import DetectorSpec, LimitsConfig, limits_config
 from rig.pacing import Pacer
@@ -494,6 +494,31 @@ def test_a_long_cycle_is_a_limit_like_any_other(config):
     assert sup.pacer.overruns >= 1 and sup.pacer.skipped_deadlines >= 14
     stalled = rows[np.argmax(rows[:, C["period"]] > 0.010)]
     assert stalled[C["solenoid"]] == 0 and stalled[C["force_command"]] == 0
+
+
+def test_timing_limits_can_only_indicate_for_a_lockstep_plant(config):
+    """timing_limits='indicate': the same 15 ms stall is on record, and the run completes."""
+    clock = FakeClock()
+    clock.jumps[900] = 15_000_000
+    sup, _, sub = paced(config, clock, timing_limits="indicate")
+    assert sup.relaxed_limits == ("loop_stall",)
+    assert {d.name: d.action for d in sup.limits.detectors if d.kind == "overrun"} == \
+        {"loop_overrun": "indicate", "loop_stall": "indicate"}
+    result = sup.run(SHORT)
+    assert result.status == "completed"
+    rows, _, events = collect(sub)
+    stalls = [e for e in events if e.kind == "limit" and e.data["limit"] == "loop_stall"]
+    assert len(stalls) == 1 and stalls[0].data["action"] == "indicate"
+    assert rows[:, C["period"]].max() > 0.010 and sup.pacer.overruns >= 1
+    notes = [e for e in events if e.kind == "info" and e.data.get("timing_limits") == "indicate"]
+    assert len(notes) == 2 and notes[0].data["relaxed"] == ["loop_stall"]    # when opened, and in the run
+    assert "loop_stall" in notes[0].message and "harms nothing physical" in notes[0].message
+    assert notes[1] in result.events
+
+
+def test_timing_limits_is_act_or_indicate(config):
+    with pytest.raises(ConfigError, match="timing_limits = 'ignore'"):
+        make(config, timing_limits="ignore")
 
 
 def test_the_pacer_sleeps_to_absolute_deadlines():

@@ -13,6 +13,7 @@ brought there, and the run's end is an event with its status and reason.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -24,9 +25,9 @@ import numpy as np
 
 from rig.backend import Backend, Command, Sample
 from rig.channels import CONTROL_INDEX
-from rig.errors import BackendError, ProcedureError, RigError, TransitionError
+from rig.errors import BackendError, ConfigError, ProcedureError, RigError, TransitionError
 from rig.lifecycle import SAFE_STATES, Lifecycle, State
-from rig.limits import Firing, LimitChecker, most_severe
+from rig.limits import DetectorSpec, Firing, LimitChecker, limits_config, most_severe
 from rig.pacing import Pacer, RealtimeSession, enter_realtime
 from rig.segment import Segment, SegmentResult, Setpoint
 from rig.stream import Event, Stream
@@ -48,6 +49,7 @@ I_PERIOD, I_LATE, I_COMPUTE = _I["period"], _I["lateness"], _I["compute"]
 assert [n for n in _I if I_LAW0 <= _I[n] < I_LAW1] == ["V_I", "V_P", "V_D", "V_C", "V_S", "X", "Y"]
 
 RUN_STATUSES = ("completed", "stopped", "tripped", "estopped", "error")
+TIMING_LIMITS = ("act", "indicate")   # what overrun-kind limits do: their configured action, or only indicate
 _STATUS_RANK = {"completed": 0, "stopped": 1, "error": 2, "tripped": 3, "estopped": 4}
 
 
@@ -91,6 +93,11 @@ class _Run:
                 self.error = error
 
 
+def _indicating(spec: DetectorSpec) -> DetectorSpec:
+    """An overrun-kind detector that only indicates (timing_limits='indicate'); others unchanged."""
+    return dataclasses.replace(spec, action="indicate") if spec.kind == "overrun" else spec
+
+
 def _toward(value: float, target: float, step: float) -> float:
     if value < target:
         return min(target, value + step)
@@ -102,12 +109,25 @@ class Supervisor:
 
     def __init__(self, config: RigConfig, backend: Backend, *, stream: Stream | None = None,
                  law: Any = None, realtime: bool | None = None, settings: SupervisorSettings | None = None,
-                 pacer_factory: Any = None) -> None:
+                 pacer_factory: Any = None, timing_limits: str = "act") -> None:
+        """``timing_limits="indicate"``: the overrun-kind limits (a late cycle) only indicate, whatever
+        their configured action. For a lockstep simulator paced to the wall clock: its plant does not
+        advance while the loop is late, so a late cycle harms nothing physical. Recorded as an info
+        event when the rig is opened and at each run's start."""
         self.config = config
         self.backend = backend
         self.stream = stream if stream is not None else Stream()
         self.settings = settings if settings is not None else supervisor_settings(config)
-        self.limits = LimitChecker.from_config(config)
+        if timing_limits not in TIMING_LIMITS:
+            raise ConfigError(f"Supervisor: timing_limits = {timing_limits!r}: expected one of "
+                              f"{', '.join(TIMING_LIMITS)}")
+        self.timing_limits = timing_limits
+        specs = limits_config(config).detector
+        self.relaxed_limits: tuple[str, ...] = ()    # overrun limits made 'indicate' by timing_limits
+        if timing_limits == "indicate":
+            self.relaxed_limits = tuple(d.name for d in specs if d.kind == "overrun" and d.action != "indicate")
+            specs = tuple(_indicating(d) for d in specs)
+        self.limits = LimitChecker(specs)
         if law is None:
             from rig.control.law import AdaptiveForceLaw
             law = AdaptiveForceLaw.from_config(config)
@@ -163,6 +183,7 @@ class Supervisor:
         self._reset_outputs()
         self._xc = None
         self._transition("open", "backend opened")
+        self._note_timing_limits()
 
     def close(self) -> None:
         """Bring the rig to the safe state and disconnect: -> off."""
@@ -638,6 +659,16 @@ class Supervisor:
             or type(procedure).__name__
         self._run = _Run(self.time_s, self.cycle, procedure, auto_run)
         self._event("run_start", f"run started: {name}", {"procedure": str(name), "source": source})
+        self._note_timing_limits()
+
+    def _note_timing_limits(self) -> None:
+        """An info event if the timing limits only indicate (in every run's record, so in its log)."""
+        if self.timing_limits != "indicate":
+            return
+        names = ", ".join(self.relaxed_limits) or "none configured to act"
+        self._event("info", f"timing limits only indicate ({names}): a lockstep simulated plant does not "
+                    "advance while the loop is late, so a late cycle harms nothing physical",
+                    {"timing_limits": self.timing_limits, "relaxed": list(self.relaxed_limits)})
 
     def _start_running(self, reason: str) -> None:
         run = self._run
