@@ -12,7 +12,7 @@ from collections.abc import Iterable
 import can
 
 from drivers.can_codec import RigCodec
-from drivers.settings import CanSettings, SerialSettings
+from drivers.settings import can_settings
 from drivers.slcan_adapter import SlcanAdapter
 from drivers.virtual_rig import CanNode, PtyPort, RigNode, SerialNode
 from rig.config import RigConfig
@@ -25,10 +25,7 @@ class VirtualRigServer:
     def __init__(self, config: RigConfig, *, lockstep: bool = True, seed: int | None = None,
                  watchdog_ms: float | None = None, faults: Iterable[Fault] = (), vcan: str | None = None,
                  slcan: bool = True, serial: bool = True) -> None:
-        can_s = config.extra.get("can")
-        can_s = can_s if isinstance(can_s, CanSettings) else CanSettings()
-        ser_s = config.extra.get("serial")
-        ser_s = ser_s if isinstance(ser_s, SerialSettings) else SerialSettings()
+        can_s = can_settings(config)
         self.lockstep = lockstep
         self.node = RigNode(config, lockstep=lockstep, seed=seed, faults=faults,
                             watchdog_ms=can_s.watchdog_ms if watchdog_ms is None else watchdog_ms)
