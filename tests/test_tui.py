@@ -461,6 +461,31 @@ async def test_a_trip_closes_the_log_as_tripped(config, tmp_path):
     assert log.status == "tripped" and log.reason.startswith("p1_validity")
 
 
+# -- timing limits on the simulated rig -------------------------------------------------------------------------
+async def test_on_the_simulated_rig_timing_limits_only_indicate_and_the_ui_says_so(config, tmp_path):
+    rig = Rig(config)                                        # no file: the note is the first message
+    app = rig.app
+    note = "sim: timing limits only indicate (loop_stall); its plant waits for late cycles"
+    async with app.run_test(size=(80, 24)) as pilot:
+        assert rig.bridge.supervisor.timing_limits == "indicate"
+        assert app.message == (note, True)
+        await pilot.press("3")
+        assert str(app.screen.query_one("#setup-note", Static).content).splitlines()[1] == note
+        await pilot.press("2")
+        assert str(app.screen.query_one(LimitsTable).get_cell("loop_stall", "action")) == "indicate"
+        rig.run_until(lambda: any(e.kind == "info" and "timing limits only indicate" in e.message
+                                  for e in app.view.events), "the supervisor's info event")
+
+
+def test_a_paced_backend_keeps_its_timing_limits(config):
+    backend = SimBackend(config)
+    backend.paced = True                                     # as hardware is
+    bridge = LiveBridge(config, backend, clock=SteppedClock(config.control.rate_Hz))
+    assert bridge.supervisor.timing_limits == "act" and bridge.timing_note == ""
+    assert {d.name: d.action for d in bridge.supervisor.limits.detectors}["loop_stall"] == "trip"
+    assert len(bridge.setup_notes) == 1
+
+
 # -- choosing the backend --------------------------------------------------------------------------------------
 async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
     rig = Rig(config, write(tmp_path, "long.toml", LONG))
@@ -468,7 +493,8 @@ async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
     made: list[LiveBridge] = []
 
     def factory(name: str) -> LiveBridge:
-        made.append(LiveBridge(config, SimBackend(config), backend_name=name, clock=SteppedClock(1000.0)))
+        made.append(LiveBridge(config, SimBackend(config), backend_name=name, clock=SteppedClock(1000.0),
+                               timing_limits="act"))          # as the real can-virtual's paced link
         return made[-1]
 
     app.bridge_factory = factory

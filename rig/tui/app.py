@@ -183,6 +183,7 @@ class RigApp(App[int]):
         new.start()
         self.bridge = new
         self.backend_choice = name
-        self.message = (f"backend {name} open", True)
         self.tick()
+        note = f"; {new.timing_note}" if new.timing_note else ""
+        self.message = (f"backend {name} open{note}", True)
         return True

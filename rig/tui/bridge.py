@@ -14,6 +14,12 @@ one HDF5 log per test in ``log_dir``, subscribed just before the run command is 
 by its own reader thread at the run's end with the final status (completed, stopped, tripped,
 aborted), also when the UI is closed mid-run (then 'aborted').
 
+On the in-process simulator (a backend that is not paced: lockstep) the supervisor's timing
+limits only indicate (``Supervisor(timing_limits="indicate")``): paced to the wall clock on a
+shared machine the loop is sometimes late by more than the ``loop_stall`` limit, but the simulated
+plant does not advance while it is late, so nothing physical is at risk. The message line says so
+at start, and the setup screen for as long as it holds.
+
 :class:`WatchBridge` reads a log that ``rig run`` is writing in another process (HDF5 SWMR live
 reading through :mod:`rig.logs`). It cannot command that run: every command is refused with a
 message saying so, and closing it leaves the run alone.
@@ -112,9 +118,11 @@ class LiveBridge:
                  realtime: bool | None = None, settings: SupervisorSettings | None = None,
                  clock: SteppedClock | None = None, window_s: float = 5.0,
                  ui_queue_blocks: int = UI_QUEUE_BLOCKS, log_dir: str | Path | None = None,
-                 operator: str = "") -> None:
+                 operator: str = "", timing_limits: str | None = None) -> None:
         """``log_dir``: one HDF5 log per test there (``rig tui --out``); None: no logs (headless tests).
-        ``operator``: recorded in the logs (default: the campaign's operator, else $USER)."""
+        ``operator``: recorded in the logs (default: the campaign's operator, else $USER).
+        ``timing_limits``: the supervisor's (act | indicate); default: indicate on a backend that is
+        not paced (the in-process simulator), act on every other."""
         self.config = config
         self.backend = backend
         self.source = backend_name or backend.name
@@ -126,8 +134,13 @@ class LiveBridge:
         if clock is not None:   # the thread runs only the cycles granted (headless tests, frozen snapshots)
             realtime, pacer_factory = True, clock.pacer
             settings = clock.settings(settings or supervisor_settings(config))
+        if timing_limits is None:
+            timing_limits = "act" if backend.paced else "indicate"
         self.supervisor = Supervisor(config, backend, realtime=realtime, settings=settings,
-                                     pacer_factory=pacer_factory)
+                                     pacer_factory=pacer_factory, timing_limits=timing_limits)
+        relaxed = self.supervisor.relaxed_limits
+        self.timing_note = f"sim: timing limits only indicate ({', '.join(relaxed)}); its plant waits for " \
+            "late cycles" if relaxed else ""
         self._sub = self.supervisor.stream.subscribe("tui", maxsize=ui_queue_blocks)
         self.feed = Feed(self.supervisor.rate_Hz, window_s, paced=self.supervisor.realtime)
         self.queue: RunQueue | None = None
@@ -158,6 +171,8 @@ class LiveBridge:
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, LOOP_SWITCH_INTERVAL_S))
         self.supervisor.start_thread()
+        if self.timing_note:
+            self.messages.append(Message(self.timing_note, True))
 
     def close(self) -> None:
         """Stop the rig safely and disconnect; safe to call twice. A test still running is stopped
@@ -197,7 +212,7 @@ class LiveBridge:
         """What the setup screen says about this bridge beside the file and backend."""
         logs = f"logs: one HDF5 log per test in {self.log_dir}" if self.log_dir is not None else \
             "logs: off (no log directory given)"
-        return (logs,)
+        return (logs, self.timing_note) if self.timing_note else (logs,)
 
     @property
     def logs(self) -> tuple[Path, ...]:
