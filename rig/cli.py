@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         "6 log error. 'rig COMMAND --help' explains each command.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module in COMMANDS.items():
+    for module in COMMANDS.values():
         try:
             mod = importlib.import_module(f"rig.commands.{module}")
         except ModuleNotFoundError as exc:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 from hypothesis import settings
 
+from rig.config import RigConfig, load_config
+
 # Compiled (numba) functions load on their first call: no per-example deadline, the suite's own
 # time is what is budgeted. Tests never depend on timing.
 settings.register_profile("rig", deadline=None)
 settings.load_profile("rig")
-
-from rig.config import RigConfig, load_config
 
 
 @pytest.fixture(scope="session")
