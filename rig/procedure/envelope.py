@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Generator, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -392,23 +393,35 @@ def _dry_run(proc: Procedure, config: RigConfig) -> Iterator[Segment]:
     result: SegmentResult | None = None
     start = Setpoint(0.0, 0.0)
     while True:
-        try:
-            with schema.location(proc.source, f"segment[{i}]"):
-                seg = next(gen) if result is None else gen.send(result)
-        except StopIteration:
+        seg = _pull(gen, result, proc, i)
+        if seg is _END:
             return
-        except ProcedureError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a bug in a Python procedure is a bad procedure
-            from rig.procedure.loader import _python_error
-
-            raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc
         yield seg
         # the caller checked it; hand the generator what the supervisor would (no measurements)
         end = _end_setpoint(seg, start)
         result = SegmentResult(name=getattr(seg, "name", ""), completed=True, end_setpoint=end, metrics={})
         start = end
         i += 1
+
+
+_END = object()
+
+
+def _pull(gen: Generator[Segment, SegmentResult | None, None], result: SegmentResult | None, proc: Procedure,
+          i: int) -> Any:
+    """The procedure's next segment (``_END`` when it is done), its errors located at segment[i]. A bug in
+    a Python procedure is a bad procedure: it stops a check with a clear error, and a run safely."""
+    try:
+        with schema.location(proc.source, f"segment[{i}]"):
+            return next(gen) if result is None else gen.send(result)
+    except StopIteration:
+        return _END
+    except ProcedureError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        from rig.procedure.loader import _python_error
+
+        raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc
 
 
 def _end_setpoint(seg: Segment, start: Setpoint) -> Setpoint:
@@ -450,17 +463,9 @@ def guarded(proc: Procedure, config: RigConfig, plan: Plan, envelope: Envelope |
     t = 0.0
     i = 0
     while True:
-        try:
-            with schema.location(proc.source, f"segment[{i}]"):
-                seg = next(gen) if result is None else gen.send(result)
-        except StopIteration:
+        seg = _pull(gen, result, proc, i)
+        if seg is _END:
             return
-        except ProcedureError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a bug in a Python procedure stops the run safely
-            from rig.procedure.loader import _python_error
-
-            raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc
         if not (i < len(seen) and _same(seg, seen[i])):
             check_segment(seg, start, env, proc.source, f"segment[{i}]", i, t)
         if yielded is not None:
