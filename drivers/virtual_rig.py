@@ -15,6 +15,7 @@ import os
 import select
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -130,7 +131,7 @@ class RigNode:
             return s, events
 
 
-class _NodeThread:
+class _NodeThread(ABC):
     """Shared clockwork of the transports: real-time ticks, heartbeats, start and stop."""
 
     def __init__(self, node: RigNode, heartbeat_period_s: float = HEARTBEAT_PERIOD_S) -> None:
@@ -185,20 +186,24 @@ class _NodeThread:
         return STATE_OPERATIONAL if self.node.armed else STATE_STOPPED
 
     # transport hooks
+    @abstractmethod
     def _receive(self, timeout: float) -> None:
-        raise NotImplementedError
+        """Take what the transport received, waiting up to timeout seconds."""
 
+    @abstractmethod
     def _send_sample(self, sample: Sample) -> None:
-        raise NotImplementedError
+        """Send one period's sample."""
 
+    @abstractmethod
     def _send_event(self, event: NodeEvent) -> None:
-        raise NotImplementedError
+        """Report a fault (or its clearing)."""
 
+    @abstractmethod
     def _heartbeat(self) -> None:
-        raise NotImplementedError
+        """Send the node's heartbeat."""
 
-    def _close(self) -> None:
-        pass
+    def _close(self) -> None:  # noqa: B027 - optional hook: most transports close nothing more
+        """Release the transport (optional)."""
 
 
 class CanNode(_NodeThread):

@@ -13,6 +13,7 @@ Kinds: ramp, hold, sine_disturbance, sine_force, sweep, curve (paper section 6).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -49,7 +50,7 @@ def raised_cosine_taper(t_s: np.ndarray, duration_s: float, taper_s: float) -> n
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class SegmentBase:
+class SegmentBase(ABC):
     """Fields every kind has; validation on construction."""
 
     kind: ClassVar[str] = ""
@@ -77,7 +78,7 @@ class SegmentBase:
             object.__setattr__(self, "name", self.default_name())
 
     # hooks each kind overrides
-    def _derive(self, failure: Fail) -> None:
+    def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         """Cross-field checks and derived values (duration_s of cycle-based kinds)."""
 
     def default_name(self) -> str:
@@ -92,8 +93,9 @@ class SegmentBase:
         """Highest frequency in the commands (0 for ramps and holds)."""
         return 0.0
 
+    @abstractmethod
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Force command (N) and position setpoint (m) at t_s seconds into the segment."""
 
     def to_table(self) -> dict[str, Any]:
         """The segment as a TOML table (kind first, defaults left out): what a file would say."""
@@ -189,7 +191,7 @@ class SineDisturbance(SegmentBase):
     taper_cycles: float = spec("", "Cycles of raised-cosine taper in, and again out", 0.0, default=1.0)
     duration_s: float = derived("set by cycles / frequency_Hz")
 
-    def _derive(self, failure: Fail) -> None:
+    def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         _check_taper(failure, self.taper_cycles, self.cycles)
         object.__setattr__(self, "duration_s", self.cycles / self.frequency_Hz)
 
@@ -226,7 +228,7 @@ class SineForce(SegmentBase):
                                 default=None)
     duration_s: float = derived("set by cycles / frequency_Hz")
 
-    def _derive(self, failure: Fail) -> None:
+    def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         _check_taper(failure, self.taper_cycles, self.cycles)
         object.__setattr__(self, "duration_s", self.cycles / self.frequency_Hz)
 
@@ -277,7 +279,7 @@ class Sweep(SegmentBase):
     duration_s: float | None = spec("s", "swept: time of the chirp (stepped: set by the steps)", 0.0,
                                     lo_open=True, default=None)
 
-    def _derive(self, failure: Fail) -> None:
+    def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         if self.start_frequency_Hz == self.stop_frequency_Hz:
             raise failure("stop_frequency_Hz", self.stop_frequency_Hz,
                           "must differ from start_frequency_Hz (use sine_force for one frequency)")
@@ -417,7 +419,7 @@ class Curve(SegmentBase):
         sign = 1.0 if self.direction == "positive" else -1.0
         return sign * self.car_body_mass_kg / self.bogies_per_car * self.lateral_acceleration_m_s2
 
-    def _derive(self, failure: Fail) -> None:
+    def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         length = (self.straight_before_m + self.transition_m + self.curve_length_m + self.exit_m
                   + self.straight_after_m)
         object.__setattr__(self, "duration_s", length / self.speed_m_s)
