@@ -50,12 +50,13 @@ def realistic_blocks(n_blocks: int, width: int, seed: int = 1) -> list[np.ndarra
             lsb = amp * 4 / 65536
             col = np.round(col / lsb) * lsb
         data[:, j] = col
-    return [data[i * BLOCK_ROWS:(i + 1) * BLOCK_ROWS] for i in range(n_blocks)]
+    return [data[i * BLOCK_ROWS : (i + 1) * BLOCK_ROWS] for i in range(n_blocks)]
 
 
 def throughput(directory: Path, seconds: float, settings: LoggingSettings, name: str) -> dict[str, float]:
     channels = (Channel("time", "s", "Run time"),) + tuple(
-        Channel(f"ch{j:02d}", "1", f"bench channel {j}") for j in range(1, N_CHANNELS))
+        Channel(f"ch{j:02d}", "1", f"bench channel {j}") for j in range(1, N_CHANNELS)
+    )
     pool = realistic_blocks(64, N_CHANNELS)
     path = directory / f"{name}.h5"
     w = LogWriter(path, RunInfo(test_name="bench throughput"), channels=channels, settings=settings)
@@ -69,22 +70,33 @@ def throughput(directory: Path, seconds: float, settings: LoggingSettings, name:
         w.submit(SampleBlock(block))
         rows += BLOCK_ROWS
         k += 1
-        while w.queued > 32:             # back-pressure: measure the writer, not the queue bound
+        while w.queued > 32:  # back-pressure: measure the writer, not the queue bound
             time.sleep(0.0005)
     w.close("completed", "bench")
     elapsed = time.perf_counter() - t0
     size = path.stat().st_size
-    return {"rows_per_s": rows / elapsed, "MB_per_s": rows * N_CHANNELS * 8 / elapsed / 1e6,
-            "compression_ratio": size / (rows * N_CHANNELS * 8), "dropped_blocks": w.dropped_blocks,
-            "rows": rows, "writer_cpu_s": w.cpu_time_s, "elapsed_s": elapsed}
+    return {
+        "rows_per_s": rows / elapsed,
+        "MB_per_s": rows * N_CHANNELS * 8 / elapsed / 1e6,
+        "compression_ratio": size / (rows * N_CHANNELS * 8),
+        "dropped_blocks": w.dropped_blocks,
+        "rows": rows,
+        "writer_cpu_s": w.cpu_time_s,
+        "elapsed_s": elapsed,
+    }
 
 
 def cpu_share_1kHz(directory: Path, seconds: float, settings: LoggingSettings) -> dict[str, float]:
     nc, nt = len(CONTROL_CHANNELS), len(TRUTH_CHANNELS)
     base = realistic_blocks(4, nc + nt, seed=2)
     data = np.concatenate(base)
-    w = LogWriter(directory / "rate.h5", RunInfo(test_name="bench 1 kHz"), channels=CONTROL_CHANNELS,
-                  truth_channels=TRUTH_CHANNELS, settings=settings)
+    w = LogWriter(
+        directory / "rate.h5",
+        RunInfo(test_name="bench 1 kHz"),
+        channels=CONTROL_CHANNELS,
+        truth_channels=TRUTH_CHANNELS,
+        settings=settings,
+    )
     w.start()
     period = 1e-3
     n_rows = int(seconds / period)
@@ -93,7 +105,7 @@ def cpu_share_1kHz(directory: Path, seconds: float, settings: LoggingSettings) -
     i = 0
     while i < n_rows:
         due = min(n_rows, int((time.perf_counter() - t0) / period) + 1)
-        while i < due:                   # one row per block, as a supervisor publishing every cycle
+        while i < due:  # one row per block, as a supervisor publishing every cycle
             row = data[i % len(data)]
             block = row[None, :nc].copy()
             block[0, 0] = i * period
@@ -102,10 +114,14 @@ def cpu_share_1kHz(directory: Path, seconds: float, settings: LoggingSettings) -
         time.sleep(max(0.0, t0 + i * period - time.perf_counter()))
     elapsed = time.perf_counter() - t0
     w.close("completed", "bench")
-    return {"cpu_share_percent": 100.0 * (w.cpu_time_s - cpu0) / elapsed,
-            "process_cpu_share_percent": 100.0 * (time.process_time() - p0) / elapsed,
-            "rows": n_rows, "dropped_blocks": w.dropped_blocks, "elapsed_s": elapsed,
-            "columns": nc + nt}
+    return {
+        "cpu_share_percent": 100.0 * (w.cpu_time_s - cpu0) / elapsed,
+        "process_cpu_share_percent": 100.0 * (time.process_time() - p0) / elapsed,
+        "rows": n_rows,
+        "dropped_blocks": w.dropped_blocks,
+        "elapsed_s": elapsed,
+        "columns": nc + nt,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,26 +136,41 @@ def main(argv: list[str] | None = None) -> int:
         fast = throughput(d, seconds, default, "threads")
         inline = throughput(d, seconds / 2, replace(default, compress_threads=0), "inline")
         rate = cpu_share_1kHz(d, seconds, default)
-    print(f"throughput, {N_CHANNELS} channels: {fast['rows_per_s']:,.0f} rows/s ({fast['MB_per_s']:.0f} MB/s raw, "
-          f"stored {fast['compression_ratio']:.2f} of raw); compression in the writer thread only: "
-          f"{inline['rows_per_s']:,.0f} rows/s")
-    print(f"1 kHz, {rate['columns']} columns, one row per block: writer CPU {rate['cpu_share_percent']:.2f} % of "
-          f"one core (whole process incl. producer {rate['process_cpu_share_percent']:.1f} %)")
+    print(
+        f"throughput, {N_CHANNELS} channels: {fast['rows_per_s']:,.0f} rows/s ({fast['MB_per_s']:.0f} MB/s raw, "
+        f"stored {fast['compression_ratio']:.2f} of raw); compression in the writer thread only: "
+        f"{inline['rows_per_s']:,.0f} rows/s"
+    )
+    print(
+        f"1 kHz, {rate['columns']} columns, one row per block: writer CPU {rate['cpu_share_percent']:.2f} % of "
+        f"one core (whole process incl. producer {rate['process_cpu_share_percent']:.1f} %)"
+    )
     result = {
-        "bench": "log_throughput", "quick": args.quick, "seconds": seconds, "channels": N_CHANNELS,
-        "rows_per_s": round(fast["rows_per_s"]), "rows_per_s_target": 200_000,
+        "bench": "log_throughput",
+        "quick": args.quick,
+        "seconds": seconds,
+        "channels": N_CHANNELS,
+        "rows_per_s": round(fast["rows_per_s"]),
+        "rows_per_s_target": 200_000,
         "rows_per_s_inline_compression": round(inline["rows_per_s"]),
-        "rows_per_writer_cpu_s": round(fast["rows"] / fast["writer_cpu_s"]),   # independent of other load
-        "raw_MB_per_s": round(fast["MB_per_s"], 1), "stored_fraction": round(fast["compression_ratio"], 3),
-        "cpu_share_1kHz_percent": round(rate["cpu_share_percent"], 3), "cpu_share_target_percent": 2.0,
+        "rows_per_writer_cpu_s": round(fast["rows"] / fast["writer_cpu_s"]),  # independent of other load
+        "raw_MB_per_s": round(fast["MB_per_s"], 1),
+        "stored_fraction": round(fast["compression_ratio"], 3),
+        "cpu_share_1kHz_percent": round(rate["cpu_share_percent"], 3),
+        "cpu_share_target_percent": 2.0,
         "process_cpu_share_1kHz_percent": round(rate["process_cpu_share_percent"], 2),
         "dropped_blocks": fast["dropped_blocks"] + inline["dropped_blocks"] + rate["dropped_blocks"],
-        "settings": {"compression": default.compression, "level": default.compression_level,
-                     "compress_threads": default.compress_threads, "chunk_rows": default.chunk_rows,
-                     "flush_interval_s": default.flush_interval_s},
+        "settings": {
+            "compression": default.compression,
+            "level": default.compression_level,
+            "compress_threads": default.compress_threads,
+            "chunk_rows": default.chunk_rows,
+            "flush_interval_s": default.flush_interval_s,
+        },
     }
-    result["ok"] = (result["rows_per_s"] >= 200_000 and result["cpu_share_1kHz_percent"] < 2.0
-                    and result["dropped_blocks"] == 0)
+    result["ok"] = (
+        result["rows_per_s"] >= 200_000 and result["cpu_share_1kHz_percent"] < 2.0 and result["dropped_blocks"] == 0
+    )
     print(json.dumps(result))
     return 0
 

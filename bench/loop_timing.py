@@ -43,9 +43,11 @@ C = CONTROL_INDEX
 def procedure(seconds: float) -> list:
     ramp = min(1.0, seconds / 6)
     sine = max(1.0, round(seconds - 2 * ramp - 0.5))
-    return [Ramp(force_N=33_000.0, duration_s=ramp),
-            SineDisturbance(amplitude_m=0.0125, frequency_Hz=1.0, cycles=sine, taper_cycles=min(1.0, sine / 2)),
-            Ramp(force_N=0.0, duration_s=ramp)]
+    return [
+        Ramp(force_N=33_000.0, duration_s=ramp),
+        SineDisturbance(amplitude_m=0.0125, frequency_Hz=1.0, cycles=sine, taper_cycles=min(1.0, sine / 2)),
+        Ramp(force_N=0.0, duration_s=ramp),
+    ]
 
 
 def pct(x: np.ndarray, q: float) -> float:
@@ -59,8 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the loop thread to this CPU")
     ap.add_argument("--no-rt", action="store_true", help="do not ask for SCHED_FIFO or mlockall")
     ap.add_argument("--spin-us", type=float, default=None, help="spin this long before each deadline")
-    ap.add_argument("--no-stall-trip", action="store_true",
-                    help="overrun detectors only indicate, so a stall is measured instead of ending the run")
+    ap.add_argument(
+        "--no-stall-trip",
+        action="store_true",
+        help="overrun detectors only indicate, so a stall is measured instead of ending the run",
+    )
     args = ap.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (3.0 if args.quick else 60.0)
 
@@ -86,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     events = []
     done = threading.Event()
 
-    def drain() -> None:   # a subscriber on its own thread, as the HDF5 writer is
+    def drain() -> None:  # a subscriber on its own thread, as the HDF5 writer is
         while not done.is_set() or not sub.closed:
             for it in sub.get_all(timeout=0.05):
                 (blocks.append(it.rows) if isinstance(it, SampleBlock) else events.append(it))
@@ -134,20 +139,30 @@ def main(argv: list[str] | None = None) -> int:
         "realtime": sup.realtime_notes,
         "target_met": bool(pct(late, 99) < 200e-6 and np.sum(late > 1e-3) == 0),
     }
-    print(f"loop timing, {out['cycles']} paced cycles from arming on ({seconds:g} s), run {result.status}; "
-          f"{out['warmup_cycles']} warm-up cycles in ready, worst lateness {out['warmup_lateness_max_us']:.0f} us")
+    print(
+        f"loop timing, {out['cycles']} paced cycles from arming on ({seconds:g} s), run {result.status}; "
+        f"{out['warmup_cycles']} warm-up cycles in ready, worst lateness {out['warmup_lateness_max_us']:.0f} us"
+    )
     for note in sup.realtime_notes:
         print(f"  realtime: {note}")
     print(f"  sleep: {out['sleep_method']}")
-    print(f"  period   p50 {out['period_p50_us']:8.1f} us  p99 {out['period_p99_us']:8.1f}  "
-          f"p99.9 {out['period_p999_us']:8.1f}  max {out['period_max_us']:8.1f}")
-    print(f"  lateness p50 {out['lateness_p50_us']:8.1f} us  p99 {out['lateness_p99_us']:8.1f}  "
-          f"p99.9 {out['lateness_p999_us']:8.1f}  max {out['lateness_max_us']:8.1f}")
-    print(f"  compute  p50 {out['compute_p50_us']:8.1f} us  p99 {out['compute_p99_us']:8.1f}  "
-          f"max {out['compute_max_us']:8.1f}")
-    print(f"  overruns {out['overruns']}, skipped deadlines {out['skipped_deadlines']}, "
-          f"cycles later than 1 ms {out['late_over_1ms']}; target (p99 < 200 us, none > 1 ms) "
-          f"{'met' if out['target_met'] else 'NOT met'}")
+    print(
+        f"  period   p50 {out['period_p50_us']:8.1f} us  p99 {out['period_p99_us']:8.1f}  "
+        f"p99.9 {out['period_p999_us']:8.1f}  max {out['period_max_us']:8.1f}"
+    )
+    print(
+        f"  lateness p50 {out['lateness_p50_us']:8.1f} us  p99 {out['lateness_p99_us']:8.1f}  "
+        f"p99.9 {out['lateness_p999_us']:8.1f}  max {out['lateness_max_us']:8.1f}"
+    )
+    print(
+        f"  compute  p50 {out['compute_p50_us']:8.1f} us  p99 {out['compute_p99_us']:8.1f}  "
+        f"max {out['compute_max_us']:8.1f}"
+    )
+    print(
+        f"  overruns {out['overruns']}, skipped deadlines {out['skipped_deadlines']}, "
+        f"cycles later than 1 ms {out['late_over_1ms']}; target (p99 < 200 us, none > 1 ms) "
+        f"{'met' if out['target_met'] else 'NOT met'}"
+    )
     print(json.dumps(out))
     return 0
 

@@ -32,8 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     t0 = time.perf_counter()
-    figures, extra = paper_table(cfg, seed=args.seed, substep_factor=args.substep_factor,
-                                 progress=None if args.json else (lambda m: print(f"  running {m}", flush=True)))
+    figures, extra = paper_table(
+        cfg,
+        seed=args.seed,
+        substep_factor=args.substep_factor,
+        progress=None if args.json else (lambda m: print(f"  running {m}", flush=True)),
+    )
     extra["wall_s"] = time.perf_counter() - t0
     if not args.json:
         print(format_table(figures))

@@ -83,13 +83,24 @@ def write_log(path: Path, duration_s: float) -> None:
 
     cfg = load_config()
     cycles = max(4, int((duration_s - 12.0) * FREQUENCY_HZ))
-    segs = [("settle", "hold", 5.0), ("ramp to 33 kN", "ramp", 2.0), ("hold", "hold", 3.0),
-            ("disturbance", "sine_disturbance", cycles / FREQUENCY_HZ), ("ramp back", "ramp", 2.0)]
+    segs = [
+        ("settle", "hold", 5.0),
+        ("ramp to 33 kN", "ramp", 2.0),
+        ("hold", "hold", 3.0),
+        ("disturbance", "sine_disturbance", cycles / FREQUENCY_HZ),
+        ("ramp back", "ramp", 2.0),
+    ]
     starts = np.concatenate([[0.0], np.cumsum([d for _, _, d in segs])])
     n = int(round(starts[-1] * RATE_HZ))
-    info = RunInfo(test_name=f"endurance {duration_s:g} s", procedure_name="endurance",
-                   procedure_text=PROCEDURE.format(cycles=cycles), config_text=cfg.text,
-                   config_parsed=config_as_dict(cfg), backend="synthetic", rate_Hz=RATE_HZ)
+    info = RunInfo(
+        test_name=f"endurance {duration_s:g} s",
+        procedure_name="endurance",
+        procedure_text=PROCEDURE.format(cycles=cycles),
+        config_text=cfg.text,
+        config_parsed=config_as_dict(cfg),
+        backend="synthetic",
+        rate_Hz=RATE_HZ,
+    )
     w = LogWriter(path, info, channels=CONTROL_CHANNELS, truth_channels=TRUTH_CHANNELS, overwrite=True)
     w.start()
     ci, ti = CONTROL_INDEX, TRUTH_INDEX
@@ -102,9 +113,15 @@ def write_log(path: Path, duration_s: float) -> None:
         t = k / RATE_HZ
         while next_seg < len(segs) and starts[next_seg] <= t[-1]:
             name, kind, d = segs[next_seg]
-            w.submit(Event(float(starts[next_seg]), "segment", "running", f"segment {next_seg}: {name}",
-                           {"index": next_seg, "name": name, "kind": kind, "duration_s": d,
-                            "speed_compensation": True}))
+            w.submit(
+                Event(
+                    float(starts[next_seg]),
+                    "segment",
+                    "running",
+                    f"segment {next_seg}: {name}",
+                    {"index": next_seg, "name": name, "kind": kind, "duration_s": d, "speed_compensation": True},
+                )
+            )
             next_seg += 1
         fc = np.interp(t, [starts[1], starts[2], starts[4], starts[5]], [0.0, FORCE_N, FORCE_N, 0.0])
         td = np.clip(t - t_d0, 0.0, t_d1 - t_d0)
@@ -134,12 +151,19 @@ def write_log(path: Path, duration_s: float) -> None:
         truth = np.zeros((t.size, len(TRUTH_CHANNELS)))
         truth[:, ti["actuator_flow"]] = v * AREA_M2
         truth[:, ti["force"]] = f
-        while w.queued > 16:        # keep the writer's queue short: this process's memory stays small
+        while w.queued > 16:  # keep the writer's queue short: this process's memory stays small
             time.sleep(0.002)
         while not w.submit(SampleBlock(rows, truth)):
             time.sleep(0.005)
-    w.submit(Event(float(starts[-1]), "state", "stopping", "running -> stopping: procedure completed",
-                   {"from": "running", "to": "stopping"}))
+    w.submit(
+        Event(
+            float(starts[-1]),
+            "state",
+            "stopping",
+            "running -> stopping: procedure completed",
+            {"from": "running", "to": "stopping"},
+        )
+    )
     w.close("completed", "procedure completed")
 
 
@@ -159,8 +183,7 @@ print(json.dumps({"wall_s": wall, "peak_rss_MB": rss, "rows": t.info["rows"], "f
 
 
 def report_in_child(log: Path, out: Path) -> dict:
-    res = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out)], capture_output=True, text=True,
-                         check=True)
+    res = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out)], capture_output=True, text=True, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -179,16 +202,33 @@ def main() -> None:
             r = report_in_child(log, Path(d) / f"report-{label}")
             r.update(duration_s=dur, log_MB=log.stat().st_size / 1e6, write_s=made)
             results[label] = r
-            print(f"{label}: {dur:g} s log ({r['rows']} rows, {r['log_MB']:.0f} MB): report {r['wall_s']:.2f} s, "
-                  f"peak RSS {r['peak_rss_MB']:.0f} MB", file=sys.stderr)
+            print(
+                f"{label}: {dur:g} s log ({r['rows']} rows, {r['log_MB']:.0f} MB): report {r['wall_s']:.2f} s, "
+                f"peak RSS {r['peak_rss_MB']:.0f} MB",
+                file=sys.stderr,
+            )
     lo, sh = results["long"], results["short"]
-    print(json.dumps({"bench": "report_speed", "quick": args.quick, "log_duration_s": long_s, "rate_Hz": RATE_HZ,
-                      "rows": lo["rows"], "report_s": round(lo["wall_s"], 3), "target_s": 30.0,
-                      "within_target": lo["wall_s"] < 30.0, "peak_rss_MB": round(lo["peak_rss_MB"], 1),
-                      "short_log_duration_s": long_s / 10, "short_report_s": round(sh["wall_s"], 3),
-                      "short_peak_rss_MB": round(sh["peak_rss_MB"], 1),
-                      "rss_growth_MB": round(lo["peak_rss_MB"] - sh["peak_rss_MB"], 1),
-                      "log_MB": round(lo["log_MB"], 1), "residual_force_N": lo["residual_force_N"]}))
+    print(
+        json.dumps(
+            {
+                "bench": "report_speed",
+                "quick": args.quick,
+                "log_duration_s": long_s,
+                "rate_Hz": RATE_HZ,
+                "rows": lo["rows"],
+                "report_s": round(lo["wall_s"], 3),
+                "target_s": 30.0,
+                "within_target": lo["wall_s"] < 30.0,
+                "peak_rss_MB": round(lo["peak_rss_MB"], 1),
+                "short_log_duration_s": long_s / 10,
+                "short_report_s": round(sh["wall_s"], 3),
+                "short_peak_rss_MB": round(sh["peak_rss_MB"], 1),
+                "rss_growth_MB": round(lo["peak_rss_MB"] - sh["peak_rss_MB"], 1),
+                "log_MB": round(lo["log_MB"], 1),
+                "residual_force_N": lo["residual_force_N"],
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

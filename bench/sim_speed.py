@@ -55,8 +55,17 @@ def main(argv: list[str] | None = None) -> int:
     sim_s, wall = run(seconds)
     rtf = sim_s / wall
     print(f"{sim_s:g} s simulated in {wall:.3f} s wall: {rtf:.1f} x real time (target >= 50)")
-    print(json.dumps({"simulated_s": sim_s, "wall_s": round(wall, 4), "realtime_factor": round(rtf, 2),
-                      "per_cycle_us": round(wall / (sim_s * 1000) * 1e6, 2), "target": 50}))
+    print(
+        json.dumps(
+            {
+                "simulated_s": sim_s,
+                "wall_s": round(wall, 4),
+                "realtime_factor": round(rtf, 2),
+                "per_cycle_us": round(wall / (sim_s * 1000) * 1e6, 2),
+                "target": 50,
+            }
+        )
+    )
     return 0
 
 

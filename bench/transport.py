@@ -64,9 +64,14 @@ def run_loop(backend: Backend, cfg, cycles: int, node=None, paced: bool = False)
         wall = time.perf_counter() - t0
         health = backend.health()
     lat = np.array(node.sample_to_command_ns if node is not None else local, dtype=float) / 1e3
-    return {"loop_rate_Hz": cycles / wall, "latency_p50_us": float(np.percentile(lat, 50)),
-            "latency_p99_us": float(np.percentile(lat, 99)), "cycles": cycles, "dropped": health.dropped,
-            "ok": health.ok}
+    return {
+        "loop_rate_Hz": cycles / wall,
+        "latency_p50_us": float(np.percentile(lat, 50)),
+        "latency_p99_us": float(np.percentile(lat, 99)),
+        "cycles": cycles,
+        "dropped": health.dropped,
+        "ok": health.ok,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,8 +96,10 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"{'transport':22s} {'loop rate':>12s} {'p50':>10s} {'p99':>10s} {'dropped':>8s}")
     for name, r in results.items():
-        print(f"{name:22s} {r['loop_rate_Hz']:9.0f} Hz {r['latency_p50_us']:7.0f} us {r['latency_p99_us']:7.0f} us "
-              f"{r['dropped']:8d}")
+        print(
+            f"{name:22s} {r['loop_rate_Hz']:9.0f} Hz {r['latency_p50_us']:7.0f} us {r['latency_p99_us']:7.0f} us "
+            f"{r['dropped']:8d}"
+        )
     print(json.dumps({"bench": "transport", "cycles": cycles, "results": results}))
     return 0
 

@@ -46,8 +46,9 @@ def indicate_overruns(config: RigConfig) -> RigConfig:
     """The configuration with the loop-timing detectors only indicating: a stall of this (virtual)
     machine must not trip the run halfway and change what is being measured; the lateness figures
     are reported instead."""
-    dets = tuple(dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d
-                 for d in limits_config(config).detector)
+    dets = tuple(
+        dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d for d in limits_config(config).detector
+    )
     return dataclasses.replace(config, extra={**config.extra, "limits": LimitsConfig(dets)})
 
 
@@ -71,12 +72,12 @@ async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
         await pilot.press("r")
         while bridge.supervisor.state is not State.RUNNING:
             await asyncio.sleep(0.05)
-        await asyncio.sleep(1.0)                 # the plots fill, the procedure is well under way
-        app.polling = ui                         # baseline: the same process and run, no UI redraws
+        await asyncio.sleep(1.0)  # the plots fill, the procedure is well under way
+        app.polling = ui  # baseline: the same process and run, no UI redraws
         pacer = bridge.supervisor.pacer
         over0 = pacer.overruns if pacer else 0
         ticks0, drop0 = ticks, bridge.feed.dropped_rows
-        loop = bridge.supervisor.stream.subscribe("bench", maxsize=1_000_000)   # the loop's own timing
+        loop = bridge.supervisor.stream.subscribe("bench", maxsize=1_000_000)  # the loop's own timing
         cpu0, wall0 = time.thread_time(), time.perf_counter()
         await asyncio.sleep(seconds)
         cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
@@ -95,7 +96,7 @@ async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:
         "ui_rate_Hz": rate_Hz,
         "screen": "monitor 80x24",
         "measured_s": round(wall, 3),
-        "state_at_end": state,                    # running: nothing stopped the run meanwhile
+        "state_at_end": state,  # running: nothing stopped the run meanwhile
         "ticks": n_ticks,
         "ticks_per_s": round(n_ticks / wall, 2),
         "ui_thread_cpu_s": round(cpu, 4),
@@ -122,18 +123,30 @@ def main(argv: list[str] | None = None) -> int:
     seconds = args.seconds if args.seconds is not None else (4.0 if args.quick else 20.0)
     base = asyncio.run(measure(seconds, args.rate, ui=False))
     result = asyncio.run(measure(seconds, args.rate))
-    result["baseline_no_ui"] = {k: base[k] for k in ("ui_cpu_fraction_of_core", "loop_overruns_during",
-                                                     "loop_lateness_p99_ms", "loop_lateness_max_ms",
-                                                     "loop_period_max_ms")}
-    print(f"UI thread at {args.rate:g} Hz: {100 * result['ui_cpu_fraction_of_core']:.1f} % of one core "
-          f"({result['ms_per_tick']:.2f} ms CPU per tick, {result['ticks']} ticks in {result['measured_s']:.1f} s); "
-          f"loop meanwhile: {result['loop_overruns_during']} overruns in {result['loop_cycles_during']} cycles, "
-          f"lateness p99 {result['loop_lateness_p99_ms']} ms, max {result['loop_lateness_max_ms']} ms",
-          file=sys.stderr)
+    result["baseline_no_ui"] = {
+        k: base[k]
+        for k in (
+            "ui_cpu_fraction_of_core",
+            "loop_overruns_during",
+            "loop_lateness_p99_ms",
+            "loop_lateness_max_ms",
+            "loop_period_max_ms",
+        )
+    }
+    print(
+        f"UI thread at {args.rate:g} Hz: {100 * result['ui_cpu_fraction_of_core']:.1f} % of one core "
+        f"({result['ms_per_tick']:.2f} ms CPU per tick, {result['ticks']} ticks in {result['measured_s']:.1f} s); "
+        f"loop meanwhile: {result['loop_overruns_during']} overruns in {result['loop_cycles_during']} cycles, "
+        f"lateness p99 {result['loop_lateness_p99_ms']} ms, max {result['loop_lateness_max_ms']} ms",
+        file=sys.stderr,
+    )
     b = result["baseline_no_ui"]
-    print(f"baseline without UI redraws: {100 * b['ui_cpu_fraction_of_core']:.1f} % in the UI thread; loop "
-          f"{b['loop_overruns_during']} overruns, lateness p99 {b['loop_lateness_p99_ms']} ms, max "
-          f"{b['loop_lateness_max_ms']} ms", file=sys.stderr)
+    print(
+        f"baseline without UI redraws: {100 * b['ui_cpu_fraction_of_core']:.1f} % in the UI thread; loop "
+        f"{b['loop_overruns_during']} overruns, lateness p99 {b['loop_lateness_p99_ms']} ms, max "
+        f"{b['loop_lateness_max_ms']} ms",
+        file=sys.stderr,
+    )
     print(json.dumps(result))
     return 0 if result["ok"] else 1
 

@@ -16,7 +16,7 @@ from cantools.database.can import Database
 
 from drivers.can_codec import LOCKSTEP_ONLY
 
-CONTROL_PERIOD_CYCLE_MS = 1   # messages with this GenMsgCycleTime are sent once per control period
+CONTROL_PERIOD_CYCLE_MS = 1  # messages with this GenMsgCycleTime are sent once per control period
 
 
 def frame_bits(data_bytes: int, *, extended: bool = False, worst_case: bool = True) -> int:
@@ -65,8 +65,7 @@ class BusLoad:
         return self.bits_per_s_nominal / self.bitrate_bit_s
 
 
-def bus_load(db: Database, bitrate_bit_s: float, *, control_rate_Hz: float = 1000.0,
-             lockstep: bool = False) -> BusLoad:
+def bus_load(db: Database, bitrate_bit_s: float, *, control_rate_Hz: float = 1000.0, lockstep: bool = False) -> BusLoad:
     """Bus load of every cyclic message in ``db``; per-period messages run at ``control_rate_Hz``.
 
     Event-driven messages (no cycle time, e.g. IO_EMCY) are left out; SYNC counts only in lockstep.
@@ -79,13 +78,20 @@ def bus_load(db: Database, bitrate_bit_s: float, *, control_rate_Hz: float = 100
         if cycle_ms <= 0 or (m.name in LOCKSTEP_ONLY and not lockstep):
             continue
         rate = control_rate_Hz if cycle_ms == CONTROL_PERIOD_CYCLE_MS else 1000.0 / cycle_ms
-        rows.append(MessageLoad(m.name, rate, frame_bits(m.length, extended=m.is_extended_frame),
-                                frame_bits(m.length, extended=m.is_extended_frame, worst_case=False)))
+        rows.append(
+            MessageLoad(
+                m.name,
+                rate,
+                frame_bits(m.length, extended=m.is_extended_frame),
+                frame_bits(m.length, extended=m.is_extended_frame, worst_case=False),
+            )
+        )
     return BusLoad(float(bitrate_bit_s), float(control_rate_Hz), lockstep, tuple(rows))
 
 
-def bus_load_table(db: Database, bitrates_bit_s: tuple[float, ...] = (500e3, 1e6),
-                   control_rate_Hz: float = 1000.0) -> list[tuple[str, float, float, float]]:
+def bus_load_table(
+    db: Database, bitrates_bit_s: tuple[float, ...] = (500e3, 1e6), control_rate_Hz: float = 1000.0
+) -> list[tuple[str, float, float, float]]:
     """(mode, bitrate, worst-case load, load without stuffing) for docs/protocol.md."""
     out = []
     for lockstep in (False, True):

@@ -38,9 +38,17 @@ from rig.errors import BackendError, ProtocolError, TransportError
 from sim_backend.faults import Fault
 
 # SocketCAN error classes (linux/can/error.h), carried in an error frame's identifier.
-_ERROR_CLASSES = ((0x040, "bus-off"), (0x004, "controller problem"), (0x008, "protocol violation"),
-                  (0x010, "transceiver fault"), (0x020, "no acknowledgement"), (0x080, "bus error"),
-                  (0x001, "transmit timeout"), (0x002, "arbitration lost"), (0x100, "controller restarted"))
+_ERROR_CLASSES = (
+    (0x040, "bus-off"),
+    (0x004, "controller problem"),
+    (0x008, "protocol violation"),
+    (0x010, "transceiver fault"),
+    (0x020, "no acknowledgement"),
+    (0x080, "bus error"),
+    (0x001, "transmit timeout"),
+    (0x002, "arbitration lost"),
+    (0x100, "controller restarted"),
+)
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -54,9 +62,17 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
     name = "can"
     settings: CanSettings
 
-    def __init__(self, config: RigConfig, *, interface: str | None = None, channel: str | None = None,
-                 bitrate_bit_s: int | None = None, lockstep: bool | None = None,
-                 bus_options: Mapping[str, Any] | None = None, **_: object) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        interface: str | None = None,
+        channel: str | None = None,
+        bitrate_bit_s: int | None = None,
+        lockstep: bool | None = None,
+        bus_options: Mapping[str, Any] | None = None,
+        **_: object,
+    ) -> None:
         s = can_settings(config)
         self.interface = interface or s.interface
         if self.interface == "udp_multicast":
@@ -172,8 +188,12 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
             self._bad += 1
 
     def _link_health(self) -> dict[str, Any]:
-        details: dict[str, float] = {"lost": float(self._checks.lost), "unpaired": float(self._asm.unpaired),
-                                     "foreign": float(self._foreign), "emergencies": float(self._emcy_count)}
+        details: dict[str, float] = {
+            "lost": float(self._checks.lost),
+            "unpaired": float(self._asm.unpaired),
+            "foreign": float(self._foreign),
+            "emergencies": float(self._emcy_count),
+        }
         if self._node_hb is not None:
             details["node_state"] = float(self._node_hb.state)
         if self._emcy is not None:
@@ -186,9 +206,17 @@ class VirtualRigCanBackend(InProcessNode, CanBackend):
 
     name = "can-virtual"
 
-    def __init__(self, config: RigConfig, *, lockstep: bool = True, channel: str | None = None,
-                 seed: int | None = None, faults: Iterable[Fault] = (), watchdog_ms: float | None = None,
-                 **options: Any) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        lockstep: bool = True,
+        channel: str | None = None,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+        watchdog_ms: float | None = None,
+        **options: Any,
+    ) -> None:
         channel = channel or f"rig-virtual-{os.getpid()}-{id(self):x}"
         super().__init__(config, interface="virtual", channel=channel, lockstep=lockstep, **options)
         self._attach_node(config, seed=seed, faults=faults, watchdog_ms=watchdog_ms)

@@ -30,14 +30,14 @@ DBC_PATH = Path(__file__).with_name("rig.dbc")
 DBC_IO_NODE_ID = 1
 DBC_SUPERVISOR_NODE_ID = 127
 
-SAMPLE_SEQ_BITS = 11    # IO_MOTION.SeqHigh (7) * 16 + Counter (4)
-COMMAND_SEQ_BITS = 16   # SV_COMMAND.SeqHigh (12) * 16 + Counter (4)
+SAMPLE_SEQ_BITS = 11  # IO_MOTION.SeqHigh (7) * 16 + Counter (4)
+COMMAND_SEQ_BITS = 16  # SV_COMMAND.SeqHigh (12) * 16 + Counter (4)
 COUNTER_MODULO = 16
 
 # Heartbeat states (CANopen NMT codes).
 STATE_BOOT = 0
-STATE_STOPPED = 4          # outputs disabled
-STATE_OPERATIONAL = 5      # armed
+STATE_STOPPED = 4  # outputs disabled
+STATE_OPERATIONAL = 5  # armed
 STATE_PRE_OPERATIONAL = 127
 
 # Emergency error codes (IO_EMCY.ErrorCode).
@@ -123,9 +123,9 @@ class _Scaling:
 
     scale: float
     offset: float
-    lo: int          # lowest valid code
-    hi: int          # highest valid code
-    invalid: int     # code that means "no valid value" (NaN)
+    lo: int  # lowest valid code
+    hi: int  # highest valid code
+    invalid: int  # code that means "no valid value" (NaN)
 
     def code(self, value: float) -> int:
         if math.isnan(value):
@@ -157,14 +157,18 @@ def _id_for(name: str, dbc_id: int, io_node_id: int, supervisor_node_id: int) ->
         return dbc_id
     if name == "SV_HEARTBEAT":
         return dbc_id - DBC_SUPERVISOR_NODE_ID + supervisor_node_id
-    return dbc_id - DBC_IO_NODE_ID + io_node_id   # functions addressed to or sent by the I/O node
+    return dbc_id - DBC_IO_NODE_ID + io_node_id  # functions addressed to or sent by the I/O node
 
 
 class RigCodec:
     """Frames of the rig protocol for one I/O node and one supervisor (node ids as configured)."""
 
-    def __init__(self, io_node_id: int = DBC_IO_NODE_ID, supervisor_node_id: int = DBC_SUPERVISOR_NODE_ID,
-                 database: Database | None = None) -> None:
+    def __init__(
+        self,
+        io_node_id: int = DBC_IO_NODE_ID,
+        supervisor_node_id: int = DBC_SUPERVISOR_NODE_ID,
+        database: Database | None = None,
+    ) -> None:
         for label, nid in (("io_node_id", io_node_id), ("supervisor_node_id", supervisor_node_id)):
             if not 1 <= nid <= 127:
                 raise ProtocolError(f"{label} = {nid!r}: allowed 1..127 (CANopen node id)")
@@ -212,33 +216,46 @@ class RigCodec:
             raise ProtocolError(f"CAN id 0x{frame.arbitration_id:03X}: not a rig message")
         data = bytes(frame.data)
         if len(data) != m.length:
-            raise ProtocolError(f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): length {len(data)}, "
-                                f"expected {m.length}")
+            raise ProtocolError(
+                f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): length {len(data)}, expected {m.length}"
+            )
         crc = frame_crc(frame.arbitration_id, data)
         if data[-1] != crc:
-            raise ProtocolError(f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): checksum 0x{data[-1]:02X}, "
-                                f"expected 0x{crc:02X}")
+            raise ProtocolError(
+                f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): checksum 0x{data[-1]:02X}, expected 0x{crc:02X}"
+            )
         signals = m.decode(data, decode_choices=False, scaling=False)
-        return Decoded(m.name, frame.arbitration_id, int(signals["Counter"]),
-                       {k: int(v) for k, v in signals.items()})
+        return Decoded(m.name, frame.arbitration_id, int(signals["Counter"]), {k: int(v) for k, v in signals.items()})
 
     # -- samples ---------------------------------------------------------------------------
 
     def encode_sample(self, s: Sample) -> tuple[Frame, Frame]:
         """IO_PRESSURES and IO_MOTION for one period; the wire sequence is s.seq mod 2**11."""
         seq = s.seq % (1 << SAMPLE_SEQ_BITS)
-        pressures = self.encode("IO_PRESSURES", {
-            "P1": self.p1.code(s.p1_Pa), "P2": self.p2.code(s.p2_Pa),
-            "SupplyPressure": self.supply.code(s.supply_pressure_Pa),
-            "Solenoid": int(s.solenoid_energised), "Bypass": int(s.bypass_open),
-            "Watchdog": int(bool(s.status & STATUS_WATCHDOG)),
-            "SensorFault": int(bool(s.status & STATUS_SENSOR_FAULT)),
-        }, seq)
-        motion = self.encode("IO_MOTION", {
-            "Velocity": self.velocity.code(s.velocity_m_s), "Position": self.position.code(s.position_m),
-            "ValveEcho": self.echo.code(s.valve_command), "SeqHigh": seq >> 4,
-            "OutputsDisabled": int(bool(s.status & STATUS_OUTPUTS_DISABLED)),
-        }, seq)
+        pressures = self.encode(
+            "IO_PRESSURES",
+            {
+                "P1": self.p1.code(s.p1_Pa),
+                "P2": self.p2.code(s.p2_Pa),
+                "SupplyPressure": self.supply.code(s.supply_pressure_Pa),
+                "Solenoid": int(s.solenoid_energised),
+                "Bypass": int(s.bypass_open),
+                "Watchdog": int(bool(s.status & STATUS_WATCHDOG)),
+                "SensorFault": int(bool(s.status & STATUS_SENSOR_FAULT)),
+            },
+            seq,
+        )
+        motion = self.encode(
+            "IO_MOTION",
+            {
+                "Velocity": self.velocity.code(s.velocity_m_s),
+                "Position": self.position.code(s.position_m),
+                "ValveEcho": self.echo.code(s.valve_command),
+                "SeqHigh": seq >> 4,
+                "OutputsDisabled": int(bool(s.status & STATUS_OUTPUTS_DISABLED)),
+            },
+            seq,
+        )
         return pressures, motion
 
     def decode_sample(self, pressures: Decoded, motion: Decoded, rate_Hz: float) -> Sample:
@@ -246,19 +263,30 @@ class RigCodec:
         if pressures.name != "IO_PRESSURES" or motion.name != "IO_MOTION":
             raise ProtocolError(f"expected IO_PRESSURES and IO_MOTION, got {pressures.name} and {motion.name}")
         if pressures.counter != motion.counter:
-            raise ProtocolError(f"IO_PRESSURES counter {pressures.counter} and IO_MOTION counter "
-                                f"{motion.counter} differ: frames of different periods")
+            raise ProtocolError(
+                f"IO_PRESSURES counter {pressures.counter} and IO_MOTION counter "
+                f"{motion.counter} differ: frames of different periods"
+            )
         p, m = pressures.signals, motion.signals
         seq = (m["SeqHigh"] << 4) | motion.counter
-        status = ((STATUS_WATCHDOG if p["Watchdog"] else 0) | (STATUS_SENSOR_FAULT if p["SensorFault"] else 0)
-                  | (STATUS_OUTPUTS_DISABLED if m["OutputsDisabled"] else 0))
+        status = (
+            (STATUS_WATCHDOG if p["Watchdog"] else 0)
+            | (STATUS_SENSOR_FAULT if p["SensorFault"] else 0)
+            | (STATUS_OUTPUTS_DISABLED if m["OutputsDisabled"] else 0)
+        )
         return Sample(
-            seq=seq, t_s=seq / rate_Hz,
-            p1_Pa=self.p1.value(p["P1"]), p2_Pa=self.p2.value(p["P2"]),
-            velocity_m_s=self.velocity.value(m["Velocity"]), position_m=self.position.value(m["Position"]),
+            seq=seq,
+            t_s=seq / rate_Hz,
+            p1_Pa=self.p1.value(p["P1"]),
+            p2_Pa=self.p2.value(p["P2"]),
+            velocity_m_s=self.velocity.value(m["Velocity"]),
+            position_m=self.position.value(m["Position"]),
             supply_pressure_Pa=self.supply.value(p["SupplyPressure"]),
             valve_command=self.echo.value(m["ValveEcho"]),
-            solenoid_energised=bool(p["Solenoid"]), bypass_open=bool(p["Bypass"]), status=status)
+            solenoid_energised=bool(p["Solenoid"]),
+            bypass_open=bool(p["Bypass"]),
+            status=status,
+        )
 
     # -- commands --------------------------------------------------------------------------
 
@@ -268,11 +296,17 @@ class RigCodec:
             if not math.isfinite(v):
                 raise ProtocolError(f"command seq {c.seq}: {label} = {v!r}: must be finite to be sent")
         seq = c.seq % (1 << COMMAND_SEQ_BITS)
-        return self.encode("SV_COMMAND", {
-            "ValveCommand": self.valve.code(c.valve_command),
-            "PositionSetpoint": self.setpoint.code(c.position_setpoint_m),
-            "SeqHigh": seq >> 4, "Solenoid": int(c.solenoid_energise), "Enable": int(enable),
-        }, seq)
+        return self.encode(
+            "SV_COMMAND",
+            {
+                "ValveCommand": self.valve.code(c.valve_command),
+                "PositionSetpoint": self.setpoint.code(c.position_setpoint_m),
+                "SeqHigh": seq >> 4,
+                "Solenoid": int(c.solenoid_energise),
+                "Enable": int(enable),
+            },
+            seq,
+        )
 
     def decode_command(self, d: Decoded) -> tuple[Command, bool]:
         """(Command with the 16-bit wire sequence, outputs enabled). Reserved codes are refused."""
@@ -281,9 +315,12 @@ class RigCodec:
         s = d.signals
         if s["ValveCommand"] == self.valve.invalid or s["PositionSetpoint"] == self.setpoint.invalid:
             raise ProtocolError("SV_COMMAND: reserved code in ValveCommand or PositionSetpoint")
-        cmd = Command(seq=(s["SeqHigh"] << 4) | d.counter, valve_command=self.valve.value(s["ValveCommand"]),
-                      solenoid_energise=bool(s["Solenoid"]),
-                      position_setpoint_m=self.setpoint.value(s["PositionSetpoint"]))
+        cmd = Command(
+            seq=(s["SeqHigh"] << 4) | d.counter,
+            valve_command=self.valve.value(s["ValveCommand"]),
+            solenoid_energise=bool(s["Solenoid"]),
+            position_setpoint_m=self.setpoint.value(s["PositionSetpoint"]),
+        )
         return cmd, bool(s["Enable"])
 
     # -- sync, heartbeats, emergencies ------------------------------------------------------
@@ -302,8 +339,16 @@ class RigCodec:
         return Heartbeat(d.signals["State"], bool(d.signals["Lockstep"]), d.counter)
 
     def encode_emcy(self, e: Emergency, counter: int) -> Frame:
-        return self.encode("IO_EMCY", {"ErrorCode": e.error_code & 0xFFFF, "ErrorRegister": e.error_register & 0xFF,
-                                       "BadFrames": min(e.bad_frames, 0xFFFF), "Detail": e.detail & 0xFF}, counter)
+        return self.encode(
+            "IO_EMCY",
+            {
+                "ErrorCode": e.error_code & 0xFFFF,
+                "ErrorRegister": e.error_register & 0xFF,
+                "BadFrames": min(e.bad_frames, 0xFFFF),
+                "Detail": e.detail & 0xFF,
+            },
+            counter,
+        )
 
     def decode_emcy(self, d: Decoded) -> Emergency:
         if d.name != "IO_EMCY":
@@ -340,8 +385,9 @@ class CounterCheck:
         if last is not None:
             delta = (d.counter - last) % COUNTER_MODULO
             if delta == 0 or delta > self.MAX_FORWARD_JUMP:
-                raise ProtocolError(f"CAN id 0x{arb:03X} ({d.name}): counter {d.counter} after "
-                                    f"{last}: repeated or out of order")
+                raise ProtocolError(
+                    f"CAN id 0x{arb:03X} ({d.name}): counter {d.counter} after {last}: repeated or out of order"
+                )
             self.lost += delta - 1
         self._last[arb] = d.counter
 
@@ -365,7 +411,7 @@ class SequenceUnwrapper:
             self._last = wire
         else:
             delta = (wire - self._last) % self.modulo
-            if delta >= self.modulo // 2:   # behind: a replay or reordering, keep it behind
+            if delta >= self.modulo // 2:  # behind: a replay or reordering, keep it behind
                 delta -= self.modulo
             self._last += delta
         return self._last
@@ -399,7 +445,16 @@ class SampleAssembler:
             return None
         s = self.codec.decode_sample(pending, d, self.rate_Hz)
         seq = self.unwrapper.unwrap(s.seq)
-        return Sample(seq=seq, t_s=seq / self.rate_Hz, p1_Pa=s.p1_Pa, p2_Pa=s.p2_Pa,
-                      velocity_m_s=s.velocity_m_s, position_m=s.position_m,
-                      supply_pressure_Pa=s.supply_pressure_Pa, valve_command=s.valve_command,
-                      solenoid_energised=s.solenoid_energised, bypass_open=s.bypass_open, status=s.status)
+        return Sample(
+            seq=seq,
+            t_s=seq / self.rate_Hz,
+            p1_Pa=s.p1_Pa,
+            p2_Pa=s.p2_Pa,
+            velocity_m_s=s.velocity_m_s,
+            position_m=s.position_m,
+            supply_pressure_Pa=s.supply_pressure_Pa,
+            valve_command=s.valve_command,
+            solenoid_energised=s.solenoid_energised,
+            bypass_open=s.bypass_open,
+            status=s.status,
+        )

@@ -27,8 +27,8 @@ from rig.config import RigConfig
 from rig.errors import BackendError, TransportError
 from sim_backend.faults import Fault
 
-L = TypeVar("L")                  # the open link: a python-can bus, a pyserial port
-F = TypeVar("F")                  # one encoded frame, as the link sends it
+L = TypeVar("L")  # the open link: a python-can bus, a pyserial port
+F = TypeVar("F")  # one encoded frame, as the link sends it
 F_co = TypeVar("F_co", covariant=True)
 
 _MODE = {True: "lockstep", False: "real time"}
@@ -156,8 +156,10 @@ class LinkBackend(Backend, Generic[L, F]):
             raise TransportError(f"{self._where()}: {why}")
         if self._node_hb.lockstep != self.lockstep:
             self.close()
-            raise BackendError(f"{self._where()}: {self.node_name} runs in {_MODE[self._node_hb.lockstep]}, "
-                               f"this backend in {_MODE[self.lockstep]}")
+            raise BackendError(
+                f"{self._where()}: {self.node_name} runs in {_MODE[self._node_hb.lockstep]}, "
+                f"this backend in {_MODE[self.lockstep]}"
+            )
         self._send_heartbeat()
 
     def close(self) -> None:
@@ -169,15 +171,16 @@ class LinkBackend(Backend, Generic[L, F]):
         last: F | None
         try:
             last = self._command_frame(self._safe_command(), False)
-        except ValueError:          # a non-finite setpoint cannot be encoded: close all the same
+        except ValueError:  # a non-finite setpoint cannot be encoded: close all the same
             last = None
         self._disconnect(link, last)
 
     def _command_frame(self, command: Command, enable: bool) -> F:
         """The command frame; its sequence counts command frames sent (arm and disarm send one too)."""
         c = command
-        return self.codec.encode_command(Command(next(self._cmd), c.valve_command, c.solenoid_energise,
-                                                 c.position_setpoint_m), enable)
+        return self.codec.encode_command(
+            Command(next(self._cmd), c.valve_command, c.solenoid_energise, c.position_setpoint_m), enable
+        )
 
     def _send_heartbeat(self) -> None:
         self._send(self._heartbeat_frame(STATE_OPERATIONAL if self._armed else STATE_STOPPED))
@@ -264,11 +267,17 @@ class InProcessNode(LinkBackend[L, F]):
     """A LinkBackend whose node is a virtual rig in this process, started on open() and stopped
     on close(). Mix in before the transport: ``class X(InProcessNode, CanBackend)``."""
 
-    def _attach_node(self, config: RigConfig, *, seed: int | None, faults: Iterable[Fault],
-                     watchdog_ms: float | None) -> None:
+    def _attach_node(
+        self, config: RigConfig, *, seed: int | None, faults: Iterable[Fault], watchdog_ms: float | None
+    ) -> None:
         """Create the virtual rig; call at the end of ``__init__``."""
-        self.node = RigNode(config, lockstep=self.lockstep, seed=seed, faults=faults,
-                            watchdog_ms=self.settings.watchdog_ms if watchdog_ms is None else watchdog_ms)
+        self.node = RigNode(
+            config,
+            lockstep=self.lockstep,
+            seed=seed,
+            faults=faults,
+            watchdog_ms=self.settings.watchdog_ms if watchdog_ms is None else watchdog_ms,
+        )
         self._node_thread: NodeThread | None = None
 
     @abstractmethod
@@ -293,7 +302,7 @@ class InProcessNode(LinkBackend[L, F]):
     def close(self) -> None:
         super().close()
         if self._node_thread is not None:
-            time.sleep(0.002)           # let the node take the disarm frame before it stops
+            time.sleep(0.002)  # let the node take the disarm frame before it stops
             self._stop_node()
 
     def inject(self, fault: Fault) -> None:

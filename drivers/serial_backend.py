@@ -41,8 +41,15 @@ class SerialBackend(LinkBackend[Any, bytes]):
     node_name = "the node"
     settings: SerialSettings
 
-    def __init__(self, config: RigConfig, *, url: str | None = None, baudrate: int | None = None,
-                 lockstep: bool | None = None, **_: object) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        url: str | None = None,
+        baudrate: int | None = None,
+        lockstep: bool | None = None,
+        **_: object,
+    ) -> None:
         s = serial_settings(config)
         self.url = url or s.url
         self.baudrate = baudrate or s.baudrate
@@ -108,7 +115,7 @@ class SerialBackend(LinkBackend[Any, bytes]):
         if self._fd is not None:
             select.select([self._fd], [], [], timeout)
             return
-        deadline = time.monotonic() + timeout        # loop:// and other ports without a descriptor
+        deadline = time.monotonic() + timeout  # loop:// and other ports without a descriptor
         while port.in_waiting == 0 and time.monotonic() < deadline:
             time.sleep(0.0002)
 
@@ -123,7 +130,7 @@ class SerialBackend(LinkBackend[Any, bytes]):
                 self._wait_readable(timeout)
             n = port.in_waiting
             data = port.read(n) if n else b""
-        except (serial.SerialException, OSError, TypeError, ValueError) as exc:   # TypeError: fd gone
+        except (serial.SerialException, OSError, TypeError, ValueError) as exc:  # TypeError: fd gone
             self._fault = f"read failed: {exc}"
             return
         if not data:
@@ -147,9 +154,11 @@ class SerialBackend(LinkBackend[Any, bytes]):
                 self._bad += 1
 
     def _link_health(self) -> dict[str, Any]:
-        details: dict[str, float] = {"bad_frames": float(self.decoder.bad_frames),
-                                     "discarded_bytes": float(self.decoder.discarded_bytes),
-                                     "node_errors": float(self._errors_rx)}
+        details: dict[str, float] = {
+            "bad_frames": float(self.decoder.bad_frames),
+            "discarded_bytes": float(self.decoder.discarded_bytes),
+            "node_errors": float(self._errors_rx),
+        }
         if self._error is not None:
             details["error_code"] = float(self._error.error_code)
         return {"dropped": self._bad + self.decoder.bad_frames, "resyncs": self.decoder.resyncs, "details": details}
@@ -160,8 +169,16 @@ class VirtualSerialBackend(InProcessNode, SerialBackend):
 
     name = "serial-virtual"
 
-    def __init__(self, config: RigConfig, *, lockstep: bool = True, seed: int | None = None,
-                 faults: Iterable[Fault] = (), watchdog_ms: float | None = None, **options: Any) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        lockstep: bool = True,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+        watchdog_ms: float | None = None,
+        **options: Any,
+    ) -> None:
         super().__init__(config, url="<pty>", lockstep=lockstep, **options)
         self._attach_node(config, seed=seed, faults=faults, watchdog_ms=watchdog_ms)
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 from rig.errors import ProtocolError
 
-SOF = b"\xA5\x5A"
-HEADER_BYTES = len(SOF) + 2          # start sequence, LEN, TYPE
+SOF = b"\xa5\x5a"
+HEADER_BYTES = len(SOF) + 2  # start sequence, LEN, TYPE
 CRC_BYTES = 2
 MAX_PAYLOAD = 64
 MAX_FRAME_BYTES = HEADER_BYTES + MAX_PAYLOAD + CRC_BYTES
@@ -106,8 +106,8 @@ class FrameDecoder:
         total = HEADER_BYTES + length + CRC_BYTES
         if len(buf) < start + total:
             return None
-        body = bytes(buf[start + 2:start + HEADER_BYTES + length])
-        crc = int.from_bytes(buf[start + HEADER_BYTES + length:start + total], "big")
+        body = bytes(buf[start + 2 : start + HEADER_BYTES + length])
+        crc = int.from_bytes(buf[start + HEADER_BYTES + length : start + total], "big")
         return total, crc16_ccitt_false(body) == crc
 
     def _valid_frame_after(self, start: int) -> int | None:
@@ -144,7 +144,7 @@ class FrameDecoder:
                 self.bad_frames += 1
                 self._discard(1)
                 continue
-            frame = SerialFrame(buf[3], bytes(buf[HEADER_BYTES:total - CRC_BYTES]))
+            frame = SerialFrame(buf[3], bytes(buf[HEADER_BYTES : total - CRC_BYTES]))
             del buf[:total]
             self._in_sync = True
             self.frames += 1

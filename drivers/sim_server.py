@@ -22,13 +22,27 @@ from sim_backend.faults import Fault
 class VirtualRigServer:
     """Start with ``start()``; ``slcan_path`` and ``serial_path`` are the ports to connect to."""
 
-    def __init__(self, config: RigConfig, *, lockstep: bool = True, seed: int | None = None,
-                 watchdog_ms: float | None = None, faults: Iterable[Fault] = (), vcan: str | None = None,
-                 slcan: bool = True, serial: bool = True) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        lockstep: bool = True,
+        seed: int | None = None,
+        watchdog_ms: float | None = None,
+        faults: Iterable[Fault] = (),
+        vcan: str | None = None,
+        slcan: bool = True,
+        serial: bool = True,
+    ) -> None:
         can_s = can_settings(config)
         self.lockstep = lockstep
-        self.node = RigNode(config, lockstep=lockstep, seed=seed, faults=faults,
-                            watchdog_ms=can_s.watchdog_ms if watchdog_ms is None else watchdog_ms)
+        self.node = RigNode(
+            config,
+            lockstep=lockstep,
+            seed=seed,
+            faults=faults,
+            watchdog_ms=can_s.watchdog_ms if watchdog_ms is None else watchdog_ms,
+        )
         self.codec = RigCodec(can_s.io_node_id, can_s.supervisor_node_id)
         self.channel = f"rig-serve-{id(self):x}"
         self._parts: list = []

@@ -18,8 +18,17 @@ from drivers.virtual_rig import PtyPort
 
 OK = b"\r"
 ERROR = b"\a"
-BITRATES = {b"S0": 10_000, b"S1": 20_000, b"S2": 50_000, b"S3": 100_000, b"S4": 125_000, b"S5": 250_000,
-            b"S6": 500_000, b"S7": 750_000, b"S8": 1_000_000}
+BITRATES = {
+    b"S0": 10_000,
+    b"S1": 20_000,
+    b"S2": 50_000,
+    b"S3": 100_000,
+    b"S4": 125_000,
+    b"S5": 250_000,
+    b"S6": 500_000,
+    b"S7": 750_000,
+    b"S8": 1_000_000,
+}
 MAX_LINE = 64
 
 
@@ -41,13 +50,13 @@ def decode_frame(line: bytes) -> can.Message:
     n = 8 if extended else 3
     if len(line) < 2 + n:
         raise ValueError(f"SLCAN frame {line!r}: too short")
-    arb = int(line[1:1 + n], 16)
-    dlc = int(line[1 + n:2 + n], 16)
+    arb = int(line[1 : 1 + n], 16)
+    dlc = int(line[1 + n : 2 + n], 16)
     if dlc > 8 or arb >= (1 << (29 if extended else 11)):
         raise ValueError(f"SLCAN frame {line!r}: bad identifier or length")
     if kind in (b"r", b"R"):
         return can.Message(arbitration_id=arb, is_extended_id=extended, is_remote_frame=True, dlc=dlc)
-    hexdata = line[2 + n:]
+    hexdata = line[2 + n :]
     if len(hexdata) != 2 * dlc:
         raise ValueError(f"SLCAN frame {line!r}: {len(hexdata) // 2} data bytes, DLC {dlc}")
     return can.Message(arbitration_id=arb, is_extended_id=extended, data=bytes.fromhex(hexdata.decode()))

@@ -48,7 +48,7 @@ from sim_backend.faults import Fault
 from sim_backend.plant import SimulatedRig
 
 HEARTBEAT_PERIOD_S = 0.1
-RESYNC_AFTER_S = 0.05       # a counter after this much silence starts afresh (supervisor restarted)
+RESYNC_AFTER_S = 0.05  # a counter after this much silence starts afresh (supervisor restarted)
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,8 +62,15 @@ class NodeEvent:
 class RigNode:
     """The I/O node around the simulated plant, independent of the transport (thread-safe)."""
 
-    def __init__(self, config: RigConfig, *, lockstep: bool, watchdog_ms: float, seed: int | None = None,
-                 faults: Iterable[Fault] = ()) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        lockstep: bool,
+        watchdog_ms: float,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+    ) -> None:
         self.rate_Hz = float(config.control.rate_Hz)
         self.period_s = 1.0 / self.rate_Hz
         self.lockstep = lockstep
@@ -121,8 +128,13 @@ class RigNode:
             faults = s.status & (STATUS_WATCHDOG | STATUS_SENSOR_FAULT)
             if faults != self._status:
                 raised = faults & ~self._status
-                code = (EMCY_COMMAND_TIMEOUT if raised & STATUS_WATCHDOG else
-                        EMCY_SENSOR_FAULT if raised & STATUS_SENSOR_FAULT else EMCY_NO_ERROR)
+                code = (
+                    EMCY_COMMAND_TIMEOUT
+                    if raised & STATUS_WATCHDOG
+                    else EMCY_SENSOR_FAULT
+                    if raised & STATUS_SENSOR_FAULT
+                    else EMCY_NO_ERROR
+                )
                 if code != EMCY_NO_ERROR or faults == 0:
                     events.append(NodeEvent(code, self.bad_frames))
                 self._status = faults
@@ -167,12 +179,12 @@ class _NodeThread(ABC):
                 if not self.node.lockstep and now >= next_tick:
                     self._tick()
                     next_tick += period
-                    if now - next_tick > 20 * period:     # fell far behind: do not try to catch up
+                    if now - next_tick > 20 * period:  # fell far behind: do not try to catch up
                         next_tick = now + period
                     continue
                 wake = next_hb if self.node.lockstep else min(next_hb, next_tick)
                 self._receive(max(0.0, min(wake - time.monotonic(), 0.05)))
-        except BaseException as exc:   # noqa: BLE001 - kept for the owner to see; the thread must end
+        except BaseException as exc:  # noqa: BLE001 - kept for the owner to see; the thread must end
             self.error = exc
 
     def _tick(self) -> None:
@@ -209,8 +221,15 @@ class _NodeThread(ABC):
 class CanNode(_NodeThread):
     """The I/O node on a python-can bus: answers SYNC, takes SV_COMMAND, sends heartbeats."""
 
-    def __init__(self, node: RigNode, bus: can.BusABC, codec: RigCodec | None = None, *,
-                 heartbeat_period_s: float = HEARTBEAT_PERIOD_S, own_bus: bool = True) -> None:
+    def __init__(
+        self,
+        node: RigNode,
+        bus: can.BusABC,
+        codec: RigCodec | None = None,
+        *,
+        heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
+        own_bus: bool = True,
+    ) -> None:
         super().__init__(node, heartbeat_period_s)
         self.bus = bus
         self.codec = codec or RigCodec()
@@ -234,7 +253,7 @@ class CanNode(_NodeThread):
             return
         arb = msg.arbitration_id
         if arb != self._cmd_id and arb != self._sync_id:
-            return                               # heartbeats and other nodes' traffic
+            return  # heartbeats and other nodes' traffic
         try:
             d = self.codec.decode(Frame(arb, bytes(msg.data)))
             self._checks.check(d)
@@ -254,13 +273,16 @@ class CanNode(_NodeThread):
 
     def _send_event(self, event: NodeEvent) -> None:
         self._counters["IO_EMCY"] += 1
-        self._send(self.codec.encode_emcy(Emergency(event.error_code, 1 if event.error_code else 0,
-                                                    event.bad_frames, 0), self._counters["IO_EMCY"]))
+        self._send(
+            self.codec.encode_emcy(
+                Emergency(event.error_code, 1 if event.error_code else 0, event.bad_frames, 0),
+                self._counters["IO_EMCY"],
+            )
+        )
 
     def _heartbeat(self) -> None:
         self._counters["IO_HEARTBEAT"] += 1
-        self._send(self.codec.encode_heartbeat("io", self._state(), self.node.lockstep,
-                                               self._counters["IO_HEARTBEAT"]))
+        self._send(self.codec.encode_heartbeat("io", self._state(), self.node.lockstep, self._counters["IO_HEARTBEAT"]))
 
     def _close(self) -> None:
         if self.own_bus:
@@ -278,7 +300,7 @@ class PtyPort:
         import tty
 
         self.master_fd, self._slave_fd = os.openpty()
-        tty.setraw(self._slave_fd)          # no CR/NL translation, no echo, before anyone opens it
+        tty.setraw(self._slave_fd)  # no CR/NL translation, no echo, before anyone opens it
         os.set_blocking(self.master_fd, False)
         self.slave_path = os.ttyname(self._slave_fd)
         self.dropped_bytes = 0
@@ -291,7 +313,7 @@ class PtyPort:
             return os.read(self.master_fd, 4096)
         except (BlockingIOError, InterruptedError):
             return b""
-        except OSError:                      # EIO: no one has the slave open
+        except OSError:  # EIO: no one has the slave open
             time.sleep(min(timeout, 0.01))
             return b""
 
@@ -316,8 +338,15 @@ class PtyPort:
 class SerialNode(_NodeThread):
     """The node on a serial byte port: SAMPLE/COMMAND/SYNC/HEARTBEAT/ERROR frames."""
 
-    def __init__(self, node: RigNode, port: PtyPort, codec: SerialCodec | None = None, *,
-                 heartbeat_period_s: float = HEARTBEAT_PERIOD_S, own_port: bool = True) -> None:
+    def __init__(
+        self,
+        node: RigNode,
+        port: PtyPort,
+        codec: SerialCodec | None = None,
+        *,
+        heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
+        own_port: bool = True,
+    ) -> None:
         super().__init__(node, heartbeat_period_s)
         self.port = port
         self.codec = codec or SerialCodec()

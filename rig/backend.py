@@ -32,18 +32,18 @@ class Sample:
     t_s: float
     p1_Pa: float
     p2_Pa: float
-    velocity_m_s: float          # relative velocity bogie - car body (velocity transducer)
-    position_m: float            # driving-actuator position (bogie displacement)
-    supply_pressure_Pa: float    # supply pressure downstream of the shutoff valve
-    valve_command: float         # valve command as echoed by the servo amplifier (-1..1)
-    solenoid_energised: bool     # shutoff valve solenoid state as read back
-    bypass_open: bool            # bypass valves' position switch
-    status: int = 0              # I/O node status bits (see STATUS_*)
+    velocity_m_s: float  # relative velocity bogie - car body (velocity transducer)
+    position_m: float  # driving-actuator position (bogie displacement)
+    supply_pressure_Pa: float  # supply pressure downstream of the shutoff valve
+    valve_command: float  # valve command as echoed by the servo amplifier (-1..1)
+    solenoid_energised: bool  # shutoff valve solenoid state as read back
+    bypass_open: bool  # bypass valves' position switch
+    status: int = 0  # I/O node status bits (see STATUS_*)
 
 
 STATUS_OK = 0
-STATUS_WATCHDOG = 1 << 0        # node de-energised the shutoff valve: commands stopped arriving
-STATUS_SENSOR_FAULT = 1 << 1    # node flagged a transducer fault
+STATUS_WATCHDOG = 1 << 0  # node de-energised the shutoff valve: commands stopped arriving
+STATUS_SENSOR_FAULT = 1 << 1  # node flagged a transducer fault
 STATUS_OUTPUTS_DISABLED = 1 << 2  # node outputs disabled (not armed at backend level)
 
 
@@ -52,9 +52,9 @@ class Command:
     """What the supervisor asks of the rig for one period."""
 
     seq: int
-    valve_command: float          # normalised servovalve command, -1..1 (D/A full scale)
-    solenoid_energise: bool       # shutoff valve solenoid
-    position_setpoint_m: float    # driving-actuator position setpoint
+    valve_command: float  # normalised servovalve command, -1..1 (D/A full scale)
+    solenoid_energise: bool  # shutoff valve solenoid
+    position_setpoint_m: float  # driving-actuator position setpoint
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,9 +65,9 @@ class BackendHealth:
     message: str = ""
     frames_rx: int = 0
     frames_tx: int = 0
-    dropped: int = 0              # frames dropped: bad checksum, counter, length
-    resyncs: int = 0              # serial resynchronisations after garbage
-    errors: int = 0               # bus error frames, port errors
+    dropped: int = 0  # frames dropped: bad checksum, counter, length
+    resyncs: int = 0  # serial resynchronisations after garbage
+    errors: int = 0  # bus error frames, port errors
     details: Mapping[str, float] = field(default_factory=dict)
 
 

@@ -19,8 +19,16 @@ from typing import Any, get_args, get_origin, get_type_hints
 from rig.errors import ConfigError
 
 
-def q(unit: str, doc: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-      choices: tuple[str, ...] | None = None, default: Any = MISSING) -> Any:
+def q(
+    unit: str,
+    doc: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+    default: Any = MISSING,
+) -> Any:
     """Declare a schema field: unit, meaning, range [lo, hi] (lo excluded when lo_open)."""
     md = {"unit": unit, "doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
     if default is MISSING:
@@ -34,8 +42,11 @@ POS = dict(lo=0.0, lo_open=True)  # strictly positive
 @dataclass(frozen=True)
 class RigSection:
     name: str = q("", "Name of this rig configuration")
-    mode: str = q("", "rig: car-body side fixed (Figure 10); vehicle: car body on the passive suspension",
-                  choices=("rig", "vehicle"))
+    mode: str = q(
+        "",
+        "rig: car-body side fixed (Figure 10); vehicle: car body on the passive suspension",
+        choices=("rig", "vehicle"),
+    )
 
 
 @dataclass(frozen=True)
@@ -309,20 +320,27 @@ def check_consistency(cfg: RigConfig) -> None:
     s = cfg.source
     h = cfg.hydraulics
     if h.return_pressure_Pa >= h.supply_pressure_Pa:
-        raise ConfigError(f"{s}: hydraulics.return_pressure_Pa = {h.return_pressure_Pa!r}: "
-                          f"must be below supply_pressure_Pa = {h.supply_pressure_Pa!r}")
+        raise ConfigError(
+            f"{s}: hydraulics.return_pressure_Pa = {h.return_pressure_Pa!r}: "
+            f"must be below supply_pressure_Pa = {h.supply_pressure_Pa!r}"
+        )
     a = cfg.actuator
     if a.stroke_nominal_m > a.stroke_total_m:
-        raise ConfigError(f"{s}: actuator.stroke_nominal_m = {a.stroke_nominal_m!r}: "
-                          f"must not exceed stroke_total_m = {a.stroke_total_m!r}")
+        raise ConfigError(
+            f"{s}: actuator.stroke_nominal_m = {a.stroke_nominal_m!r}: "
+            f"must not exceed stroke_total_m = {a.stroke_total_m!r}"
+        )
     b = cfg.bypass
     if b.pilot_open_Pa >= b.pilot_close_Pa:
-        raise ConfigError(f"{s}: bypass.pilot_open_Pa = {b.pilot_open_Pa!r}: must be below pilot_close_Pa "
-                          f"= {b.pilot_close_Pa!r}")
+        raise ConfigError(
+            f"{s}: bypass.pilot_open_Pa = {b.pilot_open_Pa!r}: must be below pilot_close_Pa = {b.pilot_close_Pa!r}"
+        )
     sn = cfg.sensors
     if sn.pressure_min_Pa >= sn.pressure_max_Pa:
-        raise ConfigError(f"{s}: sensors.pressure_min_Pa = {sn.pressure_min_Pa!r}: must be below "
-                          f"pressure_max_Pa = {sn.pressure_max_Pa!r}")
+        raise ConfigError(
+            f"{s}: sensors.pressure_min_Pa = {sn.pressure_min_Pa!r}: must be below "
+            f"pressure_max_Pa = {sn.pressure_max_Pa!r}"
+        )
 
 
 _OWNERS = ("rig.limits", "rig.supervisor_config", "drivers.settings", "rig.logs.settings")
@@ -370,8 +388,16 @@ def schema_rows() -> list[tuple[str, str, str, str]]:
         for f in fields(cls):
             md = f.metadata
             lo, hi = md.get("lo"), md.get("hi")
-            rng = md.get("choices") and "|".join(md["choices"]) or (
-                ("(" if md.get("lo_open") else "[") + (f"{lo:g}" if lo is not None else "-inf") + ", "
-                + (f"{hi:g}" if hi is not None else "inf") + "]")
+            rng = (
+                md.get("choices")
+                and "|".join(md["choices"])
+                or (
+                    ("(" if md.get("lo_open") else "[")
+                    + (f"{lo:g}" if lo is not None else "-inf")
+                    + ", "
+                    + (f"{hi:g}" if hi is not None else "inf")
+                    + "]"
+                )
+            )
             rows.append((f"{name}.{f.name}", md.get("unit", ""), rng, md.get("doc", "")))
     return rows

@@ -24,24 +24,30 @@ class Trace:
 
     t_s: np.ndarray
     force_command_N: np.ndarray
-    force_N: np.ndarray            # measured: A (p1 - p2) from the transducers
-    dp_Pa: np.ndarray              # measured p1 - p2
+    force_N: np.ndarray  # measured: A (p1 - p2) from the transducers
+    dp_Pa: np.ndarray  # measured p1 - p2
     position_command_m: np.ndarray
-    position_m: np.ndarray         # measured driving actuator position
-    velocity_m_s: np.ndarray       # measured relative velocity
+    position_m: np.ndarray  # measured driving actuator position
+    velocity_m_s: np.ndarray  # measured relative velocity
     valve_command: np.ndarray
     V_S: np.ndarray
-    flow_m3_s: np.ndarray          # true servovalve load flow
+    flow_m3_s: np.ndarray  # true servovalve load flow
     true_force_N: np.ndarray
-    wall_s: float                  # wall-clock time the run took
+    wall_s: float  # wall-clock time the run took
 
     @property
     def realtime_factor(self) -> float:
         return float(self.t_s[-1] + (self.t_s[1] - self.t_s[0])) / self.wall_s
 
 
-def run_closed_loop(cfg: RigConfig, force_N: np.ndarray, position_m: np.ndarray,
-                    compensation: np.ndarray | bool, seed: int | None = None, substep_factor: int = 1) -> Trace:
+def run_closed_loop(
+    cfg: RigConfig,
+    force_N: np.ndarray,
+    position_m: np.ndarray,
+    compensation: np.ndarray | bool,
+    seed: int | None = None,
+    substep_factor: int = 1,
+) -> Trace:
     """Arm at t = 0 and follow the schedules (one value per control period)."""
     from sim_backend.backend import SimBackend
 
@@ -70,8 +76,20 @@ def run_closed_loop(cfg: RigConfig, force_N: np.ndarray, position_m: np.ndarray,
         rec[k, 7] = tr[2]
     wall = time.perf_counter() - wall0
     t = np.arange(n) * period
-    return Trace(t, np.asarray(force_N, float), rec[:, 0], rec[:, 1], np.asarray(position_m, float), rec[:, 2],
-                 rec[:, 3], rec[:, 4], rec[:, 5], rec[:, 6], rec[:, 7], wall)
+    return Trace(
+        t,
+        np.asarray(force_N, float),
+        rec[:, 0],
+        rec[:, 1],
+        np.asarray(position_m, float),
+        rec[:, 2],
+        rec[:, 3],
+        rec[:, 4],
+        rec[:, 5],
+        rec[:, 6],
+        rec[:, 7],
+        wall,
+    )
 
 
 def raised_cosine(x: np.ndarray) -> np.ndarray:
@@ -135,8 +153,7 @@ class SteppedSineCase:
 
     amplitude_N: float = 5000.0
     mean_N: float = 0.0
-    frequencies_Hz: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0,
-                                         70.0)
+    frequencies_Hz: tuple[float, ...] = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 70.0)
     min_dwell_s: float = 0.6
     dwell_cycles: int = 8
     skip_cycles: int = 3
@@ -162,7 +179,8 @@ class SteppedSineCase:
         return force, np.zeros_like(t)
 
 
-def run_case(cfg: RigConfig, case: SineCase | RampCase | SteppedSineCase, seed: int | None = None,
-             substep_factor: int = 1) -> Trace:
+def run_case(
+    cfg: RigConfig, case: SineCase | RampCase | SteppedSineCase, seed: int | None = None, substep_factor: int = 1
+) -> Trace:
     force, pos = case.schedule(cfg.control.rate_Hz)
     return run_closed_loop(cfg, force, pos, case.compensation, seed=seed, substep_factor=substep_factor)

@@ -57,16 +57,16 @@ class State(Enum):
         try:
             return cls[label.upper()]
         except KeyError:
-            raise ValueError(f"unknown supervisor state {label!r} "
-                             f"(known: {', '.join(s.label for s in cls)})") from None
+            raise ValueError(f"unknown supervisor state {label!r} (known: {', '.join(s.label for s in cls)})") from None
 
 
 # Safe state: force command zero, valve command zero, shutoff solenoid de-energised (bypass opens).
 SAFE_STATES: frozenset[State] = frozenset({State.OFF, State.READY, State.TRIPPED, State.ESTOPPED})
 FORCE_LOOP_STATES: frozenset[State] = frozenset({State.ARMED, State.RUNNING, State.HOLDING, State.STOPPING})
 # States in which the shutoff valve solenoid is commanded energised (STOPPING until it releases).
-ENERGISED_STATES: frozenset[State] = frozenset({State.ARMING, State.ARMED, State.RUNNING, State.HOLDING,
-                                                State.STOPPING})
+ENERGISED_STATES: frozenset[State] = frozenset(
+    {State.ARMING, State.ARMED, State.RUNNING, State.HOLDING, State.STOPPING}
+)
 
 # Triggers an operator may send (the others are fired by the supervisor itself).
 OPERATOR_TRIGGERS: tuple[str, ...] = ("arm", "run", "hold", "resume", "stop", "disarm", "reset", "estop")
@@ -98,7 +98,7 @@ TRANSITIONS: dict[tuple[State, str], State] = {
     (S.TRIPPED, "reset"): S.READY,
     (S.ESTOPPED, "reset"): S.READY,
     **{(s, "trip"): S.TRIPPED for s in (*_LIVE, S.TRIPPED)},
-    (S.ESTOPPED, "trip"): S.ESTOPPED,   # an emergency stop stays one; the limit is still recorded
+    (S.ESTOPPED, "trip"): S.ESTOPPED,  # an emergency stop stays one; the limit is still recorded
     **{(s, "estop"): S.ESTOPPED for s in _ALL},
 }
 
@@ -123,14 +123,18 @@ class Lifecycle:
             return TRANSITIONS[(self.state, trigger)]
         except KeyError:
             allowed = allowed_triggers(self.state)
-            if trigger in OPERATOR_TRIGGERS:   # an operator is told only about the buttons they have
+            if trigger in OPERATOR_TRIGGERS:  # an operator is told only about the buttons they have
                 allowed = tuple(t for t in allowed if t in OPERATOR_TRIGGERS)
             from_states = sorted({s.label for (s, t) in TRANSITIONS if t == trigger})
-            where = f"; '{trigger}' is allowed from: {', '.join(from_states)}" if from_states else \
-                f"; '{trigger}' is not a known trigger"
+            where = (
+                f"; '{trigger}' is allowed from: {', '.join(from_states)}"
+                if from_states
+                else f"; '{trigger}' is not a known trigger"
+            )
             raise TransitionError(
                 f"'{trigger}' refused in state {self.state.label}: allowed from {self.state.label}: "
-                f"{', '.join(allowed) or 'nothing'}{where}") from None
+                f"{', '.join(allowed) or 'nothing'}{where}"
+            ) from None
 
     def fire(self, trigger: str) -> tuple[State, State]:
         """Apply ``trigger``; returns (old, new). Raises TransitionError if the table forbids it."""

@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     from rig.config import RigConfig
 
 KINDS: tuple[str, ...] = ("level", "validity", "stale", "tracking", "overrun", "status")
-ACTIONS: tuple[str, ...] = ("indicate", "hold", "stop", "trip")   # in rising severity
+ACTIONS: tuple[str, ...] = ("indicate", "hold", "stop", "trip")  # in rising severity
 SEVERITY: dict[str, int] = {a: i for i, a in enumerate(ACTIONS)}
 STATE_LABELS: tuple[str, ...] = tuple(s.label for s in State)
 
@@ -57,25 +57,35 @@ class DetectorSpec:
     """One limit detector: what it watches, when it fires and what then happens."""
 
     name: str = q("", "Detector name, given in every event it raises (letters, digits, _)")
-    action: str = q("", "What firing does: indicate (event only), hold (freeze the procedure), "
-                    "stop (ramp force to zero and disarm), trip (hydraulics off now)", choices=ACTIONS)
-    kind: str = q("", "level, validity, stale, tracking, overrun or status (see rig/limits.py)",
-                  choices=KINDS, default="level")
+    action: str = q(
+        "",
+        "What firing does: indicate (event only), hold (freeze the procedure), "
+        "stop (ramp force to zero and disarm), trip (hydraulics off now)",
+        choices=ACTIONS,
+    )
+    kind: str = q(
+        "", "level, validity, stale, tracking, overrun or status (see rig/limits.py)", choices=KINDS, default="level"
+    )
     channel: str = q("", "Control channel watched (rig.channels); thresholds are in its unit", default="")
     low: float = q("channel unit", "Fires below this (validity: low end of the transducer range)", default=-INF)
-    high: float = q("channel unit", "Fires above this (validity: high end of the transducer range)",
-                    default=INF)
+    high: float = q("channel unit", "Fires above this (validity: high end of the transducer range)", default=INF)
     abs_max: float = q("channel unit", "Fires when |value| exceeds this", lo=0.0, lo_open=True, default=INF)
-    persistence_cycles: int = q("cycles", "Consecutive violating cycles before it fires", 1, 1_000_000,
-                                default=1)
-    stuck_cycles: int = q("cycles", "validity: value unchanged this many cycles counts as stuck (0 off)",
-                          0, 1_000_000, default=0)
-    max_step: float = q("channel unit", "validity: a change beyond this in one cycle, reversed beyond it "
-                        "in the next, is a spike (noise), not a real change", lo=0.0, lo_open=True, default=INF)
-    status_mask: int = q("", "status: Sample.status bits that fire it (rig.backend STATUS_*)", 0, 2**31 - 1,
-                         default=0)
-    states: tuple[str, ...] = q("", "Supervisor states in which it is checked (empty: all)",
-                                choices=STATE_LABELS, default=())
+    persistence_cycles: int = q("cycles", "Consecutive violating cycles before it fires", 1, 1_000_000, default=1)
+    stuck_cycles: int = q(
+        "cycles", "validity: value unchanged this many cycles counts as stuck (0 off)", 0, 1_000_000, default=0
+    )
+    max_step: float = q(
+        "channel unit",
+        "validity: a change beyond this in one cycle, reversed beyond it "
+        "in the next, is a spike (noise), not a real change",
+        lo=0.0,
+        lo_open=True,
+        default=INF,
+    )
+    status_mask: int = q("", "status: Sample.status bits that fire it (rig.backend STATUS_*)", 0, 2**31 - 1, default=0)
+    states: tuple[str, ...] = q(
+        "", "Supervisor states in which it is checked (empty: all)", choices=STATE_LABELS, default=()
+    )
 
     def __post_init__(self) -> None:
         where = f"limits.detector {self.name!r}"
@@ -87,8 +97,10 @@ class DetectorSpec:
         if self.kind != "status" and self.channel not in known:
             raise ConfigError(f"{where}: channel = {self.channel!r}: expected one of {', '.join(known)}")
         if self.kind == "tracking" and self.channel != FORCE_ERROR:
-            raise ConfigError(f"{where}: channel = {self.channel!r}: a tracking detector watches "
-                              f"{FORCE_ERROR} (force_command - force); leave channel out")
+            raise ConfigError(
+                f"{where}: channel = {self.channel!r}: a tracking detector watches "
+                f"{FORCE_ERROR} (force_command - force); leave channel out"
+            )
         if self.low >= self.high:
             raise ConfigError(f"{where}: low = {self.low!r}: must be below high = {self.high!r}")
         thresholds = any(math.isfinite(x) for x in (self.low, self.high, self.abs_max))
@@ -147,8 +159,14 @@ class Firing:
     message: str
 
     def as_data(self) -> dict[str, Any]:
-        return {"limit": self.name, "kind": self.kind, "channel": self.channel, "action": self.action,
-                "value": self.value, "threshold": self.threshold}
+        return {
+            "limit": self.name,
+            "kind": self.kind,
+            "channel": self.channel,
+            "action": self.action,
+            "value": self.value,
+            "threshold": self.threshold,
+        }
 
 
 def most_severe(firings: Sequence[Firing]) -> Firing | None:
@@ -172,7 +190,7 @@ class _Arrays:
     check_nan: np.ndarray
     check_unchanged: np.ndarray
     status_mask: np.ndarray
-    active: np.ndarray                     # (number of states, number of detectors)
+    active: np.ndarray  # (number of states, number of detectors)
     specs: tuple[DetectorSpec, ...] = field(default_factory=tuple)
 
 
@@ -246,12 +264,12 @@ class LimitChecker:
         with np.errstate(invalid="ignore"):
             out = (v < a.low) | (v > a.high) | (np.abs(v) > a.abs_max)
             big = np.abs(delta) > a.max_step
-            step = big & self._big & (delta * self._delta < 0.0)   # out and back: a spike
+            step = big & self._big & (delta * self._delta < 0.0)  # out and back: a spike
         self._big = big
         self._delta = delta
         active = a.active[state.code]
         same = v == prev
-        self._same = np.where(same & active, self._same + 1, 0)   # stuck counts only while checked
+        self._same = np.where(same & active, self._same + 1, 0)  # stuck counts only while checked
         viol = out | step | (a.check_nan & np.isnan(v)) | (a.check_unchanged & same)
         viol |= (a.stuck_cycles > 0) & (self._same >= a.stuck_cycles)
         if self._has_status:
@@ -288,8 +306,10 @@ class LimitChecker:
                 msg = f"{ch} stuck at {value:.6g} for {int(self._same[j])} cycles (stuck_cycles {d.stuck_cycles})"
             else:
                 thr = d.max_step
-                msg = (f"{ch} spiked: changed {value - prev:+.6g} in one cycle right after "
-                       f"{float(self._delta_before[j]):+.6g} (max_step {d.max_step:g}){held}")
+                msg = (
+                    f"{ch} spiked: changed {value - prev:+.6g} in one cycle right after "
+                    f"{float(self._delta_before[j]):+.6g} (max_step {d.max_step:g}){held}"
+                )
         else:
             what = "force tracking error" if d.kind == "tracking" else ch
             if value < d.low:

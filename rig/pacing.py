@@ -48,10 +48,12 @@ def _libc() -> ctypes.CDLL | None:
 
 def absolute_sleeper() -> tuple[SleepUntilNs, str]:
     """A function sleeping until an absolute CLOCK_MONOTONIC time in ns, and how it does it."""
-    native = getattr(time, "clock_nanosleep", None)   # not in CPython 3.11; use it if it ever is
+    native = getattr(time, "clock_nanosleep", None)  # not in CPython 3.11; use it if it ever is
     if native is not None and hasattr(time, "TIMER_ABSTIME"):
+
         def sleep_native(deadline_ns: int) -> None:
             native(time.CLOCK_MONOTONIC, time.TIMER_ABSTIME, deadline_ns / 1e9)  # type: ignore[attr-defined]
+
         return sleep_native, "time.clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)"
     libc = _libc()
     fn = getattr(libc, "clock_nanosleep", None) if libc is not None else None
@@ -65,12 +67,14 @@ def absolute_sleeper() -> tuple[SleepUntilNs, str]:
             ts.tv_sec, ts.tv_nsec = divmod(deadline_ns, 1_000_000_000)
             while fn(CLOCK_MONOTONIC, TIMER_ABSTIME, ref, None) == errno.EINTR:
                 pass
+
         return sleep_libc, "libc clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) via ctypes"
 
     def sleep_relative(deadline_ns: int) -> None:
         dt = deadline_ns - time.monotonic_ns()
         if dt > 0:
             time.sleep(dt / 1e9)
+
     return sleep_relative, "time.sleep to the deadline (no clock_nanosleep here)"
 
 
@@ -79,15 +83,15 @@ class CycleTiming:
     """When one cycle started, against its deadline."""
 
     start_ns: int
-    period_s: float      # start of this cycle minus start of the previous one
-    lateness_s: float    # start of this cycle minus its deadline
+    period_s: float  # start of this cycle minus start of the previous one
+    lateness_s: float  # start of this cycle minus its deadline
 
 
 @dataclass(frozen=True, slots=True)
 class PacerStats:
     cycles: int
-    overruns: int            # cycles that ended after the next deadline, or started after it
-    skipped_deadlines: int   # deadlines given up because a cycle ran past them entirely
+    overruns: int  # cycles that ended after the next deadline, or started after it
+    skipped_deadlines: int  # deadlines given up because a cycle ran past them entirely
     max_lateness_s: float
     max_period_s: float
     max_compute_s: float
@@ -96,8 +100,14 @@ class PacerStats:
 class Pacer:
     """Absolute-deadline pacing at ``rate_Hz``; counts overruns and keeps the worst figures."""
 
-    def __init__(self, rate_Hz: float, *, spin_s: float = 5.0e-5, clock_ns: ClockNs | None = None,
-                 sleep_until_ns: SleepUntilNs | None = None) -> None:
+    def __init__(
+        self,
+        rate_Hz: float,
+        *,
+        spin_s: float = 5.0e-5,
+        clock_ns: ClockNs | None = None,
+        sleep_until_ns: SleepUntilNs | None = None,
+    ) -> None:
         self.period_ns = round(1e9 / rate_Hz)
         self.spin_ns = round(spin_s * 1e9)
         self._clock = clock_ns or time.monotonic_ns
@@ -135,7 +145,7 @@ class Pacer:
         period = start - self._last_start
         self._last_start = self._start = start
         nxt = target + self.period_ns
-        if start >= nxt:   # ran past whole periods: resume on the grid rather than catch up in a burst
+        if start >= nxt:  # ran past whole periods: resume on the grid rather than catch up in a burst
             missed = (start - target) // self.period_ns
             self.skipped_deadlines += missed
             self.overruns += 1
@@ -160,8 +170,14 @@ class Pacer:
         return compute
 
     def stats(self) -> PacerStats:
-        return PacerStats(self.cycles, self.overruns, self.skipped_deadlines, self.max_lateness_s,
-                          self.max_period_s, self.max_compute_s)
+        return PacerStats(
+            self.cycles,
+            self.overruns,
+            self.skipped_deadlines,
+            self.max_lateness_s,
+            self.max_period_s,
+            self.max_compute_s,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,8 +217,9 @@ def enter_realtime(settings: SupervisorSettings) -> RealtimeSession:
             if old > 0:
                 undo.append(lambda: libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(old), 0, 0, 0))
         else:
-            notes.append(RealtimeNote("timer_slack", False, "timer slack not changed: "
-                                      f"{os.strerror(ctypes.get_errno())}"))
+            notes.append(
+                RealtimeNote("timer_slack", False, f"timer slack not changed: {os.strerror(ctypes.get_errno())}")
+            )
 
     if settings.cpu_affinity >= 0 and hasattr(os, "sched_setaffinity"):
         before = os.sched_getaffinity(0)
@@ -218,14 +235,20 @@ def enter_realtime(settings: SupervisorSettings) -> RealtimeSession:
             policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.realtime_priority))
-                notes.append(RealtimeNote("sched_fifo", True,
-                                          f"SCHED_FIFO priority {settings.realtime_priority}"))
+                notes.append(RealtimeNote("sched_fifo", True, f"SCHED_FIFO priority {settings.realtime_priority}"))
                 undo.append(lambda: os.sched_setscheduler(0, policy, param))
             except OSError as exc:
-                notes.append(RealtimeNote("sched_fifo", False, (
-                    f"SCHED_FIFO priority {settings.realtime_priority} not permitted ({exc.strerror}); "
-                    "running at normal priority: expect more lateness under load (grant CAP_SYS_NICE or "
-                    "an rtprio limit in /etc/security/limits.conf)")))
+                notes.append(
+                    RealtimeNote(
+                        "sched_fifo",
+                        False,
+                        (
+                            f"SCHED_FIFO priority {settings.realtime_priority} not permitted ({exc.strerror}); "
+                            "running at normal priority: expect more lateness under load (grant CAP_SYS_NICE or "
+                            "an rtprio limit in /etc/security/limits.conf)"
+                        ),
+                    )
+                )
         else:
             notes.append(RealtimeNote("sched_fifo", False, "no sched_setscheduler on this system"))
 
@@ -238,15 +261,27 @@ def enter_realtime(settings: SupervisorSettings) -> RealtimeSession:
             undo.append(lambda: libc.munlockall())
         else:
             err = ctypes.get_errno()
-            notes.append(RealtimeNote("mlockall", False, (
-                f"memory not locked ({os.strerror(err)}; RLIMIT_MEMLOCK too low or no CAP_IPC_LOCK): "
-                "page faults may add lateness")))
+            notes.append(
+                RealtimeNote(
+                    "mlockall",
+                    False,
+                    (
+                        f"memory not locked ({os.strerror(err)}; RLIMIT_MEMLOCK too low or no CAP_IPC_LOCK): "
+                        "page faults may add lateness"
+                    ),
+                )
+            )
 
     if settings.gil_switch_interval_s > 0:
         old_interval = sys.getswitchinterval()
         sys.setswitchinterval(settings.gil_switch_interval_s)
-        notes.append(RealtimeNote("gil_switch_interval", True, f"GIL switch interval "
-                                  f"{settings.gil_switch_interval_s * 1e6:g} us (was {old_interval * 1e6:g} us)"))
+        notes.append(
+            RealtimeNote(
+                "gil_switch_interval",
+                True,
+                f"GIL switch interval {settings.gil_switch_interval_s * 1e6:g} us (was {old_interval * 1e6:g} us)",
+            )
+        )
         undo.append(lambda: sys.setswitchinterval(old_interval))
 
     if settings.freeze_gc:

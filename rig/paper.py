@@ -55,8 +55,14 @@ def _amplitude(trace: Trace, x: np.ndarray, case: SineCase) -> float:
     return oscillation_amplitude(trace.t_s, x, case.frequency_Hz, settle_s=case.analysis_start_s)
 
 
-def sine_figures(cfg: RigConfig, force_N: float, frequency_Hz: float, compensation: bool,
-                 seed: int | None = None, substep_factor: int = 1) -> tuple[dict[str, float], Trace]:
+def sine_figures(
+    cfg: RigConfig,
+    force_N: float,
+    frequency_Hz: float,
+    compensation: bool,
+    seed: int | None = None,
+    substep_factor: int = 1,
+) -> tuple[dict[str, float], Trace]:
     case = SineCase(force_N, DISTURBANCE_M, frequency_Hz, compensation)
     tr = run_case(cfg, case, seed=seed, substep_factor=substep_factor)
     return {"dp_Pa": _amplitude(tr, tr.dp_Pa, case), "residual_N": _amplitude(tr, tr.force_N, case)}, tr
@@ -66,8 +72,9 @@ def _key_f(f: float) -> str:
     return f"{f:g}Hz"
 
 
-def paper_table(cfg: RigConfig, seed: int | None = None, substep_factor: int = 1,
-                progress: Callable[[str], None] | None = None) -> tuple[dict[str, float], dict[str, float]]:
+def paper_table(
+    cfg: RigConfig, seed: int | None = None, substep_factor: int = 1, progress: Callable[[str], None] | None = None
+) -> tuple[dict[str, float], dict[str, float]]:
     """Run every case; return (figures under the issue's keys, extra figures used for checks)."""
     say = progress or (lambda _msg: None)
     out: dict[str, float] = {}
@@ -105,8 +112,15 @@ def paper_table(cfg: RigConfig, seed: int | None = None, substep_factor: int = 1
     ramp = RampCase()
     tr = run_case(cfg, ramp, seed=seed, substep_factor=substep_factor)
     account(tr)
-    rm = ramp_metrics(tr.t_s, tr.force_command_N, tr.force_N, ramp.arm_s, ramp.arm_s + ramp.ramp_s, ramp.final_N,
-                      settle_window_s=ramp.hold_s - 0.05)
+    rm = ramp_metrics(
+        tr.t_s,
+        tr.force_command_N,
+        tr.force_N,
+        ramp.arm_s,
+        ramp.arm_s + ramp.ramp_s,
+        ramp.final_N,
+        settle_window_s=ramp.hold_s - 0.05,
+    )
     out["ramp_55kN_max_error_N"] = rm.max_error
     out["ramp_55kN_overshoot_pct"] = rm.overshoot_pct
     extra["ramp_55kN_lag_s"] = rm.lag_s
@@ -116,8 +130,7 @@ def paper_table(cfg: RigConfig, seed: int | None = None, substep_factor: int = 1
     tr = run_case(cfg, fr_case, seed=seed, substep_factor=substep_factor)
     account(tr)
     windows = [(t0, t1, f) for t0, t1, f in fr_case.windows()]
-    fr = stepped_sine_response(tr.t_s, tr.force_command_N, tr.force_N, windows,
-                               settle_s=0.0, whole_cycles=True)
+    fr = stepped_sine_response(tr.t_s, tr.force_command_N, tr.force_N, windows, settle_s=0.0, whole_cycles=True)
     bw = bandwidth_3dB(fr.frequency_Hz, fr.gain)
     out["bandwidth_5kN_Hz"] = math.nan if bw is None else bw
     out["phase_10Hz_deg"] = float(phase_at(fr.frequency_Hz, fr.phase_deg, 10.0))

@@ -25,10 +25,10 @@ class Setpoint:
 
 @runtime_checkable
 class Segment(Protocol):
-    name: str                         # shown in the UI and the log, e.g. "sine 2 Hz"
-    kind: str                         # ramp, hold, sine_disturbance, sine_force, sweep, curve
+    name: str  # shown in the UI and the log, e.g. "sine 2 Hz"
+    kind: str  # ramp, hold, sine_disturbance, sine_force, sweep, curve
     duration_s: float
-    speed_compensation: bool | None   # None: leave as it is
+    speed_compensation: bool | None  # None: leave as it is
 
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
         """Force command (N) and driving-actuator position setpoint (m) at times ``t_s``

@@ -21,9 +21,9 @@ import numpy as np
 class Event:
     """Something that happened: state change, limit, operator action, end of run."""
 
-    time_s: float            # run time, same base as the 'time' channel
-    kind: str                # e.g. state, limit, operator, fault, run_end, overflow, info
-    state: str               # supervisor state when it happened
+    time_s: float  # run time, same base as the 'time' channel
+    kind: str  # e.g. state, limit, operator, fault, run_end, overflow, info
+    state: str  # supervisor state when it happened
     message: str
     data: dict[str, Any] = field(default_factory=dict)
 
@@ -32,8 +32,8 @@ class Event:
 class SampleBlock:
     """Consecutive control-rate rows, and the simulator's truth rows when there are any."""
 
-    rows: np.ndarray                   # shape (n, len(CONTROL_CHANNELS)), float64
-    truth: np.ndarray | None = None    # shape (n, len(TRUTH_CHANNELS)) or None
+    rows: np.ndarray  # shape (n, len(CONTROL_CHANNELS)), float64
+    truth: np.ndarray | None = None  # shape (n, len(TRUTH_CHANNELS)) or None
 
 
 Item = SampleBlock | Event
@@ -72,9 +72,16 @@ class Subscription:
             if self.dropped_blocks != self._reported_drops:
                 new = self.dropped_blocks - self._reported_drops
                 self._reported_drops = self.dropped_blocks
-                items.append(Event(float("nan"), "overflow", "", f"subscriber {self.name!r} fell behind: "
-                                   f"{new} block(s) dropped ({self.dropped_rows} rows in all)",
-                                   {"dropped_blocks": self.dropped_blocks, "dropped_rows": self.dropped_rows}))
+                items.append(
+                    Event(
+                        float("nan"),
+                        "overflow",
+                        "",
+                        f"subscriber {self.name!r} fell behind: "
+                        f"{new} block(s) dropped ({self.dropped_rows} rows in all)",
+                        {"dropped_blocks": self.dropped_blocks, "dropped_rows": self.dropped_rows},
+                    )
+                )
             return items
 
     def close(self) -> None:

@@ -22,12 +22,20 @@ class SimBackend(Backend):
     name = "sim"
     paced = False
 
-    def __init__(self, config: RigConfig, seed: int | None = None, faults: Iterable[Fault] = (),
-                 substep_factor: int = 1, watchdog_periods: int = 0, **_: object) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+        substep_factor: int = 1,
+        watchdog_periods: int = 0,
+        **_: object,
+    ) -> None:
         self.config = config
         self.rate_Hz = config.control.rate_Hz
-        self.rig = SimulatedRig(config, seed=seed, faults=faults, substep_factor=substep_factor,
-                                watchdog_periods=watchdog_periods)
+        self.rig = SimulatedRig(
+            config, seed=seed, faults=faults, substep_factor=substep_factor, watchdog_periods=watchdog_periods
+        )
         self._open = False
         self._rx = 0
         self._tx = 0
@@ -63,9 +71,13 @@ class SimBackend(Backend):
 
     def health(self) -> BackendHealth:
         ok = self._open and not self.rig.comm_lost()
-        return BackendHealth(ok=ok, message="" if ok else ("communication lost" if self._open else "closed"),
-                             frames_rx=self._rx, frames_tx=self._tx,
-                             details={"substeps": float(self.rig.last_substeps), "sim_time_s": self.rig.t_s})
+        return BackendHealth(
+            ok=ok,
+            message="" if ok else ("communication lost" if self._open else "closed"),
+            frames_rx=self._rx,
+            frames_tx=self._tx,
+            details={"substeps": float(self.rig.last_substeps), "sim_time_s": self.rig.t_s},
+        )
 
     def inject(self, fault: Fault) -> None:
         self.rig.faults.append(fault)

@@ -54,5 +54,3 @@ def curve_acceleration(speed_km_h: float, radius_m: float) -> float:
 def curve_force_per_bogie(car_body_mass_kg: float, bogies: int, speed_km_h: float, radius_m: float) -> float:
     """Lateral force one bogie's actuators develop to balance the car body in a curve (no cant)."""
     return car_body_mass_kg / bogies * curve_acceleration(speed_km_h, radius_m)
-
-

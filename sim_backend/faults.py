@@ -37,13 +37,16 @@ class Fault:
         if self.kind not in FAULT_KINDS:
             raise ConfigError(f"fault kind = {self.kind!r}: expected one of {', '.join(FAULT_KINDS)}")
         if self.kind in ("sensor_dropout", "sensor_stuck", "noise_burst") and self.channel not in SENSOR_CHANNELS:
-            raise ConfigError(f"fault {self.kind}: channel = {self.channel!r}: expected one of "
-                              f"{', '.join(SENSOR_CHANNELS)}")
+            raise ConfigError(
+                f"fault {self.kind}: channel = {self.channel!r}: expected one of {', '.join(SENSOR_CHANNELS)}"
+            )
         if self.kind in ("noise_burst", "valve_jammed") and self.value is None:
             raise ConfigError(f"fault {self.kind}: value: missing")
         if self.start_s < 0 or (self.duration_s is not None and self.duration_s <= 0):
-            raise ConfigError(f"fault {self.kind}: start_s = {self.start_s!r}, duration_s = {self.duration_s!r}: "
-                              "start must be >= 0 and duration > 0")
+            raise ConfigError(
+                f"fault {self.kind}: start_s = {self.start_s!r}, duration_s = {self.duration_s!r}: "
+                "start must be >= 0 and duration > 0"
+            )
 
     def active(self, t_s: float) -> bool:
         return t_s >= self.start_s and (self.duration_s is None or t_s < self.start_s + self.duration_s)

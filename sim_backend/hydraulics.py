@@ -38,8 +38,9 @@ def orifice_coefficient(rated_flow_m3_s: float, rated_drop_Pa: float, p_t: float
 
 
 @njit(cache=True)
-def servovalve_line_flows(x: float, k_edge: float, g_leak: float, p_supply: float, p_return: float,
-                          p1: float, p2: float, p_t: float) -> tuple[float, float]:
+def servovalve_line_flows(
+    x: float, k_edge: float, g_leak: float, p_supply: float, p_return: float, p1: float, p2: float, p_t: float
+) -> tuple[float, float]:
     """Flows into control lines 1 and 2 (m^3/s) of a critical-centre four-way valve at spool x.
 
     x > 0 opens supply -> line 1 and line 2 -> return; x < 0 the other pair. Each metering edge passes
@@ -47,16 +48,23 @@ def servovalve_line_flows(x: float, k_edge: float, g_leak: float, p_supply: floa
     """
     xp = x if x > 0.0 else 0.0
     xn = -x if x < 0.0 else 0.0
-    q1 = (k_edge * xp * orifice_shape(p_supply - p1, p_t) - k_edge * xn * orifice_shape(p1 - p_return, p_t)
-          + g_leak * ((p_supply - p1) - (p1 - p_return)))
-    q2 = (k_edge * xn * orifice_shape(p_supply - p2, p_t) - k_edge * xp * orifice_shape(p2 - p_return, p_t)
-          + g_leak * ((p_supply - p2) - (p2 - p_return)))
+    q1 = (
+        k_edge * xp * orifice_shape(p_supply - p1, p_t)
+        - k_edge * xn * orifice_shape(p1 - p_return, p_t)
+        + g_leak * ((p_supply - p1) - (p1 - p_return))
+    )
+    q2 = (
+        k_edge * xn * orifice_shape(p_supply - p2, p_t)
+        - k_edge * xp * orifice_shape(p2 - p_return, p_t)
+        + g_leak * ((p_supply - p2) - (p2 - p_return))
+    )
     return q1, q2
 
 
 @njit(cache=True)
-def symmetric_valve_load_flow(x: float, k_edge: float, p_supply: float, p_return: float, p_load: float,
-                              p_t: float) -> float:
+def symmetric_valve_load_flow(
+    x: float, k_edge: float, p_supply: float, p_return: float, p_load: float, p_t: float
+) -> float:
     """Load flow (m^3/s) of a symmetric four-way valve feeding a symmetric actuator (driving actuator)."""
     sgn = 1.0 if x >= 0.0 else -1.0
     return k_edge * x * orifice_shape(0.5 * (p_supply - p_return - sgn * p_load), p_t)

@@ -82,10 +82,14 @@ def plant_params(cfg: RigConfig) -> np.ndarray:
     p[P_WV] = 2.0 * math.pi * sv.natural_frequency_Hz
     p[P_ZV] = sv.damping_ratio
     p[P_SPOOL_STOP] = sv.spool_stop
-    p[P_K_ORIFICE] = orifice_coefficient(bp.orifice_rated_flow_m3_s, bp.orifice_rated_pressure_Pa,
-                                         h.orifice_transition_Pa) if bp.orifice_rated_flow_m3_s > 0 else 0.0
-    p[P_K_BYPASS] = orifice_coefficient(bp.valve_rated_flow_m3_s, bp.valve_rated_pressure_drop_Pa,
-                                        bp.valve_transition_Pa)
+    p[P_K_ORIFICE] = (
+        orifice_coefficient(bp.orifice_rated_flow_m3_s, bp.orifice_rated_pressure_Pa, h.orifice_transition_Pa)
+        if bp.orifice_rated_flow_m3_s > 0
+        else 0.0
+    )
+    p[P_K_BYPASS] = orifice_coefficient(
+        bp.valve_rated_flow_m3_s, bp.valve_rated_pressure_drop_Pa, bp.valve_transition_Pa
+    )
     p[P_P_T_BYPASS] = bp.valve_transition_Pa
     p[P_PILOT_CLOSE] = bp.pilot_close_Pa
     p[P_PILOT_OPEN] = bp.pilot_open_Pa
@@ -99,8 +103,9 @@ def plant_params(cfg: RigConfig) -> np.ndarray:
     p[P_C_STOP] = a.end_stop_damping_N_s_m
     p[P_A_D] = da.area_m2
     p[P_V_D_TOTAL] = 2.0 * da.volume_per_chamber_m3
-    p[P_K_EDGE_D] = orifice_coefficient(da.valve_rated_flow_m3_s, 0.5 * da.valve_rated_pressure_drop_Pa,
-                                        h.orifice_transition_Pa)
+    p[P_K_EDGE_D] = orifice_coefficient(
+        da.valve_rated_flow_m3_s, 0.5 * da.valve_rated_pressure_drop_Pa, h.orifice_transition_Pa
+    )
     p[P_TAU_VD] = da.valve_time_constant_s
     p[P_B_D] = da.viscous_friction_N_s_m
     p[P_XD_STOP] = da.stroke_half_m
@@ -121,6 +126,7 @@ def no_load_flow_gain(cfg: RigConfig) -> float:
     from sim_backend.hydraulics import orifice_shape
 
     h = cfg.hydraulics
-    k = orifice_coefficient(cfg.servovalve.rated_flow_m3_s, 0.5 * cfg.servovalve.rated_pressure_drop_Pa,
-                            h.orifice_transition_Pa)
+    k = orifice_coefficient(
+        cfg.servovalve.rated_flow_m3_s, 0.5 * cfg.servovalve.rated_pressure_drop_Pa, h.orifice_transition_Pa
+    )
     return k * float(orifice_shape(0.5 * (h.supply_pressure_Pa - h.return_pressure_Pa), h.orifice_transition_Pa))

@@ -65,41 +65,56 @@ from sim_backend.params import (
 )
 
 # States
-S_SPOOL = 0          # servovalve spool position, units of rated opening (section 4: 85 Hz)
-S_SPOOL_V = 1        # spool velocity, 1/s
-S_P1 = 2             # control line 1 pressure, Pa
-S_P2 = 3             # control line 2 pressure, Pa
-S_XD = 4             # driving actuator (bogie) position, m
-S_VD = 5             # driving actuator velocity, m/s
-S_PLD = 6            # driving actuator load pressure, Pa
-S_SPOOL_D = 7        # driving servovalve spool, units of rated opening
-S_Z = 8              # car body position, m (vehicle mode; 0 in rig mode)
-S_VZ = 9             # car body velocity, m/s
-S_PSV = 10           # servovalve supply port and bypass pilot pressure, downstream of the shutoff valve, Pa
-S_BYPASS = 11        # bypass valve opening, 0 closed .. 1 open
-S_SP1 = 12           # pressure transducer 1 output (second-order filter), Pa
-S_SP1_D = 13         # its derivative, Pa/s
-S_SP2 = 14           # pressure transducer 2 output, Pa
-S_SP2_D = 15         # its derivative, Pa/s
-S_SVEL = 16          # velocity transducer output, m/s
-S_SPOS = 17          # position transducer output, m
-S_PS = 18            # power unit supply pressure, Pa
+S_SPOOL = 0  # servovalve spool position, units of rated opening (section 4: 85 Hz)
+S_SPOOL_V = 1  # spool velocity, 1/s
+S_P1 = 2  # control line 1 pressure, Pa
+S_P2 = 3  # control line 2 pressure, Pa
+S_XD = 4  # driving actuator (bogie) position, m
+S_VD = 5  # driving actuator velocity, m/s
+S_PLD = 6  # driving actuator load pressure, Pa
+S_SPOOL_D = 7  # driving servovalve spool, units of rated opening
+S_Z = 8  # car body position, m (vehicle mode; 0 in rig mode)
+S_VZ = 9  # car body velocity, m/s
+S_PSV = 10  # servovalve supply port and bypass pilot pressure, downstream of the shutoff valve, Pa
+S_BYPASS = 11  # bypass valve opening, 0 closed .. 1 open
+S_SP1 = 12  # pressure transducer 1 output (second-order filter), Pa
+S_SP1_D = 13  # its derivative, Pa/s
+S_SP2 = 14  # pressure transducer 2 output, Pa
+S_SP2_D = 15  # its derivative, Pa/s
+S_SVEL = 16  # velocity transducer output, m/s
+S_SPOS = 17  # position transducer output, m
+S_PS = 18  # power unit supply pressure, Pa
 N_STATES = 19
 
 STATE_NAMES = (
-    "spool", "spool_velocity", "p1", "p2", "drive_position", "drive_velocity", "drive_load_pressure",
-    "drive_spool", "car_body_position", "car_body_velocity", "supply_port_pressure", "bypass_opening",
-    "sensor_p1", "sensor_p1_rate", "sensor_p2", "sensor_p2_rate", "sensor_velocity", "sensor_position",
+    "spool",
+    "spool_velocity",
+    "p1",
+    "p2",
+    "drive_position",
+    "drive_velocity",
+    "drive_load_pressure",
+    "drive_spool",
+    "car_body_position",
+    "car_body_velocity",
+    "supply_port_pressure",
+    "bypass_opening",
+    "sensor_p1",
+    "sensor_p1_rate",
+    "sensor_p2",
+    "sensor_p2_rate",
+    "sensor_velocity",
+    "sensor_position",
     "supply_pressure",
 )
 
 # Inputs
-U_VALVE = 0          # servovalve command after the D/A, units of rated current
-U_SOLENOID = 1       # 1 when the shutoff valve solenoid is energised (as the valve actually responds)
-U_DRIVE_VALVE = 2    # driving servovalve command
-U_SUPPLY_ON = 3      # 1 while the power unit delivers pressure
-U_SPOOL_JAM = 4      # NaN, or the opening at which the spool is jammed
-U_BYPASS_FORCE = 5   # -1 healthy, 0 stuck closed, 1 stuck open
+U_VALVE = 0  # servovalve command after the D/A, units of rated current
+U_SOLENOID = 1  # 1 when the shutoff valve solenoid is energised (as the valve actually responds)
+U_DRIVE_VALVE = 2  # driving servovalve command
+U_SUPPLY_ON = 3  # 1 while the power unit delivers pressure
+U_SPOOL_JAM = 4  # NaN, or the opening at which the spool is jammed
+U_BYPASS_FORCE = 5  # -1 healthy, 0 stuck closed, 1 stuck open
 N_INPUTS = 6
 
 
@@ -116,8 +131,7 @@ def line_volumes(x: np.ndarray, p: np.ndarray) -> tuple[float, float]:
 @njit(cache=True)
 def actuator_flows(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float]:
     """Servovalve flows into lines 1 and 2, fixed orifice and bypass valve flows from 1 to 2 (m^3/s)."""
-    q1, q2 = servovalve_line_flows(x[S_SPOOL], p[P_K_EDGE], p[P_G_LEAK], x[S_PSV], p[P_PR], x[S_P1], x[S_P2],
-                                   p[P_T])
+    q1, q2 = servovalve_line_flows(x[S_SPOOL], p[P_K_EDGE], p[P_G_LEAK], x[S_PSV], p[P_PR], x[S_P1], x[S_P2], p[P_T])
     dp = x[S_P1] - x[S_P2]
     q_orifice = orifice_flow(p[P_K_ORIFICE], dp, p[P_T])
     q_bypass = x[S_BYPASS] * orifice_flow(p[P_K_BYPASS], dp, p[P_P_T_BYPASS])
@@ -252,9 +266,12 @@ def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     """An upper estimate of the fastest eigenvalue magnitude (1/s), to choose the substep."""
     v1, v2 = line_volumes(x, p)
     cmin = min(v1, v2) / p[P_BETA]
-    g = (2.0 * orifice_conductance_max(p[P_K_ORIFICE], p[P_T])
-         + 2.0 * x[S_BYPASS] * orifice_conductance_max(p[P_K_BYPASS], p[P_P_T_BYPASS])
-         + 2.0 * abs(x[S_SPOOL]) * orifice_conductance_max(p[P_K_EDGE], p[P_T]) + 4.0 * p[P_G_LEAK])
+    g = (
+        2.0 * orifice_conductance_max(p[P_K_ORIFICE], p[P_T])
+        + 2.0 * x[S_BYPASS] * orifice_conductance_max(p[P_K_BYPASS], p[P_P_T_BYPASS])
+        + 2.0 * abs(x[S_SPOOL]) * orifice_conductance_max(p[P_K_EDGE], p[P_T])
+        + 4.0 * p[P_G_LEAK]
+    )
     lam_lines = g / cmin
     lam_spool = p[P_WV] * (p[P_ZV] + 1.0)
     lam_sensor = p[P_WR] * (p[P_ZR] + 1.0)
@@ -292,8 +309,17 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, period: float, n_su
 
 
 @njit(cache=True)
-def advance_period(x: np.ndarray, u_old: np.ndarray, u_new: np.ndarray, p: np.ndarray, period: float,
-                   delay: float, n_min: int, margin: float, work: np.ndarray) -> int:
+def advance_period(
+    x: np.ndarray,
+    u_old: np.ndarray,
+    u_new: np.ndarray,
+    p: np.ndarray,
+    period: float,
+    delay: float,
+    n_min: int,
+    margin: float,
+    work: np.ndarray,
+) -> int:
     """One control period: the previous inputs for ``delay`` (the I/O latency), the new ones for the
     rest; RK4 substeps chosen from the state's stiffness. Returns the substeps used."""
     n_sub = substeps_for(x, p, period, n_min, margin)

@@ -51,8 +51,14 @@ _N_P1, _N_P2, _N_VEL, _N_POS, _N_SUP, _N_BURST = range(6)
 class SimulatedRig:
     """The digital twin of the paper's demonstrator (section 4), stepped at the control rate."""
 
-    def __init__(self, config: RigConfig, seed: int | None = None, faults: Iterable[Fault] = (),
-                 substep_factor: int = 1, watchdog_periods: int = 0) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+        substep_factor: int = 1,
+        watchdog_periods: int = 0,
+    ) -> None:
         self.config = config
         self.params = plant_params(config)
         self.period_s = 1.0 / config.control.rate_Hz
@@ -71,11 +77,17 @@ class SimulatedRig:
         self._bits = s.adc_bits
         self._dac_bits = s.dac_bits
         self._readout = ReadOut(
-            std=[s.pressure_noise_Pa, s.pressure_noise_Pa, s.velocity_noise_m_s, s.position_noise_m,
-                 s.pressure_noise_Pa],
+            std=[
+                s.pressure_noise_Pa,
+                s.pressure_noise_Pa,
+                s.velocity_noise_m_s,
+                s.position_noise_m,
+                s.pressure_noise_Pa,
+            ],
             lo=[s.pressure_min_Pa, s.pressure_min_Pa, -s.velocity_max_m_s, -s.position_max_m, s.pressure_min_Pa],
             hi=[s.pressure_max_Pa, s.pressure_max_Pa, s.velocity_max_m_s, s.position_max_m, s.pressure_max_Pa],
-            bits=s.adc_bits)
+            bits=s.adc_bits,
+        )
         self._vlim = config.control.valve_command_limit
         self.x = initial_state(self.params)
         self.u = healthy_inputs()
@@ -141,8 +153,9 @@ class SimulatedRig:
             else:
                 u[U_BYPASS_FORCE] = -1.0
         # The previous command holds until the new one has been computed and output (I/O latency).
-        self.last_substeps = advance_period(self.x, u_old, u, self.params, self.period_s, self.delay_s,
-                                            self.n_sub_min, self.margin, self._work)
+        self.last_substeps = advance_period(
+            self.x, u_old, u, self.params, self.period_s, self.delay_s, self.n_sub_min, self.margin, self._work
+        )
         self.t_s += self.period_s
         if not (faulty and self.comm_lost()):
             self.seq += 1
@@ -177,9 +190,17 @@ class SimulatedRig:
         if not self.outputs_enabled:
             status |= STATUS_OUTPUTS_DISABLED
         return Sample(
-            seq=self.seq, t_s=self.t_s, p1_Pa=v[0], p2_Pa=v[1], velocity_m_s=v[2], position_m=v[3],
-            supply_pressure_Pa=v[4], valve_command=self._valve_echo, solenoid_energised=self._solenoid_effective,
-            bypass_open=bool(x[S_BYPASS] > 0.5), status=status,
+            seq=self.seq,
+            t_s=self.t_s,
+            p1_Pa=v[0],
+            p2_Pa=v[1],
+            velocity_m_s=v[2],
+            position_m=v[3],
+            supply_pressure_Pa=v[4],
+            valve_command=self._valve_echo,
+            solenoid_energised=self._solenoid_effective,
+            bypass_open=bool(x[S_BYPASS] > 0.5),
+            status=status,
         )
 
     # -- truth ----------------------------------------------------------------------------------
@@ -187,14 +208,30 @@ class SimulatedRig:
         """True plant values in rig.channels.TRUTH_CHANNELS order."""
         x, p = self.x, self.params
         q1, q2, _, _ = actuator_flows(x, self.u, p)
-        return np.array([
-            x[S_P1], x[S_P2], p[P_A] * (x[S_P1] - x[S_P2]), x[S_XD] - x[S_Z], x[S_VD] - x[S_VZ], x[S_XD], x[S_Z],
-            x[S_SPOOL], x[S_PSV], x[S_BYPASS], 0.5 * (q1 - q2),
-        ])
+        return np.array(
+            [
+                x[S_P1],
+                x[S_P2],
+                p[P_A] * (x[S_P1] - x[S_P2]),
+                x[S_XD] - x[S_Z],
+                x[S_VD] - x[S_VZ],
+                x[S_XD],
+                x[S_Z],
+                x[S_SPOOL],
+                x[S_PSV],
+                x[S_BYPASS],
+                0.5 * (q1 - q2),
+            ]
+        )
 
     def truth(self) -> dict[str, float]:
         return {c.name: float(v) for c, v in zip(TRUTH_CHANNELS, self.truth_row(), strict=True)}
 
 
-_SAMPLE_FIELD = {"p1": "p1_Pa", "p2": "p2_Pa", "velocity": "velocity_m_s", "position": "position_m",
-                 "supply_pressure": "supply_pressure_Pa"}
+_SAMPLE_FIELD = {
+    "p1": "p1_Pa",
+    "p2": "p2_Pa",
+    "velocity": "velocity_m_s",
+    "position": "position_m",
+    "supply_pressure": "supply_pressure_Pa",
+}

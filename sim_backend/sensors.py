@@ -52,8 +52,17 @@ class NoiseSource:
 
 
 @njit(cache=True)
-def _read_out(x: np.ndarray, sources: np.ndarray, noise: np.ndarray, std: np.ndarray, lo: np.ndarray,
-              hi: np.ndarray, extra: np.ndarray, levels: float, out: np.ndarray) -> None:
+def _read_out(
+    x: np.ndarray,
+    sources: np.ndarray,
+    noise: np.ndarray,
+    std: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    extra: np.ndarray,
+    levels: float,
+    out: np.ndarray,
+) -> None:
     for i in range(sources.shape[0]):
         v = x[sources[i]] + noise[i] * std[i] + extra[i]
         code = np.floor((v - lo[i]) / (hi[i] - lo[i]) * levels + 0.5)

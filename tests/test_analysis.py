@@ -41,9 +41,15 @@ def _wrap(phase_rad: float) -> float:
 
 # --- sine fit -------------------------------------------------------------------------------------
 
+
 @settings(max_examples=60, deadline=None)
-@given(amplitude=st.floats(1e-2, 1e4), frequency_Hz=st.floats(0.1, 50.0), phase_rad=st.floats(-math.pi, math.pi),
-       offset=st.floats(-1e5, 1e5), seed=st.integers(0, 2**32 - 1))
+@given(
+    amplitude=st.floats(1e-2, 1e4),
+    frequency_Hz=st.floats(0.1, 50.0),
+    phase_rad=st.floats(-math.pi, math.pi),
+    offset=st.floats(-1e5, 1e5),
+    seed=st.integers(0, 2**32 - 1),
+)
 def test_sine_fit_recovers_amplitude_phase_offset_under_noise(amplitude, frequency_Hz, phase_rad, offset, seed):
     # >= 2000 samples with noise at 1 % of the amplitude: the fit's standard error is
     # 0.01*A*sqrt(2/n) <= 3e-4*A, so 5e-3 is > 15 standard errors (never flaky).
@@ -95,8 +101,12 @@ def test_harmonics_fit_reports_each_harmonic_and_the_fundamental():
 
 
 @settings(max_examples=30, deadline=None)
-@given(cuts=st.lists(st.integers(0, 7000), max_size=12), settle_s=st.floats(0.0, 2.0),
-       whole=st.booleans(), harmonics=st.integers(1, 3))
+@given(
+    cuts=st.lists(st.integers(0, 7000), max_size=12),
+    settle_s=st.floats(0.0, 2.0),
+    whole=st.booleans(),
+    harmonics=st.integers(1, 3),
+)
 def test_chunked_fit_equals_unchunked(cuts, settle_s, whole, harmonics):
     t = _t(7.0)
     x = 1e4 + 300 * np.sin(2 * np.pi * 0.7 * t + 0.3) + 20 * np.sin(2 * np.pi * 1.4 * t)
@@ -139,21 +149,25 @@ def test_tracking_error_is_the_force_residual_about_its_command():
 
 # --- errors ---------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("call", "message"), [
-    (lambda t, x: sine_fit(t, x, 0.3), "fewer than one whole cycle"),
-    (lambda t, x: sine_fit(t, x, 1.0, settle_s=1.6), "fewer than one whole cycle"),
-    (lambda t, x: sine_fit(t, x, 1.0, settle_s=5.0), "drops every sample"),
-    (lambda t, x: sine_fit(t, x[:-1], 1.0), "lengths must match"),
-    (lambda t, x: sine_fit(t, np.where(t > 1, np.nan, x), 1.0), "x[1001] = nan"),
-    (lambda t, x: sine_fit(t, x, 0.0), "frequency_Hz = 0.0"),
-    (lambda t, x: sine_fit(t, x, -2.0), "must be a finite frequency > 0"),
-    (lambda t, x: sine_fit(t, x, 1.0, harmonics=0), "harmonics = 0"),
-    (lambda t, x: sine_fit(t, x, 200.0, harmonics=3), "Nyquist"),
-    (lambda t, x: sine_fit(t[::-1], x, 1.0), "times must increase"),
-    (lambda t, x: sine_fit_chunks([(t[10:], x[10:]), (t[:10], x[:10])], 1.0), "after the previous chunk"),
-    (lambda t, x: sine_fit_chunks([], 1.0), "no samples"),
-    (lambda t, x: flow_from_velocity(x, 0.0), "area_m2 = 0.0"),
-])
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda t, x: sine_fit(t, x, 0.3), "fewer than one whole cycle"),
+        (lambda t, x: sine_fit(t, x, 1.0, settle_s=1.6), "fewer than one whole cycle"),
+        (lambda t, x: sine_fit(t, x, 1.0, settle_s=5.0), "drops every sample"),
+        (lambda t, x: sine_fit(t, x[:-1], 1.0), "lengths must match"),
+        (lambda t, x: sine_fit(t, np.where(t > 1, np.nan, x), 1.0), "x[1001] = nan"),
+        (lambda t, x: sine_fit(t, x, 0.0), "frequency_Hz = 0.0"),
+        (lambda t, x: sine_fit(t, x, -2.0), "must be a finite frequency > 0"),
+        (lambda t, x: sine_fit(t, x, 1.0, harmonics=0), "harmonics = 0"),
+        (lambda t, x: sine_fit(t, x, 200.0, harmonics=3), "Nyquist"),
+        (lambda t, x: sine_fit(t[::-1], x, 1.0), "times must increase"),
+        (lambda t, x: sine_fit_chunks([(t[10:], x[10:]), (t[:10], x[:10])], 1.0), "after the previous chunk"),
+        (lambda t, x: sine_fit_chunks([], 1.0), "no samples"),
+        (lambda t, x: flow_from_velocity(x, 0.0), "area_m2 = 0.0"),
+    ],
+)
 def test_bad_inputs_raise_analysis_error_with_a_clear_message(call, message):
     t = _t(2.5)
     x = np.sin(2 * np.pi * t)
@@ -193,8 +207,7 @@ def test_stepped_sine_of_a_second_order_plant_gives_analytic_gain_phase_and_band
     t = np.arange(u.size) / FS_HZ
     _, y, _ = signal.lsim(PLANT, u, t)
     y = y + 1e-3 * np.random.default_rng(7).standard_normal(y.size)
-    fr = frequency_response(t, u, y, windows=[(w.t_start_s, w.t_end_s, w.frequency_Hz) for w in windows],
-                            settle_s=0.5)
+    fr = frequency_response(t, u, y, windows=[(w.t_start_s, w.t_end_s, w.frequency_Hz) for w in windows], settle_s=0.5)
     h = _plant_H(freqs)
     # Noise 1e-3 on >= 1000 samples: gain standard error <= 1e-3*sqrt(2/1000)/|H| <~ 7e-4 relative.
     np.testing.assert_allclose(fr.gain, np.abs(h), rtol=5e-3)
@@ -259,7 +272,7 @@ def test_bandwidth_and_phase_at_edge_cases():
 
 # --- ramp -----------------------------------------------------------------------------------------
 
-T0_S, T1_S, F_N = 0.5, 0.5 + 1.63, 55000.0   # paper figure 8: 0 -> 55 kN in 1.63 s
+T0_S, T1_S, F_N = 0.5, 0.5 + 1.63, 55000.0  # paper figure 8: 0 -> 55 kN in 1.63 s
 RATE_N_S = F_N / (T1_S - T0_S)
 
 
@@ -302,8 +315,7 @@ def test_ramp_overshoot_of_a_damped_ring_in_either_direction(sign):
     y = _ramp(t) + a * np.exp(-after / tau_s) * np.sin(w * after)
     m = ramp_metrics(t, sign * _ramp(t), sign * y, T0_S, T1_S, sign * F_N)
     s_peak = math.atan(w * tau_s) / w
-    assert m.overshoot_pct == pytest.approx(100 * a * math.exp(-s_peak / tau_s) * math.sin(w * s_peak) / F_N,
-                                            rel=1e-3)
+    assert m.overshoot_pct == pytest.approx(100 * a * math.exp(-s_peak / tau_s) * math.sin(w * s_peak) / F_N, rel=1e-3)
     assert 0.0 < m.settling_time_s <= tau_s * math.log(a / (0.02 * F_N))
     assert m.lag_s == pytest.approx(0.0, abs=1e-9)
 
@@ -320,6 +332,7 @@ def test_ramp_not_settled_in_the_window_reports_none():
 
 
 # --- flow -----------------------------------------------------------------------------------------
+
 
 def test_mean_abs_flow_of_a_sine_is_two_over_pi_of_its_peak():
     t = _t(7.3)  # not a whole number of 0.5-Hz cycles: the window trims to 3 cycles

@@ -35,11 +35,14 @@ BASE = load_config()
 def _with_timeouts(sync_timeout_s: float):
     # Generous: the suite must not depend on how loaded the machine is (a late answer to a SYNC
     # would shift the comparison with the in-process run).
-    return dataclasses.replace(BASE, extra={
-        **BASE.extra,
-        "can": dataclasses.replace(BASE.extra["can"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
-        "serial": dataclasses.replace(BASE.extra["serial"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
-    })
+    return dataclasses.replace(
+        BASE,
+        extra={
+            **BASE.extra,
+            "can": dataclasses.replace(BASE.extra["can"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
+            "serial": dataclasses.replace(BASE.extra["serial"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
+        },
+    )
 
 
 CFG = _with_timeouts(2.0)
@@ -52,8 +55,14 @@ class _Server:
 
     def __init__(self) -> None:
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "rig.cli", "sim", "serve", "--lockstep"], cwd=ROOT,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.cli", "sim", "serve", "--lockstep"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         self.ports: dict[str, str] = {}
         for _ in range(3):
             line = self.proc.stdout.readline()
@@ -143,7 +152,7 @@ def test_arming_energises_the_solenoid_and_disarming_drops_it(make):
         assert s.supply_pressure_Pa > 0.5 * CFG.hydraulics.supply_pressure_Pa
         b.disarm()
         for k in range(80, 85):
-            s = _cycle(b, k)                # commands still ask for the solenoid: disarmed wins
+            s = _cycle(b, k)  # commands still ask for the solenoid: disarmed wins
         assert not s.solenoid_energised and s.status & STATUS_OUTPUTS_DISABLED
 
 
@@ -163,8 +172,8 @@ def test_a_lockstep_run_matches_the_in_process_simulator(make):
     got = run(make())
     assert np.array_equal(got[:, 0], ref[:, 0])
     err = np.abs(got - ref).max(axis=0)
-    assert err[1] < 50e3 and err[2] < 50e3 and err[5] < 2e3       # Pa: a few converter steps
-    assert err[3] < 5e-3 and err[4] < 2e-5                          # m/s, m
+    assert err[1] < 50e3 and err[2] < 50e3 and err[5] < 2e3  # Pa: a few converter steps
+    assert err[3] < 5e-3 and err[4] < 2e-5  # m/s, m
 
 
 def test_a_dropped_out_sensor_reads_nan_with_the_fault_flag(make):
@@ -180,7 +189,7 @@ def test_missing_samples_repeat_the_previous_seq_then_resume(make):
         seqs = [_cycle(b, k, solenoid=False).seq for k in range(30)]
         assert b.health().ok
     d = np.diff(seqs)
-    assert (d >= 0).all() and (d == 0).sum() >= 3       # the same sample again while none arrives
+    assert (d >= 0).all() and (d == 0).sum() >= 3  # the same sample again while none arrives
     assert seqs[-1] > seqs[15]
 
 
@@ -195,7 +204,7 @@ def test_the_node_drops_the_shutoff_valve_when_commands_stop(make):
             s = _cycle(b, k)
         assert s.solenoid_energised and not s.status & STATUS_WATCHDOG
         periods = math.ceil(CFG.extra["can"].watchdog_ms * 1e-3 * CFG.control.rate_Hz)
-        for _ in range(periods + 2):            # SYNC without commands: time passes, nothing commanded
+        for _ in range(periods + 2):  # SYNC without commands: time passes, nothing commanded
             s = b.read()
         assert s.status & STATUS_WATCHDOG and not s.solenoid_energised
         for k in range(30, 35):
@@ -255,7 +264,7 @@ def test_bad_checksum_and_repeated_counter_are_dropped_and_counted():
         with can.Bus(interface="virtual", channel=b.channel) as other:
             hb = codec.encode_heartbeat("io", 4, True, 0)
             bad = Frame(hb.arbitration_id, hb.data[:-1] + bytes([hb.data[-1] ^ 0xFF]))
-            for f in (bad, hb, hb):         # bad checksum; then one good; then the same counter again
+            for f in (bad, hb, hb):  # bad checksum; then one good; then the same counter again
                 other.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
             s1 = _cycle(b, 1, solenoid=False)
         assert s1.seq == s0.seq + 1
@@ -267,8 +276,9 @@ def test_ports_that_do_not_exist_raise_transport_errors_naming_them():
         CanBackend(CFG, interface="slcan", channel="/dev/rig-no-such-port").open()
     with pytest.raises(TransportError, match="/dev/rig-no-such-tty"):
         SerialBackend(CFG, url="/dev/rig-no-such-tty").open()
-    quiet = dataclasses.replace(CFG, extra={**CFG.extra, "can": dataclasses.replace(CFG.extra["can"],
-                                                                                     open_timeout_s=0.05)})
+    quiet = dataclasses.replace(
+        CFG, extra={**CFG.extra, "can": dataclasses.replace(CFG.extra["can"], open_timeout_s=0.05)}
+    )
     with pytest.raises(TransportError, match="no heartbeat"):
         CanBackend(quiet, interface="virtual", channel="rig-test-nobody-here").open()
     with pytest.raises(BackendError, match="udp_multicast"):
@@ -277,7 +287,7 @@ def test_ports_that_do_not_exist_raise_transport_errors_naming_them():
 
 def test_lockstep_and_real_time_must_agree():
     b = virtual_rig_backend(CFG)
-    b.lockstep = False                      # the node runs lockstep; this end claims real time
+    b.lockstep = False  # the node runs lockstep; this end claims real time
     with pytest.raises(BackendError, match="lockstep"):
         b.open()
     assert not b.health().ok
@@ -286,7 +296,7 @@ def test_lockstep_and_real_time_must_agree():
 def test_serial_garbage_is_skipped_and_counted():
     with virtual_serial_backend(CFG) as b:
         s0 = _cycle(b, 0, solenoid=False)
-        b._node_thread.port.write(b"\x00\xA5\x5A\x40garbage\xA5\xff")
+        b._node_thread.port.write(b"\x00\xa5\x5a\x40garbage\xa5\xff")
         s1 = _cycle(b, 1, solenoid=False)
         s2 = _cycle(b, 2, solenoid=False)
         assert (s1.seq, s2.seq) == (s0.seq + 1, s0.seq + 2)
@@ -298,7 +308,7 @@ def test_a_port_that_disappears_raises_a_transport_error():
     b = virtual_serial_backend(CFG)
     b.open()
     _cycle(b, 0, solenoid=False)
-    b._port.close()                          # as when a USB adapter is pulled
+    b._port.close()  # as when a USB adapter is pulled
     with pytest.raises(TransportError, match="serial port"):
         b.read()
     assert not b.health().ok

@@ -78,8 +78,15 @@ def test_crc8_sae_j1850_check_value():
 
 def test_dbc_messages_and_identifiers():
     names = {m.name: m.frame_id for m in DB.messages}
-    assert names == {"SYNC": 0x080, "IO_EMCY": 0x081, "IO_PRESSURES": 0x181, "SV_COMMAND": 0x201,
-                     "IO_MOTION": 0x281, "IO_HEARTBEAT": 0x701, "SV_HEARTBEAT": 0x77F}
+    assert names == {
+        "SYNC": 0x080,
+        "IO_EMCY": 0x081,
+        "IO_PRESSURES": 0x181,
+        "SV_COMMAND": 0x201,
+        "IO_MOTION": 0x281,
+        "IO_HEARTBEAT": 0x701,
+        "SV_HEARTBEAT": 0x77F,
+    }
     for m in DB.messages:
         sig = {s.name: s for s in m.signals}
         assert sig["Counter"].length == 4, m.name
@@ -99,9 +106,9 @@ def test_scaling_resolves_at_least_a_16_bit_converter_over_the_configured_sensor
         for sc in scalings:
             assert sc.scale <= lsb * (1 + 1e-12)
             assert sc.lo * sc.scale + sc.offset <= lo + sc.scale
-            assert sc.hi * sc.scale + sc.offset >= hi - 2 * sc.scale     # top code reserved: invalid
+            assert sc.hi * sc.scale + sc.offset >= hi - 2 * sc.scale  # top code reserved: invalid
             assert not sc.lo <= sc.invalid <= sc.hi
-    assert CODEC.valve.scale <= 2.0 / 2**load_config().sensors.dac_bits
+    assert CODEC.valve.scale <= 2.0 / 2 ** load_config().sensors.dac_bits
 
 
 # -- round trips ----------------------------------------------------------------------------
@@ -113,9 +120,14 @@ def test_sample_round_trip_within_one_step(s):
     got = CODEC.decode_sample(CODEC.decode(a), CODEC.decode(b), rate_Hz=1000.0)
     assert got.seq == s.seq % 2**SAMPLE_SEQ_BITS
     assert got.t_s == pytest.approx(got.seq / 1000.0)
-    for name, sc in (("p1_Pa", CODEC.p1), ("p2_Pa", CODEC.p2), ("supply_pressure_Pa", CODEC.supply),
-                     ("velocity_m_s", CODEC.velocity), ("position_m", CODEC.position),
-                     ("valve_command", CODEC.echo)):
+    for name, sc in (
+        ("p1_Pa", CODEC.p1),
+        ("p2_Pa", CODEC.p2),
+        ("supply_pressure_Pa", CODEC.supply),
+        ("velocity_m_s", CODEC.velocity),
+        ("position_m", CODEC.position),
+        ("valve_command", CODEC.echo),
+    ):
         assert _close(getattr(got, name), getattr(s, name), sc.scale), name
     assert (got.solenoid_energised, got.bypass_open, got.status) == (s.solenoid_energised, s.bypass_open, s.status)
 
@@ -130,8 +142,18 @@ def test_command_round_trip_within_one_step(c, enable):
 
 
 def test_out_of_range_values_saturate_and_nan_is_invalid():
-    s = Sample(seq=1, t_s=0.0, p1_Pa=99e6, p2_Pa=-5e6, velocity_m_s=math.inf, position_m=-1.0,
-               supply_pressure_Pa=math.nan, valve_command=2.0, solenoid_energised=False, bypass_open=True)
+    s = Sample(
+        seq=1,
+        t_s=0.0,
+        p1_Pa=99e6,
+        p2_Pa=-5e6,
+        velocity_m_s=math.inf,
+        position_m=-1.0,
+        supply_pressure_Pa=math.nan,
+        valve_command=2.0,
+        solenoid_energised=False,
+        bypass_open=True,
+    )
     got = CODEC.decode_sample(*(CODEC.decode(f) for f in CODEC.encode_sample(s)), rate_Hz=1000.0)
     assert got.p1_Pa == pytest.approx(35e6, abs=3 * CODEC.p1.scale)
     assert got.p2_Pa == 0.0
@@ -143,8 +165,9 @@ def test_out_of_range_values_saturate_and_nan_is_invalid():
 
 def test_non_finite_command_is_refused():
     with pytest.raises(ProtocolError, match="valve_command"):
-        CODEC.encode_command(Command(seq=1, valve_command=math.nan, solenoid_energise=True,
-                                     position_setpoint_m=0.0), True)
+        CODEC.encode_command(
+            Command(seq=1, valve_command=math.nan, solenoid_energise=True, position_setpoint_m=0.0), True
+        )
 
 
 def test_heartbeat_sync_and_emergency_round_trip():
@@ -217,14 +240,14 @@ def test_counter_check_drops_repeats_and_counts_lost_frames():
     cc = CounterCheck()
     cc.check(_decoded(14))
     cc.check(_decoded(15))
-    cc.check(_decoded(0))                      # wraps
+    cc.check(_decoded(0))  # wraps
     with pytest.raises(ProtocolError, match="repeated"):
         cc.check(_decoded(0))
     with pytest.raises(ProtocolError, match="out of order"):
         cc.check(_decoded(15))
-    cc.check(_decoded(3))                      # 1 and 2 were lost
+    cc.check(_decoded(3))  # 1 and 2 were lost
     assert cc.lost == 2
-    cc.check(_decoded(7, arb=0x281))           # identifiers are tracked apart
+    cc.check(_decoded(7, arb=0x281))  # identifiers are tracked apart
     cc.reset()
     cc.check(_decoded(3))
 
@@ -247,7 +270,7 @@ def test_sample_assembler_pairs_frames_of_one_period_and_unwraps_seq():
         s = Sample(seq, 0.0, 2e6, 1e6, 0.01, 0.002, 28e6, 0.1, True, False, STATUS_SENSOR_FAULT)
         a, b = (CODEC.decode(f) for f in CODEC.encode_sample(s))
         if seq == 2050:
-            assert asm.add(b) is None           # motion without its pressures: dropped
+            assert asm.add(b) is None  # motion without its pressures: dropped
             continue
         assert asm.add(a) is None
         got = asm.add(b)

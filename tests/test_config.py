@@ -31,17 +31,26 @@ def test_default_configuration_loads(cfg):
     assert cfg.rig.mode == "rig"
 
 
-@pytest.mark.parametrize(("key", "value", "message"), [
-    ("actuator.dead_volume_per_line_m3", "-1e-4",
-     "demo.toml: actuator.dead_volume_per_line_m3 = -0.0001: allowed > 0 m^3"),
-    ("actuator.area_m2", "0.0", "demo.toml: actuator.area_m2 = 0.0: allowed > 0 m^2"),
-    ("servovalve.natural_frequency_Hz", "nan",
-     "demo.toml: servovalve.natural_frequency_Hz = nan: expected a finite number"),
-    ("actuator.area_m2", '"big"', "demo.toml: actuator.area_m2 = 'big': expected a number (m^2)"),
-    ("rig.mode", '"train"', "demo.toml: rig.mode = 'train': expected one of rig, vehicle"),
-    ("sensors.adc_bits", "16.5", "demo.toml: sensors.adc_bits = 16.5: expected an integer"),
-    ("control.x_load_coefficient", "1.5", "demo.toml: control.x_load_coefficient = 1.5: allowed <= 1"),
-])
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        (
+            "actuator.dead_volume_per_line_m3",
+            "-1e-4",
+            "demo.toml: actuator.dead_volume_per_line_m3 = -0.0001: allowed > 0 m^3",
+        ),
+        ("actuator.area_m2", "0.0", "demo.toml: actuator.area_m2 = 0.0: allowed > 0 m^2"),
+        (
+            "servovalve.natural_frequency_Hz",
+            "nan",
+            "demo.toml: servovalve.natural_frequency_Hz = nan: expected a finite number",
+        ),
+        ("actuator.area_m2", '"big"', "demo.toml: actuator.area_m2 = 'big': expected a number (m^2)"),
+        ("rig.mode", '"train"', "demo.toml: rig.mode = 'train': expected one of rig, vehicle"),
+        ("sensors.adc_bits", "16.5", "demo.toml: sensors.adc_bits = 16.5: expected an integer"),
+        ("control.x_load_coefficient", "1.5", "demo.toml: control.x_load_coefficient = 1.5: allowed <= 1"),
+    ],
+)
 def test_out_of_range_and_mistyped_values_are_refused(key, value, message):
     with pytest.raises(ConfigError) as err:
         parse_config(_edit(key, value), source="demo.toml")
@@ -65,15 +74,19 @@ def test_missing_table_and_unknown_table_are_refused():
     start = text.index("[shutoff_valve]")
     end = text.index("\n[", start + 1)
     with pytest.raises(ConfigError, match=r"^x.toml: \[shutoff_valve\]: missing table"):
-        parse_config(text[:start] + text[end + 1:], source="x.toml")
+        parse_config(text[:start] + text[end + 1 :], source="x.toml")
     with pytest.raises(ConfigError, match=r"^x.toml: turbo: unknown table"):
         parse_config(text + "\n[turbo]\nboost = 1\n", source="x.toml")
 
 
 def test_cross_field_check_supply_above_return():
     with pytest.raises(ConfigError, match="return_pressure_Pa = 4000000.0: must be below supply_pressure_Pa"):
-        parse_config(_edit("hydraulics.supply_pressure_Pa", "3.0e6").replace(
-            "return_pressure_Pa = 0.2e6", "return_pressure_Pa = 4.0e6"), source="x.toml")
+        parse_config(
+            _edit("hydraulics.supply_pressure_Pa", "3.0e6").replace(
+                "return_pressure_Pa = 0.2e6", "return_pressure_Pa = 4.0e6"
+            ),
+            source="x.toml",
+        )
 
 
 def test_file_errors_name_the_file(tmp_path):
@@ -100,9 +113,15 @@ def test_arbitrary_text_is_accepted_or_refused_cleanly(text):
         assert str(exc).startswith("fuzz.toml")
 
 
-@given(st.sampled_from([r for r in schema_rows() if r[1] not in ("",)]),
-       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12), st.booleans(),
-                 st.text(max_size=5)))
+@given(
+    st.sampled_from([r for r in schema_rows() if r[1] not in ("",)]),
+    st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-(10**12), 10**12),
+        st.booleans(),
+        st.text(max_size=5),
+    ),
+)
 def test_any_value_for_any_key_is_accepted_or_refused_with_its_key(row, value):
     key = row[0]
     table, name = key.split(".", 1)
@@ -111,8 +130,11 @@ def test_any_value_for_any_key_is_accepted_or_refused_with_its_key(row, value):
     elif isinstance(value, bool):
         literal = "true" if value else "false"
     elif isinstance(value, float):
-        literal = repr(value) if value == value and abs(value) != float("inf") else (
-            "nan" if value != value else ("inf" if value > 0 else "-inf"))
+        literal = (
+            repr(value)
+            if value == value and abs(value) != float("inf")
+            else ("nan" if value != value else ("inf" if value > 0 else "-inf"))
+        )
     else:
         literal = str(value)
     try:
@@ -126,8 +148,9 @@ def test_any_value_for_any_key_is_accepted_or_refused_with_its_key(row, value):
 
 
 def test_a_section_cross_check_names_the_file():
-    text = default_config_text().replace('name = "force_high"\nchannel = "force"',
-                                         'name = "force_high"\nchannel = "forse"', 1)
+    text = default_config_text().replace(
+        'name = "force_high"\nchannel = "force"', 'name = "force_high"\nchannel = "forse"', 1
+    )
     with pytest.raises(ConfigError) as err:
         parse_config(text, source="lab.toml")
     assert str(err.value).startswith("lab.toml: ")

@@ -56,8 +56,8 @@ def test_lag_network_has_gain_Hp_at_dc_and_Hp_over_3_at_high_frequency():
     coeffs = tustin_first_order(hp * tz, hp, 3 * tz, 1.0, T)
     u = np.r_[np.zeros(10), np.ones(3000)]
     y = _run_filter(coeffs, u)
-    assert y[10] == pytest.approx(hp / 3, rel=0.02)      # the step's first sample: high-frequency gain
-    assert y[-1] == pytest.approx(hp, rel=1e-3)          # settled: DC gain H_p
+    assert y[10] == pytest.approx(hp / 3, rel=0.02)  # the step's first sample: high-frequency gain
+    assert y[-1] == pytest.approx(hp, rel=1e-3)  # settled: DC gain H_p
     # the lag time constant tau_p3 = 3 tau_z3: 63 % of the way from Hp/3 to Hp after 3 tz
     k = 10 + int(3 * tz / T)
     assert (y[k] - hp / 3) / (hp - hp / 3) == pytest.approx(1 - math.exp(-1), abs=0.02)
@@ -78,7 +78,7 @@ def test_speed_compensation_gain_follows_equation_6_as_read():
     assert speed_compensation_gain(0.0, a, ps, delta, 0.5, 1.0) == 1.0
     r = 33000 / (a * (ps + delta))
     assert speed_compensation_gain(33000.0, a, ps, delta, 0.5, 1.0) == pytest.approx(1 + 0.5 * r)
-    assert speed_compensation_gain(-33000.0, a, ps, delta, 1.0, 0.1) == pytest.approx(1 + r ** 0.1)
+    assert speed_compensation_gain(-33000.0, a, ps, delta, 1.0, 0.1) == pytest.approx(1 + r**0.1)
 
 
 def _law(cfg, **changes):
@@ -91,7 +91,7 @@ def test_integrator_accumulates_the_dead_banded_error_and_saturates(cfg):
     out = law.step(1000.0, 0.0, 0.0, 0.0, False)
     assert out.V_I == pytest.approx(gp * T * (1000.0 - db))
     law.reset()
-    out = law.step(db * 0.5, 0.0, 0.0, 0.0, False)   # inside the dead band: no integration
+    out = law.step(db * 0.5, 0.0, 0.0, 0.0, False)  # inside the dead band: no integration
     assert out.V_I == 0.0
     for _ in range(100000):
         out = law.step(50000.0, 0.0, 0.0, 0.0, False)

@@ -23,7 +23,7 @@ from sim_backend.backend import SimBackend
 from sim_backend.faults import FAULT_KINDS, SENSOR_CHANNELS, Fault
 
 C = CONTROL_INDEX
-T_FAULT = 1.5   # simulator seconds: armed at ~0.26 s, the disturbance runs from ~0.76 s
+T_FAULT = 1.5  # simulator seconds: armed at ~0.26 s, the disturbance runs from ~0.76 s
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class Case:
     id: str
     fault: Fault
     caught_by: frozenset[str]
-    depressurised: bool = True       # physics lets the supply pressure fall once de-energised
+    depressurised: bool = True  # physics lets the supply pressure fall once de-energised
     bypass_opens: bool = True
     backend: dict = field(default_factory=dict)
 
@@ -45,30 +45,46 @@ def _cases() -> list[Case]:
     noise = {"p1": 1.0e6, "p2": 1.0e6, "velocity": 0.3, "position": 2.0e-3, "supply_pressure": 1.0e6}
     for ch, std in noise.items():
         name = "supply" if ch == "supply_pressure" else ch
-        out.append(Case(f"noise-{ch}", Fault("noise_burst", T_FAULT, 0.5, channel=ch, value=std),
-                        frozenset({f"{name}_validity"})))
+        out.append(
+            Case(
+                f"noise-{ch}",
+                Fault("noise_burst", T_FAULT, 0.5, channel=ch, value=std),
+                frozenset({f"{name}_validity"}),
+            )
+        )
     force = frozenset({"force_trip", "dp_trip", "tracking_trip"})
     out += [
         Case("valve-jammed-open", Fault("valve_jammed", T_FAULT, value=1.0), force),
         Case("valve-jammed-open-negative", Fault("valve_jammed", T_FAULT, value=-1.0), force),
         Case("valve-jammed-null", Fault("valve_jammed", T_FAULT, value=0.0), force),
         # a bypass that fails to open shows when the rig is de-energised at the end of the run
-        Case("bypass-stuck-closed", Fault("bypass_stuck_closed", 0.0), frozenset({"bypass_response"}),
-             bypass_opens=False),
+        Case(
+            "bypass-stuck-closed", Fault("bypass_stuck_closed", 0.0), frozenset({"bypass_response"}), bypass_opens=False
+        ),
         Case("bypass-stuck-open-running", Fault("bypass_stuck_open", T_FAULT), frozenset({"bypass_open_armed"})),
         Case("bypass-stuck-open-arming", Fault("bypass_stuck_open", 0.0), frozenset({"arm_timeout"})),
         Case("supply-loss-running", Fault("supply_loss", T_FAULT), frozenset({"supply_low"})),
         Case("supply-loss-arming", Fault("supply_loss", 0.0), frozenset({"arm_timeout"})),
         # a shutoff valve that does not respond: stuck open shows at the end, stuck shut when arming
-        Case("shutoff-stuck-open", Fault("shutoff_stuck", T_FAULT), frozenset({"shutoff_response"}),
-             depressurised=False, bypass_opens=False),
+        Case(
+            "shutoff-stuck-open",
+            Fault("shutoff_stuck", T_FAULT),
+            frozenset({"shutoff_response"}),
+            depressurised=False,
+            bypass_opens=False,
+        ),
         Case("shutoff-stuck-shut", Fault("shutoff_stuck", 0.0), frozenset({"arm_timeout"})),
         # no fresh samples and no commands: the supervisor trips on stale data; the rig itself
         # only de-energises if its I/O node has a watchdog (the demonstrator's CAN node: 5 ms)
-        Case("comm-loss", Fault("comm_loss", T_FAULT), frozenset({"stale_data"}),
-             depressurised=False, bypass_opens=False),
-        Case("comm-loss-node-watchdog", Fault("comm_loss", T_FAULT), frozenset({"stale_data"}),
-             backend={"watchdog_periods": 5}),
+        Case(
+            "comm-loss", Fault("comm_loss", T_FAULT), frozenset({"stale_data"}), depressurised=False, bypass_opens=False
+        ),
+        Case(
+            "comm-loss-node-watchdog",
+            Fault("comm_loss", T_FAULT),
+            frozenset({"stale_data"}),
+            backend={"watchdog_periods": 5},
+        ),
     ]
     return out
 
@@ -87,9 +103,11 @@ def config() -> RigConfig:
 
 
 def procedure() -> list:
-    return [Ramp(force_N=20_000.0, duration_s=0.5),
-            SineDisturbance(amplitude_m=0.0125, frequency_Hz=1.0, cycles=3.0),
-            Ramp(force_N=0.0, duration_s=0.5)]
+    return [
+        Ramp(force_N=20_000.0, duration_s=0.5),
+        SineDisturbance(amplitude_m=0.0125, frequency_Hz=1.0, cycles=3.0),
+        Ramp(force_N=0.0, duration_s=0.5),
+    ]
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
@@ -98,7 +116,7 @@ def test_fault_is_caught_and_the_rig_ends_safe(config, case):
     sup = Supervisor(config, backend)
     sub = sup.stream.subscribe("test", maxsize=1_000_000)
     result = sup.run(procedure(), max_cycles=20_000)
-    sup.step(500)      # half a second more in the tripped state
+    sup.step(500)  # half a second more in the tripped state
     sup.flush()
     items = sub.get_all()
     rows = np.vstack([i.rows for i in items if isinstance(i, SampleBlock)])

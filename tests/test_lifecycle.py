@@ -58,8 +58,9 @@ def test_a_trip_or_estop_needs_an_explicit_reset(state):
     assert lc.fire("reset") == (state, State.READY)
 
 
-@pytest.mark.parametrize(("state", "trigger"),
-                         [(s, t) for s in State for t in ALL_TRIGGERS if (s, t) not in TRANSITIONS])
+@pytest.mark.parametrize(
+    ("state", "trigger"), [(s, t) for s in State for t in ALL_TRIGGERS if (s, t) not in TRANSITIONS]
+)
 def test_every_transition_outside_the_table_is_refused_clearly(state, trigger):
     lc = Lifecycle(state)
     with pytest.raises(TransitionError) as info:
@@ -70,7 +71,7 @@ def test_every_transition_outside_the_table_is_refused_clearly(state, trigger):
     assert "allowed from" in msg
     listed = msg.split(f"allowed from {state.label}: ", 1)[1].split(";", 1)[0].split(", ")
     allowed = list(allowed_triggers(state))
-    if trigger in OPERATOR_TRIGGERS:   # an operator is told which of their buttons would work
+    if trigger in OPERATOR_TRIGGERS:  # an operator is told which of their buttons would work
         allowed = [t for t in allowed if t in OPERATOR_TRIGGERS]
     assert listed == (allowed or ["nothing"])
 
@@ -84,8 +85,17 @@ def test_the_normal_sequence_is_allowed():
     lc = Lifecycle()
     path = ["open", "arm", "armed", "run", "hold", "resume", "complete", "stopped", "close"]
     states = [lc.fire(t)[1] for t in path]
-    assert states == [State.READY, State.ARMING, State.ARMED, State.RUNNING, State.HOLDING, State.RUNNING,
-                      State.STOPPING, State.READY, State.OFF]
+    assert states == [
+        State.READY,
+        State.ARMING,
+        State.ARMED,
+        State.RUNNING,
+        State.HOLDING,
+        State.RUNNING,
+        State.STOPPING,
+        State.READY,
+        State.OFF,
+    ]
 
 
 def test_nothing_leaves_ready_towards_motion_except_through_arming():

@@ -56,22 +56,25 @@ def _with_extra(table: str) -> str:
     return default_config_text() + "\n[[limits.detector]]\n" + table
 
 
-@pytest.mark.parametrize(("table", "message"), [
-    ('name = "x"\nchannel = "nope"\nhigh = 1.0\naction = "trip"', "channel = 'nope': expected one of"),
-    ('name = "x"\nchannel = "force"\naction = "trip"', "needs low, high or abs_max"),
-    ('name = "x"\nkind = "tracking"\naction = "trip"', "needs abs_max"),
-    ('name = "x"\nkind = "tracking"\nchannel = "force"\nabs_max = 1.0\naction = "trip"', "watches force_error"),
-    ('name = "x"\nkind = "status"\naction = "trip"', "needs status_mask"),
-    ('name = "x"\nkind = "overrun"\naction = "trip"', "needs high"),
-    ('name = "x"\nchannel = "p1"\nlow = 5.0\nhigh = 1.0\naction = "trip"', "must be below high"),
-    ('name = "x"\nchannel = "p1"\nhigh = 1.0\nmax_step = 1.0\naction = "trip"', "only apply to validity"),
-    ('name = "force_trip"\nchannel = "p1"\nhigh = 1.0\naction = "trip"', "'force_trip': name used twice"),
-    ('name = "9x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"', "name = '9x'"),
-    ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "explode"', "action = 'explode': expected one of"),
-    ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\nstates = ["sleeping"]', "expected one of off"),
-    ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\npersistence_cycles = 0', "persistence_cycles"),
-    ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\ncolour = "red"', "unknown key"),
-])
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('name = "x"\nchannel = "nope"\nhigh = 1.0\naction = "trip"', "channel = 'nope': expected one of"),
+        ('name = "x"\nchannel = "force"\naction = "trip"', "needs low, high or abs_max"),
+        ('name = "x"\nkind = "tracking"\naction = "trip"', "needs abs_max"),
+        ('name = "x"\nkind = "tracking"\nchannel = "force"\nabs_max = 1.0\naction = "trip"', "watches force_error"),
+        ('name = "x"\nkind = "status"\naction = "trip"', "needs status_mask"),
+        ('name = "x"\nkind = "overrun"\naction = "trip"', "needs high"),
+        ('name = "x"\nchannel = "p1"\nlow = 5.0\nhigh = 1.0\naction = "trip"', "must be below high"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\nmax_step = 1.0\naction = "trip"', "only apply to validity"),
+        ('name = "force_trip"\nchannel = "p1"\nhigh = 1.0\naction = "trip"', "'force_trip': name used twice"),
+        ('name = "9x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"', "name = '9x'"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "explode"', "action = 'explode': expected one of"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\nstates = ["sleeping"]', "expected one of off"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\npersistence_cycles = 0', "persistence_cycles"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\naction = "trip"\ncolour = "red"', "unknown key"),
+    ],
+)
 def test_bad_detector_tables_are_refused_with_the_key(table, message):
     with pytest.raises(ConfigError, match="limits.detector") as info:
         parse_config(_with_extra(table), "demo.toml")
@@ -86,8 +89,7 @@ def test_a_config_without_limits_has_an_empty_table():
 # -- the checker -----------------------------------------------------------------------------------------
 def test_level_detector_fires_once_after_persistence_and_again_after_clearing():
     chk = LimitChecker([DetectorSpec("f", "trip", channel="force", abs_max=100.0, persistence_cycles=3)])
-    fired = [names(chk.check(row(force=v), State.RUNNING)) for v in
-             (150, 150, -150, 150, 150, 50, 150, 150, 150)]
+    fired = [names(chk.check(row(force=v), State.RUNNING)) for v in (150, 150, -150, 150, 150, 50, 150, 150, 150)]
     assert fired == [[], [], ["f"], [], [], [], [], [], ["f"]]
 
 
@@ -100,18 +102,29 @@ def test_firing_names_itself_its_value_threshold_and_action():
 
 
 def test_low_high_and_abs_max():
-    chk = LimitChecker([DetectorSpec("lo", "indicate", channel="supply_pressure", low=15e6),
-                        DetectorSpec("hi", "indicate", channel="velocity", high=0.3),
-                        DetectorSpec("ab", "indicate", channel="position", abs_max=0.02)])
-    assert names(chk.check(row(supply_pressure=14e6, velocity=0.31, position=-0.021), State.RUNNING)) == \
-        ["lo", "hi", "ab"]
+    chk = LimitChecker(
+        [
+            DetectorSpec("lo", "indicate", channel="supply_pressure", low=15e6),
+            DetectorSpec("hi", "indicate", channel="velocity", high=0.3),
+            DetectorSpec("ab", "indicate", channel="position", abs_max=0.02),
+        ]
+    )
+    assert names(chk.check(row(supply_pressure=14e6, velocity=0.31, position=-0.021), State.RUNNING)) == [
+        "lo",
+        "hi",
+        "ab",
+    ]
     chk.reset()
     assert chk.check(row(supply_pressure=16e6, velocity=-0.31, position=0.019), State.RUNNING) == []
 
 
 def test_nan_does_not_fire_a_level_detector_but_fires_validity():
-    chk = LimitChecker([DetectorSpec("lvl", "trip", channel="p1", high=30e6),
-                        DetectorSpec("val", "trip", kind="validity", channel="p1")])
+    chk = LimitChecker(
+        [
+            DetectorSpec("lvl", "trip", channel="p1", high=30e6),
+            DetectorSpec("val", "trip", kind="validity", channel="p1"),
+        ]
+    )
     (f,) = chk.check(row(p1=math.nan), State.RUNNING)
     assert f.name == "val" and "not a number" in f.message
 
@@ -124,12 +137,13 @@ def test_validity_range():
 
 
 def test_stuck_counts_only_while_checked():
-    chk = LimitChecker([DetectorSpec("s", "trip", kind="validity", channel="velocity", stuck_cycles=10,
-                                     states=("running",))])
-    for _ in range(50):   # constant while ready: not checked, not counted
+    chk = LimitChecker(
+        [DetectorSpec("s", "trip", kind="validity", channel="velocity", stuck_cycles=10, states=("running",))]
+    )
+    for _ in range(50):  # constant while ready: not checked, not counted
         assert chk.check(row(velocity=0.0), State.READY) == []
     out = [names(chk.check(row(velocity=0.0), State.RUNNING)) for _ in range(10)]
-    assert out == [[]] * 9 + [["s"]]   # the 10th checked cycle with the value unchanged
+    assert out == [[]] * 9 + [["s"]]  # the 10th checked cycle with the value unchanged
 
 
 def test_stuck_is_reset_by_any_change():
@@ -141,12 +155,12 @@ def test_stuck_is_reset_by_any_change():
 
 def test_a_fast_ramp_is_not_a_spike_but_out_and_back_is():
     chk = LimitChecker([DetectorSpec("v", "trip", kind="validity", channel="p1", max_step=1e6)])
-    for k in range(10):   # 5 MPa per cycle, one direction: a real flow
+    for k in range(10):  # 5 MPa per cycle, one direction: a real flow
         assert chk.check(row(p1=k * 5e6), State.RUNNING) == []
-    assert chk.check(row(p1=45e6 + 0.5e6), State.RUNNING) == []   # slows down: still one way
-    assert chk.check(row(p1=45e6), State.RUNNING) == []           # back by less than max_step
-    assert chk.check(row(p1=50e6), State.RUNNING) == []           # a big step up again ...
-    (f,) = chk.check(row(p1=44e6), State.RUNNING)                 # ... and straight back: a spike
+    assert chk.check(row(p1=45e6 + 0.5e6), State.RUNNING) == []  # slows down: still one way
+    assert chk.check(row(p1=45e6), State.RUNNING) == []  # back by less than max_step
+    assert chk.check(row(p1=50e6), State.RUNNING) == []  # a big step up again ...
+    (f,) = chk.check(row(p1=44e6), State.RUNNING)  # ... and straight back: a spike
     assert "spiked" in f.message and f.threshold == 1e6
 
 
@@ -192,12 +206,12 @@ def test_most_severe_prefers_trip_then_the_first():
 
 
 @settings(max_examples=200, deadline=None)
-@given(values=st.lists(st.floats(-200.0, 200.0, allow_nan=False), min_size=1, max_size=60),
-       persistence=st.integers(1, 6))
+@given(
+    values=st.lists(st.floats(-200.0, 200.0, allow_nan=False), min_size=1, max_size=60), persistence=st.integers(1, 6)
+)
 def test_level_detector_matches_a_reference(values, persistence):
     """Fires exactly where a run of consecutive violations reaches ``persistence``."""
-    chk = LimitChecker([DetectorSpec("f", "indicate", channel="force", abs_max=100.0,
-                                     persistence_cycles=persistence)])
+    chk = LimitChecker([DetectorSpec("f", "indicate", channel="force", abs_max=100.0, persistence_cycles=persistence)])
     run = 0
     for v in values:
         run = run + 1 if abs(v) > 100.0 else 0

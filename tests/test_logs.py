@@ -35,26 +35,54 @@ def signal(start: int, n: int, width: int = NC) -> np.ndarray:
     return rows
 
 
-CONFIG_TEXT = "[actuator]\nmax_force_N = 78000.0  # section 4\n\n[limits]\nstates = [\"armed\", \"running\"]\n"
+CONFIG_TEXT = '[actuator]\nmax_force_N = 78000.0  # section 4\n\n[limits]\nstates = ["armed", "running"]\n'
 
 
 def full_info() -> RunInfo:
-    parsed = {"actuator": {"max_force_N": 78000.0, "area_m2": 2.8e-3},
-              "limits": {"states": ("armed", "running"), "high": float("inf"), "detector": [{"name": "f", "n": 3}]},
-              "logging": {"flush_interval_s": 0.5, "compression": "gzip"}}
-    return RunInfo(test_name="step response 10 kN", campaign="commissioning-2024",
-                   procedure_name="step_10kN", procedure_text="[[segment]]\nkind = \"ramp\"\nforce_N = 1e4\n",
-                   config_text=CONFIG_TEXT, config_parsed=parsed, operator="A. Operator",
-                   backend="sim", seed=42, rate_Hz=1000.0,
-                   parameters={"amplitude_N": 1.0e4, "repeat": 3, "label": "é", "on": True, "list": [1, 2.5],
-                               "gain": np.float64(0.25)},
-                   notes="first run after valve change")
+    parsed = {
+        "actuator": {"max_force_N": 78000.0, "area_m2": 2.8e-3},
+        "limits": {"states": ("armed", "running"), "high": float("inf"), "detector": [{"name": "f", "n": 3}]},
+        "logging": {"flush_interval_s": 0.5, "compression": "gzip"},
+    }
+    return RunInfo(
+        test_name="step response 10 kN",
+        campaign="commissioning-2024",
+        procedure_name="step_10kN",
+        procedure_text='[[segment]]\nkind = "ramp"\nforce_N = 1e4\n',
+        config_text=CONFIG_TEXT,
+        config_parsed=parsed,
+        operator="A. Operator",
+        backend="sim",
+        seed=42,
+        rate_Hz=1000.0,
+        parameters={
+            "amplitude_N": 1.0e4,
+            "repeat": 3,
+            "label": "é",
+            "on": True,
+            "list": [1, 2.5],
+            "gain": np.float64(0.25),
+        },
+        notes="first run after valve change",
+    )
 
 
-def write_log(path: Path, blocks: int = 10, rows: int = 50, info: RunInfo | None = None,
-              truth: bool = True, status: str = "completed", reason: str = "end of procedure") -> int:
-    w = LogWriter(path, info or RunInfo(test_name="t"), channels=CONTROL_CHANNELS,
-                  truth_channels=TRUTH_CHANNELS if truth else None, settings=FAST)
+def write_log(
+    path: Path,
+    blocks: int = 10,
+    rows: int = 50,
+    info: RunInfo | None = None,
+    truth: bool = True,
+    status: str = "completed",
+    reason: str = "end of procedure",
+) -> int:
+    w = LogWriter(
+        path,
+        info or RunInfo(test_name="t"),
+        channels=CONTROL_CHANNELS,
+        truth_channels=TRUTH_CHANNELS if truth else None,
+        settings=FAST,
+    )
     w.start()
     n = 0
     for b in range(blocks):
@@ -69,7 +97,7 @@ def write_log(path: Path, blocks: int = 10, rows: int = 50, info: RunInfo | None
 
 def test_rows_truth_units_and_time_base_round_trip(tmp_path: Path) -> None:
     path = tmp_path / "run.h5"
-    n = write_log(path, blocks=13, rows=37)      # 481 rows: several chunks and a partial one
+    n = write_log(path, blocks=13, rows=37)  # 481 rows: several chunks and a partial one
     with open_log(path) as log:
         assert log.complete and log.status == "completed" and log.reason == "end of procedure"
         assert log.rows == n
@@ -83,7 +111,7 @@ def test_rows_truth_units_and_time_base_round_trip(tmp_path: Path) -> None:
         assert log.truth["force"].description == "True hydraulic force A (p1 - p2)"
         assert log.duration_s == pytest.approx((n - 1) / 1000.0)
         assert log.rate_Hz == 1000.0
-    with h5py.File(path, "r") as f:    # self-describing with plain h5py, no rig code
+    with h5py.File(path, "r") as f:  # self-describing with plain h5py, no rig code
         ds = f["control/data"]
         assert list(ds.attrs["columns"]) == [c.name for c in CONTROL_CHANNELS]
         assert list(ds.attrs["units"]) == [c.unit for c in CONTROL_CHANNELS]
@@ -105,7 +133,7 @@ def test_every_metadata_item_round_trips(tmp_path: Path) -> None:
     assert md["procedure_sha256"] == info.procedure_sha256 and len(md["procedure_sha256"]) == 64
     assert md["config_parsed"]["actuator"]["max_force_N"] == 78000.0
     assert md["config_parsed"]["logging"]["flush_interval_s"] == 0.5
-    assert md["config_parsed"]["limits"]["states"] == ["armed", "running"]      # JSON: tuples are lists
+    assert md["config_parsed"]["limits"]["states"] == ["armed", "running"]  # JSON: tuples are lists
     assert md["config_parsed"]["limits"]["high"] == float("inf") and md["config_text"] == CONFIG_TEXT
     assert md["parameters"]["gain"] == 0.25 and type(md["parameters"]["gain"]) is float
     assert md["parameters"] == info.parameters and md["seed"] == 42
@@ -116,7 +144,7 @@ def test_every_metadata_item_round_trips(tmp_path: Path) -> None:
     assert md["libraries"]["h5py"] == h5py.__version__ and md["libraries"]["hdf5"] == h5py.version.hdf5_version
     assert md["format"] == fmt.FORMAT_NAME and md["format_version"] == fmt.FORMAT_VERSION
     assert md["start_time_utc"] <= md["end_time_utc"]
-    with h5py.File(path, "r") as f:    # browsable tree beside the JSON
+    with h5py.File(path, "r") as f:  # browsable tree beside the JSON
         assert f["provenance/config/actuator"].attrs["max_force_N"] == 78000.0
         assert f["provenance/parameter_values"].attrs["repeat"] == 3
 
@@ -136,7 +164,7 @@ def test_events_table_and_json_data(tmp_path: Path) -> None:
     w.start()
     w.submit(SampleBlock(signal(0, 10)))
     w.submit(Event(0.005, "limit", "running", "force 81 kN > 80 kN", {"channel": "force", "value_N": 81e3}))
-    w.submit(Event(float("nan"), "operator", "", "stop pressed"))    # no time: takes the last row's time
+    w.submit(Event(float("nan"), "operator", "", "stop pressed"))  # no time: takes the last row's time
     w.submit(Event(0.009, "info", "stopping", "x" * 5000, {"big": list(range(3000))}))
     w.close("stopped", "operator stop")
     with open_log(path) as log:
@@ -148,14 +176,19 @@ def test_events_table_and_json_data(tmp_path: Path) -> None:
     assert ev[2].data["_truncated"] is True and ev[2].data["keys"] == ["big"]
 
 
-TEXT = st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",))   # HDF5 fixed strings end at NUL
+TEXT = st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",))  # HDF5 fixed strings end at NUL
 
 
 @settings(max_examples=60, deadline=None)
-@given(kind=st.text(TEXT, max_size=40), message=st.text(TEXT, max_size=1200),
-       data=st.dictionaries(st.text(max_size=10), st.one_of(st.integers(-2**53, 2**53), st.text(max_size=20),
-                                                              st.floats(allow_nan=False), st.booleans()),
-                            max_size=20))
+@given(
+    kind=st.text(TEXT, max_size=40),
+    message=st.text(TEXT, max_size=1200),
+    data=st.dictionaries(
+        st.text(max_size=10),
+        st.one_of(st.integers(-(2**53), 2**53), st.text(max_size=20), st.floats(allow_nan=False), st.booleans()),
+        max_size=20,
+    ),
+)
 def test_event_record_decodes_to_the_event_or_a_marked_prefix(kind: str, message: str, data: dict) -> None:
     ev = Event(1.5, kind, "armed", message, data)
     back = fmt.decode_event(np.array([fmt.event_record(ev)], dtype=fmt.EVENT_DTYPE)[0])
@@ -177,14 +210,14 @@ def test_unencodable_text_is_replaced_not_fatal() -> None:
 def test_fit_utf8_cuts_on_a_character_boundary(text: str, nbytes: int) -> None:
     raw = fmt.fit_utf8(text, nbytes)
     assert len(raw) <= nbytes
-    decoded = raw.decode("utf-8")        # never a broken character
+    decoded = raw.decode("utf-8")  # never a broken character
     assert decoded == text or decoded.endswith("\u2026")
 
 
 def test_queue_overflow_is_counted_and_recorded_as_an_event(tmp_path: Path) -> None:
     path = tmp_path / "overflow.h5"
     w = LogWriter(path, RunInfo(), settings=LoggingSettings(queue_blocks=4, flush_interval_s=0.05, chunk_rows=64))
-    accepted = [w.submit(SampleBlock(signal(10 * b, 10))) for b in range(10)]   # thread not started: queue fills
+    accepted = [w.submit(SampleBlock(signal(10 * b, 10))) for b in range(10)]  # thread not started: queue fills
     assert accepted == [True] * 4 + [False] * 6
     w.start()
     w.close("completed")
@@ -230,8 +263,8 @@ def test_bad_blocks_and_backwards_time_are_events_not_silence(tmp_path: Path) ->
     w = LogWriter(path, RunInfo(), settings=FAST)
     w.submit(SampleBlock(signal(0, 10)))
     w.submit(SampleBlock(np.zeros((3, NC - 1))))
-    w.submit(SampleBlock(signal(5, 10)))               # time goes back from 0.009 to 0.005
-    w.close("aborted", "test")                          # never started: close drains in the writer thread
+    w.submit(SampleBlock(signal(5, 10)))  # time goes back from 0.009 to 0.005
+    w.close("aborted", "test")  # never started: close drains in the writer thread
     with open_log(path) as log:
         assert log.rows == 20 and log.status == "aborted"
         msgs = [e.message for e in log.events]
@@ -281,16 +314,20 @@ def test_missing_truth_rows_are_nan(tmp_path: Path) -> None:
 
 
 def test_uncompressed_and_inline_compression_settings(tmp_path: Path) -> None:
-    for i, s in enumerate([LoggingSettings(compression="none", chunk_rows=32),
-                           LoggingSettings(compress_threads=0, compression_level=9, chunk_rows=32),
-                           LoggingSettings(deflate_strategy="default", chunk_rows=32)]):
+    for i, s in enumerate(
+        [
+            LoggingSettings(compression="none", chunk_rows=32),
+            LoggingSettings(compress_threads=0, compression_level=9, chunk_rows=32),
+            LoggingSettings(deflate_strategy="default", chunk_rows=32),
+        ]
+    ):
         path = tmp_path / f"c{i}.h5"
         w = LogWriter(path, RunInfo(), settings=s)
         w.submit(SampleBlock(signal(0, 100)))
         w.close("completed")
         with open_log(path) as log:
             np.testing.assert_array_equal(log.channels["p2"].values, signal(0, 100)[:, 5])
-        with h5py.File(path, "r") as f:     # closed log: every chunk went through the filters
+        with h5py.File(path, "r") as f:  # closed log: every chunk went through the filters
             ds = f["control/data"]
             assert [ds.id.get_chunk_info(k).filter_mask for k in range(ds.id.get_num_chunks())] == [0] * 4
 
@@ -299,9 +336,9 @@ def test_a_flush_stores_the_partial_chunk_unfiltered_and_readable(tmp_path: Path
     path = tmp_path / "partial.h5"
     on_disk = threading.Event()
     w = LogWriter(path, RunInfo(), settings=FAST, on_flush=lambda rows: rows >= 100 and on_disk.set())
-    w.submit(SampleBlock(signal(0, 100)))         # one full chunk of 64 rows and 36 in the next
+    w.submit(SampleBlock(signal(0, 100)))  # one full chunk of 64 rows and 36 in the next
     w.start()
-    assert on_disk.wait(60.0), "writer never flushed"   # a safety net, not a timing assertion
+    assert on_disk.wait(60.0), "writer never flushed"  # a safety net, not a timing assertion
     with h5py.File(path, "r", swmr=True) as f:
         ds = f["control/data"]
         masks = [ds.id.get_chunk_info(k).filter_mask for k in range(ds.id.get_num_chunks())]
@@ -342,8 +379,16 @@ def test_cli_info_export_and_errors(tmp_path: Path, capsys: pytest.CaptureFixtur
     n = write_log(path, info=full_info(), blocks=4, rows=25)
     assert main(["log", "info", str(path)]) == EXIT_OK
     out = capsys.readouterr().out
-    for text in ("completed: end of procedure", "step response 10 kN", "A. Operator", "seed 42", "force ",
-                 f"{n} rows at 1000 Hz", "truth", "events     1"):
+    for text in (
+        "completed: end of procedure",
+        "step response 10 kN",
+        "A. Operator",
+        "seed 42",
+        "force ",
+        f"{n} rows at 1000 Hz",
+        "truth",
+        "events     1",
+    ):
         assert text in out
     assert main(["log", "info", "--json", str(path)]) == EXIT_OK
     md = json.loads(capsys.readouterr().out)
@@ -376,14 +421,16 @@ def test_logging_section_in_the_default_config() -> None:
     assert s == LoggingSettings()
     parsed = config_as_dict(cfg)
     assert parsed["logging"]["queue_blocks"] == 4096 and parsed["actuator"]["max_force_N"] == 78000.0
-    assert RunInfo(config_parsed=parsed).config_parsed == parsed      # already JSON-normalised
+    assert RunInfo(config_parsed=parsed).config_parsed == parsed  # already JSON-normalised
 
 
 def test_bus_capture_writes_blf_and_asc(tmp_path: Path) -> None:
     log_path = tmp_path / "run.h5"
     assert capture_path(log_path, "blf") == tmp_path / "run.h5.blf"
-    msgs = [can.Message(timestamp=100.0 + i * 1e-3, arbitration_id=0x200 + i, data=bytes([i, 0xAA]),
-                        is_extended_id=False) for i in range(50)]
+    msgs = [
+        can.Message(timestamp=100.0 + i * 1e-3, arbitration_id=0x200 + i, data=bytes([i, 0xAA]), is_extended_id=False)
+        for i in range(50)
+    ]
     for fmt_name, reader in (("blf", can.BLFReader), ("asc", can.ASCReader)):
         cap = BusCapture.for_log(log_path, fmt_name)
         tx = can.Bus(interface="virtual", channel=f"rig-log-test-{fmt_name}")
@@ -393,7 +440,7 @@ def test_bus_capture_writes_blf_and_asc(tmp_path: Path) -> None:
                 tx.send(m)
                 received = rx.recv(timeout=5.0)
                 assert received is not None
-                cap.on_message_received(received)      # what a can.Notifier does in its thread
+                cap.on_message_received(received)  # what a can.Notifier does in its thread
         finally:
             tx.shutdown()
             rx.shutdown()

@@ -28,8 +28,10 @@ def test_check_refuses_with_the_message_and_exit_2(tmp_path: Path, capsys: pytes
     bad.write_text('[[segment]]\nkind = "ramp"\nforce_N = 80000\nduration_s = 2\n')
     assert main(["check", str(bad)]) == EXIT_INVALID
     err = capsys.readouterr().err
-    assert err == (f"rig: error: {bad}: segment[0].force_N = 80000: force command reaches 80000 N: allowed "
-                   "|force| <= 78000 N (actuator.max_force_N)\n")
+    assert err == (
+        f"rig: error: {bad}: segment[0].force_N = 80000: force command reaches 80000 N: allowed "
+        "|force| <= 78000 N (actuator.max_force_N)\n"
+    )
 
 
 def test_check_uses_the_given_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -44,8 +46,9 @@ def test_check_uses_the_given_config(tmp_path: Path, capsys: pytest.CaptureFixtu
 def test_exit_status_from_a_real_process(tmp_path: Path) -> None:
     bad = tmp_path / "nan.toml"
     bad.write_text('[[segment]]\nkind = "hold"\nduration_s = nan\n')
-    proc = subprocess.run([sys.executable, "-m", "rig.cli", "check", str(bad)], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "check", str(bad)], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"rig: error: {bad}: segment[0].duration_s = nan: expected a finite number (> 0 s)"
     assert proc.stdout == ""

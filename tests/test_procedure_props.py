@@ -30,6 +30,7 @@ MESSAGE = re.compile(r"^t\.toml: .+ = .+: .+", re.DOTALL)
 
 # --- a tiny TOML writer (tomli_w is not a dependency): inline tables and arrays only -------------
 
+
 def _key(k: str) -> str:
     return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _str(k)
 
@@ -77,14 +78,16 @@ KIND_NAMES = [*KINDS, "jump", ""]
 scalars = st.one_of(
     st.integers(min_value=-(2**63), max_value=2**63 - 1),
     st.floats(allow_nan=True, allow_infinity=True),
-    st.floats(min_value=1e-3, max_value=50.0),            # plausible magnitudes, so some files pass
+    st.floats(min_value=1e-3, max_value=50.0),  # plausible magnitudes, so some files pass
     st.booleans(),
     st.sampled_from(KIND_NAMES + ["log", "linear", "stepped", "swept", "cosine", "$force_N", "$x"]),
     st.text(max_size=8),
 )
-values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=3),
-                                                       st.dictionaries(st.text(max_size=5), inner, max_size=3)),
-                      max_leaves=6)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=5), inner, max_size=3)),
+    max_leaves=6,
+)
 
 
 @st.composite
@@ -101,16 +104,32 @@ def segment_tables(draw: st.DrawFn) -> dict[str, Any]:
 
 rarely = st.sampled_from([False, False, False, False, True])
 PLAUSIBLE: dict[str, st.SearchStrategy[Any]] = {
-    "force_N": st.floats(-90000, 90000), "duration_s": st.floats(0.0005, 20), "position_m": st.floats(-0.15, 0.15),
-    "amplitude_m": st.floats(1e-4, 0.15), "frequency_Hz": st.floats(0.05, 150), "cycles": st.floats(0.5, 20),
-    "taper_cycles": st.floats(0, 3), "amplitude_N": st.floats(1, 80000), "mean_N": st.floats(-80000, 80000),
-    "start_frequency_Hz": st.floats(0.1, 150), "stop_frequency_Hz": st.floats(0.1, 150),
-    "steps": st.integers(2, 12), "dwell_cycles": st.integers(1, 6), "min_dwell_s": st.floats(0, 0.5),
-    "speed_km_h": st.floats(10, 400), "radius_m": st.floats(100, 5000), "transition_m": st.floats(1, 300),
-    "curve_length_m": st.floats(0, 500), "cant_m": st.floats(0, 0.25), "speed_compensation": st.booleans(),
-    "acquisition_rate_Hz": st.sampled_from([1000, 500, 300, 2000]), "shape": st.sampled_from(["linear", "cosine"]),
-    "spacing": st.sampled_from(["log", "linear"]), "mode": st.sampled_from(["stepped", "swept"]),
-    "name": st.text(max_size=6), "direction": st.sampled_from(["positive", "negative"]),
+    "force_N": st.floats(-90000, 90000),
+    "duration_s": st.floats(0.0005, 20),
+    "position_m": st.floats(-0.15, 0.15),
+    "amplitude_m": st.floats(1e-4, 0.15),
+    "frequency_Hz": st.floats(0.05, 150),
+    "cycles": st.floats(0.5, 20),
+    "taper_cycles": st.floats(0, 3),
+    "amplitude_N": st.floats(1, 80000),
+    "mean_N": st.floats(-80000, 80000),
+    "start_frequency_Hz": st.floats(0.1, 150),
+    "stop_frequency_Hz": st.floats(0.1, 150),
+    "steps": st.integers(2, 12),
+    "dwell_cycles": st.integers(1, 6),
+    "min_dwell_s": st.floats(0, 0.5),
+    "speed_km_h": st.floats(10, 400),
+    "radius_m": st.floats(100, 5000),
+    "transition_m": st.floats(1, 300),
+    "curve_length_m": st.floats(0, 500),
+    "cant_m": st.floats(0, 0.25),
+    "speed_compensation": st.booleans(),
+    "acquisition_rate_Hz": st.sampled_from([1000, 500, 300, 2000]),
+    "shape": st.sampled_from(["linear", "cosine"]),
+    "spacing": st.sampled_from(["log", "linear"]),
+    "mode": st.sampled_from(["stepped", "swept"]),
+    "name": st.text(max_size=6),
+    "direction": st.sampled_from(["positive", "negative"]),
 }
 
 
@@ -132,21 +151,46 @@ def plausible_segments(draw: st.DrawFn) -> dict[str, Any]:
 def procedure_dicts(draw: st.DrawFn) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if draw(st.booleans()):
-        head = draw(st.fixed_dictionaries({}, optional={
-            "name": st.text(max_size=6), "description": st.text(max_size=6),
-            "acquisition_rate_Hz": PLAUSIBLE["acquisition_rate_Hz"], "speed_compensation": st.booleans()}))
+        head = draw(
+            st.fixed_dictionaries(
+                {},
+                optional={
+                    "name": st.text(max_size=6),
+                    "description": st.text(max_size=6),
+                    "acquisition_rate_Hz": PLAUSIBLE["acquisition_rate_Hz"],
+                    "speed_compensation": st.booleans(),
+                },
+            )
+        )
         if draw(rarely):
-            head[draw(st.sampled_from(["name", "description", "acquisition_rate_Hz", "speed_compensation",
-                                       "parameters", "extra"]))] = draw(values)
+            head[
+                draw(
+                    st.sampled_from(
+                        ["name", "description", "acquisition_rate_Hz", "speed_compensation", "parameters", "extra"]
+                    )
+                )
+            ] = draw(values)
         if draw(st.booleans()):
             head["parameters"] = {"force_N": draw(scalars)}
         data["procedure"] = head
-    data["segment"] = draw(st.lists(st.one_of(segment_tables(), plausible_segments(), plausible_segments()),
-                                    min_size=0 if draw(rarely) else 1, max_size=4))
+    data["segment"] = draw(
+        st.lists(
+            st.one_of(segment_tables(), plausible_segments(), plausible_segments()),
+            min_size=0 if draw(rarely) else 1,
+            max_size=4,
+        )
+    )
     if draw(st.booleans()):
-        data["acceptance"] = draw(st.lists(st.dictionaries(
-            st.sampled_from(["segment", "max_residual_force_N", "max_rms_force_error_N", "settle_s", "x"]),
-            values, max_size=3), max_size=2))
+        data["acceptance"] = draw(
+            st.lists(
+                st.dictionaries(
+                    st.sampled_from(["segment", "max_residual_force_N", "max_rms_force_error_N", "settle_s", "x"]),
+                    values,
+                    max_size=3,
+                ),
+                max_size=2,
+            )
+        )
     if draw(rarely):
         data[draw(st.text(max_size=5))] = draw(values)
     return data
@@ -161,16 +205,19 @@ def campaign_dicts(draw: st.DrawFn) -> dict[str, Any]:
             t["name"] = draw(st.sampled_from(["a", "b-{F}", "{F:g}-{f}", "{0}", "{F:q}", "c"]))
         t["segment"] = draw(st.lists(st.one_of(segment_tables(), plausible_segments()), max_size=2))
         if draw(st.booleans()):
-            t["grid"] = draw(st.dictionaries(st.sampled_from(["F", "f", "force_N", "$"]),
-                                             st.lists(scalars, max_size=3), max_size=2))
+            t["grid"] = draw(
+                st.dictionaries(st.sampled_from(["F", "f", "force_N", "$"]), st.lists(scalars, max_size=3), max_size=2)
+            )
         if draw(st.booleans()):
-            t["exclude"] = draw(st.lists(st.dictionaries(st.sampled_from(["F", "f", "z"]), scalars, max_size=2),
-                                         max_size=2))
+            t["exclude"] = draw(
+                st.lists(st.dictionaries(st.sampled_from(["F", "f", "z"]), scalars, max_size=2), max_size=2)
+            )
         if draw(st.integers(0, 4)) == 0:
             t["procedure"] = draw(st.sampled_from(["nope.toml", "x.py", ""]))
         tests.append(t)
-    data: dict[str, Any] = {"campaign": draw(st.dictionaries(st.sampled_from(["name", "operator", "x"]), values,
-                                                             max_size=2))}
+    data: dict[str, Any] = {
+        "campaign": draw(st.dictionaries(st.sampled_from(["name", "operator", "x"]), values, max_size=2))
+    }
     if tests or draw(st.booleans()):
         data["test"] = tests
     return data
@@ -184,7 +231,7 @@ def accepted_or_refused(text: str) -> None:
         assert MESSAGE.match(str(exc)), str(exc)
 
 
-EXAMPLES = int(os.environ.get("RIG_HYPOTHESIS_EXAMPLES", "150"))   # raise it for a longer hunt
+EXAMPLES = int(os.environ.get("RIG_HYPOTHESIS_EXAMPLES", "150"))  # raise it for a longer hunt
 COMMON = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -194,12 +241,34 @@ def test_random_text_never_crashes(text: str) -> None:
     accepted_or_refused(text)
 
 
-TOMLISH = st.lists(st.sampled_from([
-    "[[segment]]\n", "[procedure]\n", "[[acceptance]]\n", "[campaign]\n", "[[test]]\n", "[[test.segment]]\n",
-    "[test.grid]\n", 'kind = "ramp"\n', 'kind = "sine_disturbance"\n', 'kind = "sweep"\n', "force_N = 1e5\n",
-    "duration_s = 1\n", "amplitude_m = 0.01\n", "frequency_Hz = nan\n", "cycles = 3\n", "x = [1, 2\n",
-    'force_N = "$force_N"\n', "F = [1, 2]\n", "= 3\n", "duration_s = -0\n", "steps = 99999999999999999999\n",
-]), max_size=14).map("".join)
+TOMLISH = st.lists(
+    st.sampled_from(
+        [
+            "[[segment]]\n",
+            "[procedure]\n",
+            "[[acceptance]]\n",
+            "[campaign]\n",
+            "[[test]]\n",
+            "[[test.segment]]\n",
+            "[test.grid]\n",
+            'kind = "ramp"\n',
+            'kind = "sine_disturbance"\n',
+            'kind = "sweep"\n',
+            "force_N = 1e5\n",
+            "duration_s = 1\n",
+            "amplitude_m = 0.01\n",
+            "frequency_Hz = nan\n",
+            "cycles = 3\n",
+            "x = [1, 2\n",
+            'force_N = "$force_N"\n',
+            "F = [1, 2]\n",
+            "= 3\n",
+            "duration_s = -0\n",
+            "steps = 99999999999999999999\n",
+        ]
+    ),
+    max_size=14,
+).map("".join)
 
 
 @COMMON
@@ -212,7 +281,7 @@ def test_tomlish_fragments_never_crash(text: str) -> None:
 @given(procedure_dicts())
 def test_structured_procedures_never_crash(data: dict[str, Any]) -> None:
     text = dumps(data)
-    parsed = tomllib.loads(text)        # the writer is faithful, so the parser sees what was drawn
+    parsed = tomllib.loads(text)  # the writer is faithful, so the parser sees what was drawn
     assert set(parsed) == set(data)
     accepted_or_refused(text)
 
@@ -224,7 +293,9 @@ def test_structured_campaigns_never_crash(data: dict[str, Any]) -> None:
 
 
 def test_writer_round_trips() -> None:
-    data = {"procedure": {"name": 'a "b"\n', "parameters": {"x": 1.5}},
-            "segment": [{"kind": "hold", "duration_s": 1e-3}, {"kind": "ramp", "force_N": -2, "duration_s": 3.0}]}
+    data = {
+        "procedure": {"name": 'a "b"\n', "parameters": {"x": 1.5}},
+        "segment": [{"kind": "hold", "duration_s": 1e-3}, {"kind": "ramp", "force_N": -2, "duration_s": 3.0}],
+    }
     assert tomllib.loads(dumps(data)) == data
     accepted_or_refused(dumps(data))

@@ -20,8 +20,10 @@ from rig.logs import open_log
 from rig.procedure.progress import Progress
 
 REPO = Path(__file__).resolve().parents[1]
-SHORT = '[procedure]\nname = "{name}"\n[[segment]]\nkind = "ramp"\nforce_N = 5000\nduration_s = 0.2\n' \
-        '[[segment]]\nkind = "hold"\nduration_s = {hold}\n[[segment]]\nkind = "ramp"\nforce_N = 0\nduration_s = 0.2\n'
+SHORT = (
+    '[procedure]\nname = "{name}"\n[[segment]]\nkind = "ramp"\nforce_N = 5000\nduration_s = 0.2\n'
+    '[[segment]]\nkind = "hold"\nduration_s = {hold}\n[[segment]]\nkind = "ramp"\nforce_N = 0\nduration_s = 0.2\n'
+)
 
 
 def short(tmp: Path, name: str, hold: float = 0.2, extra: str = "") -> Path:
@@ -32,8 +34,9 @@ def short(tmp: Path, name: str, hold: float = 0.2, extra: str = "") -> Path:
 
 def campaign(tmp: Path, *names: str) -> Path:
     p = tmp / "campaign.toml"
-    p.write_text('[campaign]\nname = "c"\noperator = "ana"\n'
-                 + "".join(f'[[test]]\nprocedure = "{n}.toml"\n' for n in names))
+    p.write_text(
+        '[campaign]\nname = "c"\noperator = "ana"\n' + "".join(f'[[test]]\nprocedure = "{n}.toml"\n' for n in names)
+    )
     return p
 
 
@@ -80,7 +83,7 @@ def test_failed_acceptance_exits_1_and_is_not_rerun(tmp_path: Path, capsys: pyte
     assert "test 2/2 b: FAIL in" in text and "|F - Fc| =" in text and "> 0.001 N" in text
     assert "campaign c: 1 passed, 1 failed, 0 skipped" in text
     assert state_of(out)["b"]["verdict"] == "fail"
-    assert run_rig(str(tmp_path / "campaign.toml"), "--out", str(out)) == EXIT_FAILED   # the verdict stands
+    assert run_rig(str(tmp_path / "campaign.toml"), "--out", str(out)) == EXIT_FAILED  # the verdict stands
     text = capsys.readouterr().out
     assert "test 2/2 b: SKIPPED (completed in an earlier run: FAIL" in text
 
@@ -137,8 +140,9 @@ class FailingBackend(Backend):
         return BackendHealth(ok=self.reads <= 600)
 
 
-def test_backend_error_exits_5_with_the_log_closed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_backend_error_exits_5_with_the_log_closed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setitem(BACKENDS, "failing", f"{__name__}:FailingBackend")
     proc = short(tmp_path, "p", hold=5.0)
     out = tmp_path / "out"
@@ -151,12 +155,14 @@ def test_backend_error_exits_5_with_the_log_closed(tmp_path: Path, monkeypatch: 
 def test_python_procedure_refused_at_run_time_stops_safely(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The dry run sees no measurements; at run time the generator asks for 90 kN: refused, stopped safely."""
     p = tmp_path / "greedy.py"
-    p.write_text("from rig.procedure import Hold, Ramp\n"
-                 "def procedure(config):\n"
-                 "    r = yield Ramp(force_N=2000.0, duration_s=0.2)\n"
-                 "    if r is not None and r.metrics.get('cycles', 0) > 0:\n"
-                 "        yield Ramp(force_N=90000.0, duration_s=1.0)\n"
-                 "    yield Hold(duration_s=0.2)\n")
+    p.write_text(
+        "from rig.procedure import Hold, Ramp\n"
+        "def procedure(config):\n"
+        "    r = yield Ramp(force_N=2000.0, duration_s=0.2)\n"
+        "    if r is not None and r.metrics.get('cycles', 0) > 0:\n"
+        "        yield Ramp(force_N=90000.0, duration_s=1.0)\n"
+        "    yield Hold(duration_s=0.2)\n"
+    )
     out = tmp_path / "out"
     assert run_rig(str(p), "--out", str(out)) == EXIT_INVALID
     line = capsys.readouterr().out
@@ -170,8 +176,10 @@ def test_python_procedure_refused_at_run_time_stops_safely(tmp_path: Path, capsy
 
 def test_acquisition_rate_decimates_the_segment(tmp_path: Path) -> None:
     p = tmp_path / "slow.toml"
-    p.write_text('[[segment]]\nkind = "hold"\nduration_s = 0.5\nacquisition_rate_Hz = 100\n'
-                 '[[segment]]\nkind = "hold"\nduration_s = 0.1\n')
+    p.write_text(
+        '[[segment]]\nkind = "hold"\nduration_s = 0.5\nacquisition_rate_Hz = 100\n'
+        '[[segment]]\nkind = "hold"\nduration_s = 0.1\n'
+    )
     out = tmp_path / "out"
     assert run_rig(str(p), "--out", str(out)) == EXIT_OK
     log = open_log(out / "slow.h5")
@@ -186,17 +194,24 @@ def test_acquisition_rate_decimates_the_segment(tmp_path: Path) -> None:
 
 # --- Ctrl-C and resume, on a real process ---------------------------------------------------------
 
+
 def start_rig(*args: str) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "rig.cli", "run", *args], cwd=REPO, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "run", *args],
+        cwd=REPO,
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def interrupt_when(proc: subprocess.Popen[str], marker: str, sig: int = signal.SIGINT) -> tuple[str, str]:
     """Wait for ``marker`` on stderr (a progress line), send ``sig``, and collect the output."""
     assert proc.stderr is not None and proc.stdout is not None
     seen: list[str] = []
-    for line in proc.stderr:            # blocks until the line is there: no sleeps
+    for line in proc.stderr:  # blocks until the line is there: no sleeps
         seen.append(line)
         if marker in line:
             proc.send_signal(sig)
@@ -229,10 +244,14 @@ def test_ctrl_c_stops_safely_and_closes_the_log_as_aborted(tmp_path: Path) -> No
     states = ch["state"].values
     stopping = states == 6
     fc = ch["force_command"].values[stopping]
-    assert fc[0] > 4000.0 and fc[-1] == 0.0 and np.all(np.diff(fc) <= 0)   # ramped down, not dropped
+    assert fc[0] > 4000.0 and fc[-1] == 0.0 and np.all(np.diff(fc) <= 0)  # ramped down, not dropped
     # the safe state at the end of the log: ready, force zero, solenoid off, bypass open
-    assert (states[-1], ch["force_command"].values[-1], ch["solenoid"].values[-1], ch["bypass_open"].values[-1]) \
-        == (1.0, 0.0, 0.0, 1.0)
+    assert (states[-1], ch["force_command"].values[-1], ch["solenoid"].values[-1], ch["bypass_open"].values[-1]) == (
+        1.0,
+        0.0,
+        0.0,
+        1.0,
+    )
 
 
 def test_interrupted_campaign_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -249,7 +268,7 @@ def test_interrupted_campaign_resumes(tmp_path: Path, capsys: pytest.CaptureFixt
     assert (st["a"]["status"], st["b"]["status"]) == ("completed", "aborted") and "c" not in st
     assert open_log(out / "02-b.h5").status == "aborted"
 
-    short(tmp_path, "b", hold=0.2)      # shorten the interrupted test so the rerun is quick
+    short(tmp_path, "b", hold=0.2)  # shorten the interrupted test so the rerun is quick
     assert run_rig(str(camp), "--out", str(out)) == EXIT_OK
     text = capsys.readouterr().out
     assert "test 1/3 a: SKIPPED (completed in an earlier run: OK" in text
@@ -258,7 +277,7 @@ def test_interrupted_campaign_resumes(tmp_path: Path, capsys: pytest.CaptureFixt
     st = state_of(out)
     assert st["b"]["attempts"] == 2 and st["b"]["logs"] == [str(out / "02-b.h5"), str(out / "02-b-attempt2.h5")]
     assert all(st[n]["status"] == "completed" for n in "abc")
-    assert open_log(out / "02-b.h5").status == "aborted"              # the first attempt's log is kept
+    assert open_log(out / "02-b.h5").status == "aborted"  # the first attempt's log is kept
 
 
 def test_killed_run_is_rerun_and_changed_procedure_too(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -267,10 +286,10 @@ def test_killed_run_is_rerun_and_changed_procedure_too(tmp_path: Path, capsys: p
     camp = campaign(tmp_path, "a", "b")
     out = tmp_path / "out"
     proc = start_rig(str(camp), "--out", str(out))
-    interrupt_when(proc, "[test 2/2] b: segment 2/3", signal.SIGKILL)   # no chance to clean up
+    interrupt_when(proc, "[test 2/2] b: segment 2/3", signal.SIGKILL)  # no chance to clean up
     assert state_of(out)["b"]["status"] == "running"
     short(tmp_path, "b", hold=0.2)
-    short(tmp_path, "a", hold=0.3)                                       # a changed since it completed
+    short(tmp_path, "a", hold=0.3)  # a changed since it completed
     assert run_rig(str(camp), "--out", str(out)) == EXIT_OK
     text = capsys.readouterr().out
     assert "test 1/2 a: its procedure changed since it completed: running it again" in text

@@ -33,6 +33,7 @@ K_PASSIVE = 232000.0
 
 # --- independent computations (numpy only) ----------------------------------------------------------
 
+
 def window_rows(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
     """Rows of a window as docs/reports.md defines it: t0 - dt/2 <= t < t1 - dt/2."""
     return (t >= t0 - DT / 2) & (t < t1 - DT / 2)
@@ -51,7 +52,7 @@ def half_p2p_of_cycle_average(t: np.ndarray, x: np.ndarray, f: float, bins: int 
     phase = np.mod((t - t[0]) * f, 1.0)
     idx = np.minimum((phase * bins).astype(int), bins - 1)
     wave = np.array([x[idx == b].mean() for b in range(bins)])
-    spec = np.fft.rfft(wave)          # the documented reading keeps the wave's first 10 harmonics
+    spec = np.fft.rfft(wave)  # the documented reading keeps the wave's first 10 harmonics
     spec[11:] = 0.0
     smooth = np.fft.irfft(spec, n=bins)
     return 0.5 * float(smooth.max() - smooth.min())
@@ -65,6 +66,7 @@ def lstsq_amplitude(t: np.ndarray, x: np.ndarray, f: float) -> tuple[float, floa
 
 
 # --- fixtures ------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def synth():
@@ -89,6 +91,7 @@ def segment(data: dict, name: str) -> dict:
 
 # --- numbers -------------------------------------------------------------------------------------------
 
+
 def test_disturbance_amplitudes_match_numpy_and_the_physics(report, synth) -> None:
     t, c = synth.t, synth.columns
     for name, kind, t0, _t1, seg in synth.spans:
@@ -102,8 +105,12 @@ def test_disturbance_amplitudes_match_numpy_and_the_physics(report, synth) -> No
         assert rows.sum() == round((tb - ta) * RATE_HZ)
         tw = t[rows]
         err = (c["force"] - c["force_command"])[rows]
-        for key, x in (("residual_force_N", err), ("dp_amplitude_Pa", c["dp"][rows]),
-                       ("displacement_amplitude_m", c["position"][rows]), ("p1_amplitude_Pa", c["p1"][rows])):
+        for key, x in (
+            ("residual_force_N", err),
+            ("dp_amplitude_Pa", c["dp"][rows]),
+            ("displacement_amplitude_m", c["position"][rows]),
+            ("p1_amplitude_Pa", c["p1"][rows]),
+        ):
             expected = half_p2p_of_cycle_average(tw, x, seg.frequency_Hz)
             assert fig[key] == pytest.approx(expected, rel=1e-9), key
             assert fig[key] == pytest.approx(oscillation_amplitude(tw, x, seg.frequency_Hz), rel=1e-9), key
@@ -130,7 +137,7 @@ def test_compensation_pair_reduction_factor_and_stiffness(report) -> None:
     assert pair["off"]["segment"] == off["name"] and pair["on"]["segment"] == on["name"]
     f = pair["figures"]
     assert f["reduction_factor"] == pytest.approx(off["figures"]["dp_amplitude_Pa"] / on["figures"]["dp_amplitude_Pa"])
-    assert f["reduction_factor"] == pytest.approx(8.0, rel=0.05)      # 4000 N / 500 N put in
+    assert f["reduction_factor"] == pytest.approx(8.0, rel=0.05)  # 4000 N / 500 N put in
     assert f["passive_stiffness_N_m"] == K_PASSIVE
     assert f["artificial_stiffness_on_N_m"] == pytest.approx(on["figures"]["residual_force_N"] / 0.0125, rel=1e-3)
     assert f["stiffness_ratio_on"] == pytest.approx(f["artificial_stiffness_on_N_m"] / K_PASSIVE)
@@ -162,7 +169,7 @@ def test_ramp_metrics_on_the_logged_rows(report, synth) -> None:
     (ramp,) = [s for s in synth.spans if s[0] == "ramp to 20 kN"]
     _, _, t0, t1, seg = ramp
     fig = segment(report["data"], "ramp to 20 kN")["figures"]
-    rows = window_rows(t, t0 - 0.25, t1 + 0.5)            # 0.25 s before; the 0.5 s hold after
+    rows = window_rows(t, t0 - 0.25, t1 + 0.5)  # 0.25 s before; the 0.5 s hold after
     tw, cw, yw = t[rows], c["force_command"][rows], c["force"][rows]
     rm = ramp_metrics(tw, cw, yw, t0, t0 + seg.duration_s, 20000.0, settle_window_s=tw[-1] - t1, initial_value=0.0)
     assert fig["ramp_max_error_N"] == pytest.approx(rm.max_error, rel=1e-12)
@@ -171,7 +178,7 @@ def test_ramp_metrics_on_the_logged_rows(report, synth) -> None:
     # independent of rig.analysis: the overshoot is the noise peak above 20 kN; the lag is the filter's
     after = tw >= t0
     assert fig["ramp_overshoot_pct"] == pytest.approx(100 * max(0.0, (yw[after] - 20000).max()) / 20000, rel=1e-12)
-    alpha = DT / (0.004 + DT)                 # the filter's steady ramp lag is (1 - alpha) / alpha * dt = tau
+    alpha = DT / (0.004 + DT)  # the filter's steady ramp lag is (1 - alpha) / alpha * dt = tau
     assert fig["ramp_lag_s"] == pytest.approx((1 - alpha) / alpha * DT, rel=0.05)
 
 
@@ -182,8 +189,8 @@ def test_sweep_bandwidth_from_numpy_sine_fits(report, synth) -> None:
     bounds = t0 - DT + seg.step_bounds_s()
     gains = []
     for f, a, b in zip(seg.frequencies_Hz(), bounds[:-1], bounds[1:], strict=True):
-        first = t[t >= a][0]                       # the dwell's first row; one cycle of settling after it
-        rows = (t >= first + 1.0 / f) & (t <= b)   # then whole cycles counted back from its last row
+        first = t[t >= a][0]  # the dwell's first row; one cycle of settling after it
+        rows = (t >= first + 1.0 / f) & (t <= b)  # then whole cycles counted back from its last row
         tw = t[rows]
         n_cycles = math.floor((tw[-1] - tw[0] + DT) * f + 1e-9)
         keep = tw >= tw[-1] - n_cycles / f + DT / 2
@@ -266,7 +273,7 @@ def test_html_is_well_formed_and_self_contained(report) -> None:
     assert not re.search(r"""(src|href)\s*=\s*["']?//""", text)
     assert all(r.startswith("data:") or r.startswith("#") for r in p.refs), [r[:40] for r in p.refs]
     pngs = sorted((report["out"] / "figures").glob("*.png"))
-    assert len(p.images) == len(pngs) >= 5          # time histories, 2 ramps, Bode, pair, flow
+    assert len(p.images) == len(pngs) >= 5  # time histories, 2 ramps, Bode, pair, flow
     embedded = sorted(base64.b64decode(src.split(",", 1)[1]) for src in p.images)
     assert embedded == sorted(f.read_bytes() for f in pngs)
     assert all(b.startswith(b"\x89PNG\r\n\x1a\n") for b in embedded)
@@ -286,10 +293,11 @@ def test_summary_json_is_deterministic_json(report) -> None:
     data = json.loads(text)
     assert json.dumps(data, sort_keys=True, indent=2, ensure_ascii=False) + "\n" == text
     assert "NaN" not in text and "Infinity" not in text
-    assert str(report["out"]) not in text              # nothing of where or when the report ran
+    assert str(report["out"]) not in text  # nothing of where or when the report ran
 
 
 # --- bad inputs ----------------------------------------------------------------------------------------
+
 
 def test_bad_inputs_are_named_and_the_others_reported(tmp_path: Path, report, capsys) -> None:
     logs = tmp_path / "logs"
@@ -313,8 +321,13 @@ def test_bad_inputs_are_named_and_the_others_reported(tmp_path: Path, report, ca
     summary = json.loads((out / "summary.json").read_text())
     by_file = {t["file"]: t for t in summary["tests"]}
     assert set(by_file) == {"good.h5", "crashed.h5"}
-    assert {Path(f["path"]).name for f in summary["failures"]} == {"truncated.h5", "notes.h5", "foreign.h5",
-                                                                  "missing.h5", "empty"}
+    assert {Path(f["path"]).name for f in summary["failures"]} == {
+        "truncated.h5",
+        "notes.h5",
+        "foreign.h5",
+        "missing.h5",
+        "empty",
+    }
     messages = " ".join(f["message"] for f in summary["failures"])
     assert "not an HDF5 file" in messages and "not a rig log" in messages and "no such file" in messages
     # the crashed log: reported as incomplete, with what it holds
@@ -347,7 +360,7 @@ def test_a_log_damaged_inside_is_named_and_leaves_no_threads(tmp_path: Path, rep
         info = ds.id.get_chunk_info(ds.id.get_num_chunks() // 2)
         offset, size = info.byte_offset, info.size
     raw = bytearray(bad.read_bytes())
-    raw[offset:offset + size] = b"\xff" * size          # one compressed block of rows turned to garbage
+    raw[offset : offset + size] = b"\xff" * size  # one compressed block of rows turned to garbage
     bad.write_bytes(bytes(raw))
     before = threading.active_count()
     outcome = build_report([bad, report["log"]], tmp_path / "out")

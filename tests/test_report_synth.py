@@ -115,14 +115,18 @@ class Synth:
     procedure_text: str = PROCEDURE
 
 
-def make_signals(procedure_text: str = PROCEDURE, residual_N: dict[str, float] | None = None,
-                 seed: int = 1) -> Synth:
+def make_signals(procedure_text: str = PROCEDURE, residual_N: dict[str, float] | None = None, seed: int = 1) -> Synth:
     cfg = load_config()
     proc = loads(procedure_text, config=cfg)
     residual_N = RESIDUAL_N if residual_N is None else residual_N
     lead = int(round(LEAD_S * RATE_HZ))
-    fc, xc, comp, state, names = [np.zeros(lead)], [np.zeros(lead)], [np.zeros(lead)], \
-        [np.full(lead, State.ARMED.code, dtype=float)], [np.full(lead, -1)]
+    fc, xc, comp, state, names = (
+        [np.zeros(lead)],
+        [np.zeros(lead)],
+        [np.zeros(lead)],
+        [np.full(lead, State.ARMED.code, dtype=float)],
+        [np.full(lead, -1)],
+    )
     start = Setpoint()
     spans = []
     row = lead
@@ -153,7 +157,7 @@ def make_signals(procedure_text: str = PROCEDURE, residual_N: dict[str, float] |
     alpha = DT / (TAU_S + DT)
     lag = np.empty_like(fc_a)
     acc = 0.0
-    for k, c in enumerate(fc_a):          # F_k = F_{k-1} + alpha (F_c,k - F_{k-1})
+    for k, c in enumerate(fc_a):  # F_k = F_{k-1} + alpha (F_c,k - F_{k-1})
         acc += alpha * (c - acc)
         lag[k] = acc
     resid = np.zeros_like(t)
@@ -164,11 +168,23 @@ def make_signals(procedure_text: str = PROCEDURE, residual_N: dict[str, float] |
     rng = np.random.default_rng(seed)
     force = lag + resid + rng.normal(0.0, NOISE_N, t.size)
     dp = force / AREA_M2
-    cols = {"time": t, "seq": np.arange(t.size, dtype=float), "force_command": fc_a, "force": force,
-            "p1": 14e6 + dp / 2, "p2": 14e6 - dp / 2, "dp": dp, "supply_pressure": np.full(t.size, 28e6),
-            "velocity": v, "position_command": xc_a, "position": xc_a.copy(),
-            "speed_compensation": np.concatenate(comp), "solenoid": np.ones(t.size),
-            "state": np.concatenate(state), "period": np.full(t.size, DT)}
+    cols = {
+        "time": t,
+        "seq": np.arange(t.size, dtype=float),
+        "force_command": fc_a,
+        "force": force,
+        "p1": 14e6 + dp / 2,
+        "p2": 14e6 - dp / 2,
+        "dp": dp,
+        "supply_pressure": np.full(t.size, 28e6),
+        "velocity": v,
+        "position_command": xc_a,
+        "position": xc_a.copy(),
+        "speed_compensation": np.concatenate(comp),
+        "solenoid": np.ones(t.size),
+        "state": np.concatenate(state),
+        "period": np.full(t.size, DT),
+    }
     return Synth(t, cols, v * AREA_M2, spans, procedure_text)
 
 
@@ -179,18 +195,42 @@ def rows_of(s: Synth) -> np.ndarray:
     return rows
 
 
-def write_log(path: Path, s: Synth, *, events: bool = True, procedure: bool = True, truth: bool = True,
-              test_name: str = "synthetic", crash_after_rows: int | None = None, block: int = 500) -> Path:
+def write_log(
+    path: Path,
+    s: Synth,
+    *,
+    events: bool = True,
+    procedure: bool = True,
+    truth: bool = True,
+    test_name: str = "synthetic",
+    crash_after_rows: int | None = None,
+    block: int = 500,
+) -> Path:
     """Write ``s`` as a rig log. ``crash_after_rows``: stop there, wait for the flush and exit the
     process without closing (only in a child process): the log is left as a crash leaves it."""
     cfg = load_config()
-    info = RunInfo(test_name=test_name, campaign="report tests", procedure_name="synthetic",
-                   procedure_text=s.procedure_text if procedure else "", config_text=cfg.text,
-                   config_parsed=config_as_dict(cfg), operator="pytest", backend="synthetic", seed=1, rate_Hz=RATE_HZ)
+    info = RunInfo(
+        test_name=test_name,
+        campaign="report tests",
+        procedure_name="synthetic",
+        procedure_text=s.procedure_text if procedure else "",
+        config_text=cfg.text,
+        config_parsed=config_as_dict(cfg),
+        operator="pytest",
+        backend="synthetic",
+        seed=1,
+        rate_Hz=RATE_HZ,
+    )
     flushed = [0]
     settings = LoggingSettings(flush_interval_s=0.05, poll_interval_s=0.005, chunk_rows=256)
-    w = LogWriter(path, info, channels=CONTROL_CHANNELS, truth_channels=TRUTH_CHANNELS if truth else None,
-                  settings=settings, on_flush=lambda r: flushed.__setitem__(0, r))
+    w = LogWriter(
+        path,
+        info,
+        channels=CONTROL_CHANNELS,
+        truth_channels=TRUTH_CHANNELS if truth else None,
+        settings=settings,
+        on_flush=lambda r: flushed.__setitem__(0, r),
+    )
     w.start()
     rows = rows_of(s)
     tr = np.zeros((s.t.size, len(TRUTH_CHANNELS)))
@@ -207,13 +247,32 @@ def write_log(path: Path, s: Synth, *, events: bool = True, procedure: bool = Tr
         hi = min(n, lo + block)
         while events and k < len(starts) and starts[k][0] < s.t[hi - 1] + DT / 2:
             t0, i, name, kind, seg = starts[k]
-            w.submit(Event(t0, "segment", "running", f"segment {i}: {name}",
-                           {"index": i, "name": name, "kind": kind, "duration_s": float(seg.duration_s),
-                            "speed_compensation": bool(s.columns["speed_compensation"][int(round(t0 * RATE_HZ))])}))
+            w.submit(
+                Event(
+                    t0,
+                    "segment",
+                    "running",
+                    f"segment {i}: {name}",
+                    {
+                        "index": i,
+                        "name": name,
+                        "kind": kind,
+                        "duration_s": float(seg.duration_s),
+                        "speed_compensation": bool(s.columns["speed_compensation"][int(round(t0 * RATE_HZ))]),
+                    },
+                )
+            )
             k += 1
         if events and not stopped and end_running < s.t[hi - 1] + DT / 2:
-            w.submit(Event(end_running, "state", "stopping", "running -> stopping: procedure completed",
-                           {"from": "running", "to": "stopping"}))
+            w.submit(
+                Event(
+                    end_running,
+                    "state",
+                    "stopping",
+                    "running -> stopping: procedure completed",
+                    {"from": "running", "to": "stopping"},
+                )
+            )
             stopped = True
         w.submit(SampleBlock(rows[lo:hi], tr[lo:hi] if truth else None))
     if crash_after_rows is not None:
@@ -239,8 +298,9 @@ def write_crashed_log(path: Path, rows: int) -> Path:
     """A log whose writer process died after ``rows`` rows were flushed (never closed)."""
     import subprocess
 
-    subprocess.run([sys.executable, "-c", CRASH_CHILD, str(Path(__file__).parent), str(path), str(rows)],
-                   check=True, timeout=120)
+    subprocess.run(
+        [sys.executable, "-c", CRASH_CHILD, str(Path(__file__).parent), str(path), str(rows)], check=True, timeout=120
+    )
     return path
 
 

@@ -30,8 +30,12 @@ def splits(n: int, cuts: list[int]) -> list[tuple[int, int]]:
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-@given(n=st.integers(1, 3000), columns=st.integers(1, 40), cuts=st.lists(st.integers(0, 3000), max_size=8),
-       seed=st.integers(0, 1000))
+@given(
+    n=st.integers(1, 3000),
+    columns=st.integers(1, 40),
+    cuts=st.lists(st.integers(0, 3000), max_size=8),
+    seed=st.integers(0, 1000),
+)
 def test_envelope_is_min_and_max_per_column_however_the_rows_are_chunked(n, columns, cuts, seed) -> None:
     x = np.random.default_rng(seed).normal(size=n)
     t = np.arange(n) * 1e-3
@@ -63,10 +67,10 @@ def test_cycle_average_streamed_equals_rig_analysis(f: float) -> None:
         ca.push(t[a:b], {"x": x[a:b]})
     ref = cycle_average(t, x, f)
     amp = waveform_amplitude(ref)
-    if (1 / f / DT).is_integer():      # whole cycles are whole numbers of samples: the same rows, the same result
+    if (1 / f / DT).is_integer():  # whole cycles are whole numbers of samples: the same rows, the same result
         np.testing.assert_allclose(ca.waveform("x"), ref, rtol=1e-12)
         assert ca.amplitude("x") == pytest.approx(amp, rel=1e-12)
-    else:                              # rig.analysis keeps 3 whole cycles of these 3.999: agree closely
+    else:  # rig.analysis keeps 3 whole cycles of these 3.999: agree closely
         assert ca.amplitude("x") == pytest.approx(amp, rel=2e-3)
 
 
@@ -112,7 +116,7 @@ def test_pull_feed_gives_sine_fit_chunks_result_and_its_errors() -> None:
         raise AnalysisError("refused")
 
     bad = PullFeed(fails_at_once)
-    for _ in range(50):           # more than the queue holds: pushing to a failed analysis never blocks
+    for _ in range(50):  # more than the queue holds: pushing to a failed analysis never blocks
         bad.push((t[:10], x[:10]))
     with pytest.raises(AnalysisError, match="refused"):
         bad.result()
@@ -120,13 +124,17 @@ def test_pull_feed_gives_sine_fit_chunks_result_and_its_errors() -> None:
 
 # --- segments without events ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory):
     d = tmp_path_factory.mktemp("logs")
     s = make_signals()
-    return {"synth": s, "events": write_log(d / "events.h5", s),
-            "procedure": write_log(d / "procedure.h5", s, events=False),
-            "signals": write_log(d / "signals.h5", s, events=False, procedure=False, truth=False)}
+    return {
+        "synth": s,
+        "events": write_log(d / "events.h5", s),
+        "procedure": write_log(d / "procedure.h5", s, events=False),
+        "signals": write_log(d / "signals.h5", s, events=False, procedure=False, truth=False),
+    }
 
 
 def analyse(path: Path):
@@ -165,26 +173,29 @@ def test_segments_detected_from_the_signals(logs) -> None:
 
 def test_python_procedure_sine_parameters_are_measured(tmp_path: Path) -> None:
     s = make_signals()
-    s.procedure_text = "def procedure(config):\n    yield from ()\n"      # a Python procedure: not rebuilt
+    s.procedure_text = "def procedure(config):\n    yield from ()\n"  # a Python procedure: not rebuilt
     r = analyse(write_log(tmp_path / "py.h5", s))
     assert r.segment_source.startswith("segment events; sine parameters measured")
     (on,) = [x for x in r.spans if x.span.name == "(b) compensation on"]
     assert on.figures["frequency_Hz"] == pytest.approx(2.0, rel=1e-3)
     assert on.figures["residual_force_N"] == pytest.approx(RESIDUAL_N["(b) compensation on"], rel=0.05)
-    assert r.acceptance == []                                              # no limits stated anywhere
+    assert r.acceptance == []  # no limits stated anywhere
 
 
 def one_disturbance(comp: bool) -> str:
     head = PROCEDURE.split("[[segment]]")[0]
-    return head + f"""
+    return (
+        head
+        + f"""
 [[segment]]
 kind = "sine_disturbance"
-name = "{'(b) compensation on' if comp else '(a) compensation off'}"
+name = "{"(b) compensation on" if comp else "(a) compensation off"}"
 amplitude_m = 0.0125
 frequency_Hz = 1.0
 cycles = 5
-speed_compensation = {'true' if comp else 'false'}
+speed_compensation = {"true" if comp else "false"}
 """
+    )
 
 
 def test_pairs_form_across_logs_and_feed_the_paper_table(tmp_path: Path) -> None:
@@ -201,12 +212,19 @@ def test_pairs_form_across_logs_and_feed_the_paper_table(tmp_path: Path) -> None
 
 
 def test_paper_keys() -> None:
-    assert [force_key(x) for x in (0.0, 320.0, -100.0, 33000.0, 32600.0, 55000.0)] == \
-        ["0N", "0N", "0N", "33kN", "33kN", "55kN"]
+    assert [force_key(x) for x in (0.0, 320.0, -100.0, 33000.0, 32600.0, 55000.0)] == [
+        "0N",
+        "0N",
+        "0N",
+        "33kN",
+        "33kN",
+        "55kN",
+    ]
     assert [frequency_key(x) for x in (0.5, 2.0, 1.0000001, 0.49999)] == ["0.5Hz", "2Hz", "1Hz", "0.5Hz"]
 
 
 # --- a real simulated run ---------------------------------------------------------------------------
+
 
 def test_real_simulated_run_through_the_supervisor(tmp_path: Path, cfg) -> None:
     from rig.analysis.cycles import oscillation_amplitude
@@ -221,9 +239,20 @@ def test_real_simulated_run_through_the_supervisor(tmp_path: Path, cfg) -> None:
     sup = Supervisor(cfg, SimBackend(cfg, seed=3))
     sub = sup.stream.subscribe("log", maxsize=100_000)
     path = tmp_path / "fig12.h5"
-    w = LogWriter(path, RunInfo(test_name=proc.name, procedure_name=proc.name, procedure_text=proc.text,
-                                config_text=cfg.text, config_parsed=config_as_dict(cfg), backend="sim", seed=3),
-                  channels=CONTROL_CHANNELS, truth_channels=TRUTH_CHANNELS)
+    w = LogWriter(
+        path,
+        RunInfo(
+            test_name=proc.name,
+            procedure_name=proc.name,
+            procedure_text=proc.text,
+            config_text=cfg.text,
+            config_parsed=config_as_dict(cfg),
+            backend="sim",
+            seed=3,
+        ),
+        channels=CONTROL_CHANNELS,
+        truth_channels=TRUTH_CHANNELS,
+    )
     w.start(sub)
     result = sup.run(proc.open(cfg))
     sup.close()
@@ -241,8 +270,9 @@ def test_real_simulated_run_through_the_supervisor(tmp_path: Path, cfg) -> None:
         if s.span.kind == "sine_disturbance":
             a, b = s.figures["window_start_s"], s.figures["window_end_s"]
             rows = (t >= a - DT / 2) & (t < b - DT / 2)
-            assert s.figures["dp_amplitude_Pa"] == pytest.approx(oscillation_amplitude(t[rows], dp[rows], 2.0),
-                                                                 rel=1e-9)
+            assert s.figures["dp_amplitude_Pa"] == pytest.approx(
+                oscillation_amplitude(t[rows], dp[rows], 2.0), rel=1e-9
+            )
     # acceptance as rig.procedure.acceptance judges the whole arrays
     idx = np.full(t.size, -1)
     bounds = [e.time_s for e in seg_events] + [r.spans[-1].span.t_end_s]
@@ -250,5 +280,4 @@ def test_real_simulated_run_through_the_supervisor(tmp_path: Path, cfg) -> None:
         idx[(t >= bounds[i] - DT / 2) & (t < bounds[i + 1] - DT / 2)] = i
     ref = evaluate(proc.acceptance, [s.name for s in proc.segments], idx, t, fc, f)
     assert [(v["segment"], v["passed"]) for v in r.acceptance] == [(v.segment, v.passed) for v in ref]
-    assert [v["residual_force_N"] for v in r.acceptance] == pytest.approx([v.residual_force_N for v in ref],
-                                                                         rel=1e-12)
+    assert [v["residual_force_N"] for v in r.acceptance] == pytest.approx([v.residual_force_N for v in ref], rel=1e-12)

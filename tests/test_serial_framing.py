@@ -77,8 +77,16 @@ def test_random_bytes_never_crash_the_decoder(data, cuts):
 
 
 # Garbage rich in start sequences and plausible lengths: the hard case for a length-prefixed format.
-garbage = st.lists(st.one_of(st.binary(max_size=8), st.just(SOF), st.just(SOF + bytes([MAX_PAYLOAD])),
-                             st.just(SOF + b"\x05\x01"), st.just(b"\xA5")), max_size=20).map(b"".join)
+garbage = st.lists(
+    st.one_of(
+        st.binary(max_size=8),
+        st.just(SOF),
+        st.just(SOF + bytes([MAX_PAYLOAD])),
+        st.just(SOF + b"\x05\x01"),
+        st.just(b"\xa5"),
+    ),
+    max_size=20,
+).map(b"".join)
 
 
 @settings(max_examples=300)
@@ -86,7 +94,7 @@ garbage = st.lists(st.one_of(st.binary(max_size=8), st.just(SOF), st.just(SOF + 
 def test_decoder_resynchronises_after_garbage_and_finds_every_frame_that_follows(junk, fs, cuts):
     dec = FrameDecoder()
     got = _feed(dec, junk + b"".join(encode_frame(f.type, f.payload) for f in fs), cuts)
-    assert got[len(got) - len(fs):] == fs
+    assert got[len(got) - len(fs) :] == fs
     if junk:
         assert dec.resyncs >= 1
     assert dec.buffered == 0
@@ -96,12 +104,12 @@ def test_decoder_resynchronises_after_garbage_and_finds_every_frame_that_follows
 def test_a_damaged_frame_is_dropped_counted_and_the_rest_found(fs, data):
     k = data.draw(st.integers(0, len(fs) - 1))
     raw = [bytearray(encode_frame(f.type, f.payload)) for f in fs]
-    pos = data.draw(st.integers(2, len(raw[k]) - 1))            # anywhere after the start sequence
+    pos = data.draw(st.integers(2, len(raw[k]) - 1))  # anywhere after the start sequence
     raw[k][pos] ^= data.draw(st.integers(1, 255))
     tail = SerialFrame(9, b"end")
     dec = FrameDecoder()
     got = dec.feed(b"".join(bytes(r) for r in raw) + encode_frame(tail.type, tail.payload))
-    assert got == fs[:k] + fs[k + 1:] + [tail]
+    assert got == fs[:k] + fs[k + 1 :] + [tail]
     assert dec.bad_frames >= 1 and dec.resyncs >= 1 and dec.buffered == 0
 
 
@@ -119,7 +127,7 @@ def test_decoder_counts_resyncs_per_loss_of_sync_and_resets():
 def test_a_start_sequence_in_garbage_does_not_hold_back_the_frames_behind_it():
     dec = FrameDecoder()
     f = encode_frame(7, b"\x10\x20")
-    got = dec.feed(SOF + bytes([MAX_PAYLOAD, 1]) + f)          # announces 64 bytes that never come
+    got = dec.feed(SOF + bytes([MAX_PAYLOAD, 1]) + f)  # announces 64 bytes that never come
     assert got == [SerialFrame(7, b"\x10\x20")] and dec.bad_frames == 1
 
 
@@ -133,11 +141,20 @@ def _in_range(sc, *, nan=True):
     return st.one_of(finite, st.just(math.nan)) if nan else finite
 
 
-samples = st.builds(Sample, seq=st.integers(0, 2**40), t_s=st.just(0.0), p1_Pa=_in_range(CODEC.p1),
-                    p2_Pa=_in_range(CODEC.p2), velocity_m_s=_in_range(CODEC.velocity),
-                    position_m=_in_range(CODEC.position), supply_pressure_Pa=_in_range(CODEC.supply),
-                    valve_command=_in_range(CODEC.echo), solenoid_energised=st.booleans(),
-                    bypass_open=st.booleans(), status=st.integers(0, 7))
+samples = st.builds(
+    Sample,
+    seq=st.integers(0, 2**40),
+    t_s=st.just(0.0),
+    p1_Pa=_in_range(CODEC.p1),
+    p2_Pa=_in_range(CODEC.p2),
+    velocity_m_s=_in_range(CODEC.velocity),
+    position_m=_in_range(CODEC.position),
+    supply_pressure_Pa=_in_range(CODEC.supply),
+    valve_command=_in_range(CODEC.echo),
+    solenoid_energised=st.booleans(),
+    bypass_open=st.booleans(),
+    status=st.integers(0, 7),
+)
 
 
 @given(samples)
@@ -145,17 +162,29 @@ def test_serial_sample_round_trip_within_one_step(s):
     (frame,) = FrameDecoder().feed(CODEC.encode_sample(s))
     got = CODEC.decode_sample(frame, rate_Hz=1000.0)
     assert got.seq == s.seq % 2**32
-    for name, sc in (("p1_Pa", CODEC.p1), ("p2_Pa", CODEC.p2), ("supply_pressure_Pa", CODEC.supply),
-                     ("velocity_m_s", CODEC.velocity), ("position_m", CODEC.position),
-                     ("valve_command", CODEC.echo)):
+    for name, sc in (
+        ("p1_Pa", CODEC.p1),
+        ("p2_Pa", CODEC.p2),
+        ("supply_pressure_Pa", CODEC.supply),
+        ("velocity_m_s", CODEC.velocity),
+        ("position_m", CODEC.position),
+        ("valve_command", CODEC.echo),
+    ):
         a, b = getattr(got, name), getattr(s, name)
         assert (math.isnan(a) and math.isnan(b)) or abs(a - b) <= sc.scale, name
     assert (got.solenoid_energised, got.bypass_open, got.status) == (s.solenoid_energised, s.bypass_open, s.status)
 
 
-@given(st.builds(Command, seq=st.integers(0, 2**40), valve_command=_in_range(CODEC.valve, nan=False),
-                 solenoid_energise=st.booleans(), position_setpoint_m=_in_range(CODEC.setpoint, nan=False)),
-       st.booleans())
+@given(
+    st.builds(
+        Command,
+        seq=st.integers(0, 2**40),
+        valve_command=_in_range(CODEC.valve, nan=False),
+        solenoid_energise=st.booleans(),
+        position_setpoint_m=_in_range(CODEC.setpoint, nan=False),
+    ),
+    st.booleans(),
+)
 def test_serial_command_round_trip_within_one_step(c, enable):
     (frame,) = FrameDecoder().feed(CODEC.encode_command(c, enable))
     got, got_enable = CODEC.decode_command(frame)
@@ -166,8 +195,13 @@ def test_serial_command_round_trip_within_one_step(c, enable):
 
 @given(frames)
 def test_random_frames_decode_as_messages_or_raise_protocol_error(f):
-    for fn in (lambda fr: CODEC.decode_sample(fr, 1000.0), CODEC.decode_command, CODEC.decode_sync,
-               CODEC.decode_heartbeat, CODEC.decode_error):
+    for fn in (
+        lambda fr: CODEC.decode_sample(fr, 1000.0),
+        CODEC.decode_command,
+        CODEC.decode_sync,
+        CODEC.decode_heartbeat,
+        CODEC.decode_error,
+    ):
         try:
             fn(f)
         except ProtocolError:

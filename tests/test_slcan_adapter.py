@@ -19,22 +19,24 @@ class _Port:
 
 @pytest.fixture
 def adapter():
-    with can.Bus(interface="virtual", channel="slcan-unit") as bus, \
-            can.Bus(interface="virtual", channel="slcan-unit") as far:
+    with (
+        can.Bus(interface="virtual", channel="slcan-unit") as bus,
+        can.Bus(interface="virtual", channel="slcan-unit") as far,
+    ):
         yield SlcanAdapter(_Port(), bus), far
 
 
 def test_commands_are_answered_as_a_lawicel_adapter_does(adapter):
     a, far = adapter
-    assert a.handle_line(b"t1232AABB") == ERROR            # channel closed
+    assert a.handle_line(b"t1232AABB") == ERROR  # channel closed
     assert a.handle_line(b"S8") == OK and a.bitrate_bit_s == 1_000_000
     assert a.handle_line(b"") == OK
     assert a.handle_line(b"O") == OK and a.is_open
-    assert a.handle_line(b"S6") == ERROR                   # bit rate only while closed
+    assert a.handle_line(b"S6") == ERROR  # bit rate only while closed
     assert a.handle_line(b"V").startswith(b"V") and a.handle_line(b"F") == b"F00\r"
     assert a.handle_line(b"t1232AABB") == b"z\r"
     msg = far.recv(1.0)
-    assert msg.arbitration_id == 0x123 and bytes(msg.data) == b"\xAA\xBB" and not msg.is_extended_id
+    assert msg.arbitration_id == 0x123 and bytes(msg.data) == b"\xaa\xbb" and not msg.is_extended_id
     assert a.handle_line(b"T1ABCDEF01FF") == b"Z\r"
     assert far.recv(1.0).is_extended_id
     assert a.handle_line(b"t12") == ERROR and a.handle_line(b"t1239") == ERROR and a.handle_line(b"?") == ERROR

@@ -71,7 +71,7 @@ def arm(sup: Supervisor) -> None:
     sup.step()
     f = sup.operator.arm()
     sup.step()
-    assert f.result(0) .startswith("arming")
+    assert f.result(0).startswith("arming")
     step_until(sup, State.ARMED)
 
 
@@ -99,8 +99,9 @@ def test_a_run_goes_through_the_lifecycle_and_ends_safe(config):
     # the state column stores State.code
     assert set(np.unique(rows[:, C["state"]]).astype(int)) == {1, 2, 3, 4, 6}
     # the force followed: within 3 kN once settled at 20 kN (the ramp-in at 50 kN/s ends at 0.4 s)
-    held = np.flatnonzero((rows[:, C["state"]] == State.RUNNING.code)
-                          & (np.abs(rows[:, C["force_command"]] - 20e3) < 1))
+    held = np.flatnonzero(
+        (rows[:, C["state"]] == State.RUNNING.code) & (np.abs(rows[:, C["force_command"]] - 20e3) < 1)
+    )
     assert len(held) > 80
     assert np.max(np.abs(rows[held[30:], C["force"]] - 20e3)) < 3000
     # ends de-energised with the bypass open
@@ -115,7 +116,7 @@ def test_runs_are_deterministic(config):
         sup, _, sub = make(config)
         sup.run(SHORT)
         rows, _, _ = collect(sub)
-        return np.delete(rows, C["compute"], axis=1)   # compute is measured wall time
+        return np.delete(rows, C["compute"], axis=1)  # compute is measured wall time
 
     assert np.array_equal(once(), once())
 
@@ -129,8 +130,8 @@ def test_arming_ramps_the_force_command_from_zero(config):
     run = rows[rows[:, C["state"]] == State.RUNNING.code]
     fc = run[:, C["force_command"]]
     assert fc[0] <= 60.0 + 1e-9
-    assert np.max(np.diff(fc)) <= 60.0 + 1e-6           # 60 kN/s at 1 kHz
-    assert fc[-1] == 30_000.0                           # then it follows the procedure
+    assert np.max(np.diff(fc)) <= 60.0 + 1e-6  # 60 kN/s at 1 kHz
+    assert fc[-1] == 30_000.0  # then it follows the procedure
 
 
 def test_stop_ramps_to_zero_before_de_energising(config):
@@ -160,7 +161,7 @@ def test_nothing_moves_unless_armed(config):
     assert np.all(rows[:, C["valve_command"]] == 0) and np.all(rows[:, C["solenoid"]] == 0)
     assert np.all(rows[:, C["force_command"]] == 0)
     assert np.ptp(rows[:, C["position_command"]]) == 0.0
-    assert np.ptp(truth[:, TRUTH_INDEX["drive_position"]]) < 20e-6       # the noise of one reading
+    assert np.ptp(truth[:, TRUTH_INDEX["drive_position"]]) < 20e-6  # the noise of one reading
     assert np.max(np.abs(truth[:, TRUTH_INDEX["force"]])) < 500.0
     assert np.max(truth[:, TRUTH_INDEX["supply_pressure"]]) < 1e6
     ops = [e for e in events if e.kind == "operator"]
@@ -219,10 +220,10 @@ def test_hold_freezes_and_resume_continues(config):
     step_until(sup, State.READY)
     rows, _, events = collect(sub)
     held = rows[rows[:, C["state"]] == State.HOLDING.code]
-    assert len(held) == 1 + 400          # the cycle that took the hold, then 400 more
+    assert len(held) == 1 + 400  # the cycle that took the hold, then 400 more
     assert np.ptp(held[:, C["force_command"]]) == 0 and np.ptp(held[:, C["position_command"]]) == 0
     running = rows[rows[:, C["state"]] == State.RUNNING.code]
-    assert len(running) == 300           # exactly the procedure's 0.3 s: holding did not consume it
+    assert len(running) == 300  # exactly the procedure's 0.3 s: holding did not consume it
     assert events[-1].kind == "run_end" and events[-1].data["status"] == "completed"
 
 
@@ -251,15 +252,15 @@ def test_trip_needs_a_reset(config):
     with pytest.raises(TransitionError, match="'arm' refused in state tripped: allowed from tripped: reset"):
         f_arm.result(0)
     with pytest.raises(TransitionError, match="reset refused: supply pressure"):
-        f_reset.result(0)       # still pressurised one cycle after the trip
+        f_reset.result(0)  # still pressurised one cycle after the trip
     with pytest.raises(TransitionError, match="must be ready"):
         sup.run(SHORT)
-    sup.step(300)               # the supply decays through the de-energised shutoff valve
+    sup.step(300)  # the supply decays through the de-energised shutoff valve
     f = sup.operator.reset()
     sup.step()
     assert f.result(0) == "reset: ready" and sup.state is State.READY
     again = sup.run([Ramp(force_N=2_000.0, duration_s=0.2), Ramp(force_N=0.0, duration_s=0.2)])
-    assert again.status == "completed"      # armed and ran again after the reset
+    assert again.status == "completed"  # armed and ran again after the reset
     _, _, events = collect(sub)
     assert [e.data["to"] for e in events if e.kind == "state"].count("tripped") == 1
 
@@ -280,7 +281,7 @@ def _reach(sup: Supervisor, state: State) -> None:
     step_until(sup, State.ARMED)
     if state is State.ARMED:
         return
-    if state is State.TRIPPED:   # the test_trip detector: position setpoint beyond 50 mm
+    if state is State.TRIPPED:  # the test_trip detector: position setpoint beyond 50 mm
         sup.operator.run([Ramp(force_N=0.0, duration_s=0.2, position_m=0.06)])
         step_until(sup, State.TRIPPED)
         return
@@ -296,8 +297,16 @@ def _reach(sup: Supervisor, state: State) -> None:
     sup.step(3)
 
 
-LIVE = [State.READY, State.ARMING, State.ARMED, State.RUNNING, State.HOLDING, State.STOPPING, State.TRIPPED,
-        State.ESTOPPED]
+LIVE = [
+    State.READY,
+    State.ARMING,
+    State.ARMED,
+    State.RUNNING,
+    State.HOLDING,
+    State.STOPPING,
+    State.TRIPPED,
+    State.ESTOPPED,
+]
 
 
 @pytest.mark.parametrize("state", LIVE, ids=lambda s: s.label)
@@ -371,8 +380,11 @@ def test_a_non_segment_in_a_procedure_is_an_error(config):
 
 
 def test_stop_and_hold_limits_act(config):
-    cfg = with_limits(config, DetectorSpec("hold_at_6k", "hold", channel="force_command", high=6_000.0),
-                      DetectorSpec("stop_at_7mm", "stop", channel="position_command", high=0.007))
+    cfg = with_limits(
+        config,
+        DetectorSpec("hold_at_6k", "hold", channel="force_command", high=6_000.0),
+        DetectorSpec("stop_at_7mm", "stop", channel="position_command", high=0.007),
+    )
     cfg = with_settings(cfg, hold_timeout_s=0.2)
     sup, _, sub = make(cfg)
     result = sup.run([Ramp(force_N=8_000.0, duration_s=0.4)])
@@ -462,11 +474,16 @@ class FakeClock:
 
 
 def paced(config: RigConfig, clock: FakeClock, **kw):
-    quiet = SupervisorSettings(realtime_priority=0, lock_memory=False, freeze_gc=False, spin_s=0.0,
-                               gil_switch_interval_s=0.0)
-    return make(config, realtime=True, settings=quiet, **kw,
-                pacer_factory=lambda: Pacer(1000.0, spin_s=0.0, clock_ns=clock.clock,
-                                            sleep_until_ns=clock.sleep_until))
+    quiet = SupervisorSettings(
+        realtime_priority=0, lock_memory=False, freeze_gc=False, spin_s=0.0, gil_switch_interval_s=0.0
+    )
+    return make(
+        config,
+        realtime=True,
+        settings=quiet,
+        **kw,
+        pacer_factory=lambda: Pacer(1000.0, spin_s=0.0, clock_ns=clock.clock, sleep_until_ns=clock.sleep_until),
+    )
 
 
 def test_a_paced_loop_records_period_and_lateness(config):
@@ -479,12 +496,12 @@ def test_a_paced_loop_records_period_and_lateness(config):
     assert np.allclose(per[2:], 0.001) and np.allclose(rows[1:, C["lateness"]], 20e-6)
     assert sup.pacer is not None and sup.pacer.overruns == 0
     notes = [e for e in events if e.kind == "info" and "realtime" in e.data]
-    assert [e.data["realtime"] for e in notes] == ["timer_slack"]   # the only request these settings make
+    assert [e.data["realtime"] for e in notes] == ["timer_slack"]  # the only request these settings make
 
 
 def test_a_long_cycle_is_a_limit_like_any_other(config):
     clock = FakeClock()
-    clock.jumps[900] = 15_000_000          # one 15 ms stall, while running
+    clock.jumps[900] = 15_000_000  # one 15 ms stall, while running
     sup, _, sub = paced(config, clock)
     result = sup.run(SHORT)
     assert result.status == "tripped" and result.reason.startswith("loop_stall")
@@ -502,8 +519,10 @@ def test_timing_limits_can_only_indicate_for_a_lockstep_plant(config):
     clock.jumps[900] = 15_000_000
     sup, _, sub = paced(config, clock, timing_limits="indicate")
     assert sup.relaxed_limits == ("loop_stall",)
-    assert {d.name: d.action for d in sup.limits.detectors if d.kind == "overrun"} == \
-        {"loop_overrun": "indicate", "loop_stall": "indicate"}
+    assert {d.name: d.action for d in sup.limits.detectors if d.kind == "overrun"} == {
+        "loop_overrun": "indicate",
+        "loop_stall": "indicate",
+    }
     result = sup.run(SHORT)
     assert result.status == "completed"
     rows, _, events = collect(sub)
@@ -511,7 +530,7 @@ def test_timing_limits_can_only_indicate_for_a_lockstep_plant(config):
     assert len(stalls) == 1 and stalls[0].data["action"] == "indicate"
     assert rows[:, C["period"]].max() > 0.010 and sup.pacer.overruns >= 1
     notes = [e for e in events if e.kind == "info" and e.data.get("timing_limits") == "indicate"]
-    assert len(notes) == 2 and notes[0].data["relaxed"] == ["loop_stall"]    # when opened, and in the run
+    assert len(notes) == 2 and notes[0].data["relaxed"] == ["loop_stall"]  # when opened, and in the run
     assert "loop_stall" in notes[0].message and "harms nothing physical" in notes[0].message
     assert notes[1] in result.events
 
@@ -566,10 +585,13 @@ class FailingBackend(SimBackend):
         super().write(command)
 
 
-@pytest.mark.parametrize(("exc", "status", "state"), [
-    (TransportError("can0: bus-off"), "tripped", State.TRIPPED),
-    (KeyboardInterrupt(), "estopped", State.ESTOPPED),
-])
+@pytest.mark.parametrize(
+    ("exc", "status", "state"),
+    [
+        (TransportError("can0: bus-off"), "tripped", State.TRIPPED),
+        (KeyboardInterrupt(), "estopped", State.ESTOPPED),
+    ],
+)
 def test_a_failing_backend_or_ctrl_c_leaves_the_rig_safe(config, exc, status, state):
     backend = FailingBackend(config, after=900, exc=exc)
     sup = Supervisor(config, backend)

@@ -107,8 +107,9 @@ class Rig:
     def __init__(self, config: RigConfig, file: str | None = None, log_dir: Path | None = None) -> None:
         self.backend = SimBackend(config)
         self.clock = SteppedClock(config.control.rate_Hz)
-        self.bridge = LiveBridge(config, self.backend, backend_name="sim", clock=self.clock, log_dir=log_dir,
-                                 operator="tess")
+        self.bridge = LiveBridge(
+            config, self.backend, backend_name="sim", clock=self.clock, log_dir=log_dir, operator="tess"
+        )
         self.app = RigApp(self.bridge, file=file)
 
     @property
@@ -123,8 +124,10 @@ class Rig:
             if cond():
                 return
             if self.clock.cycles_done > limit:
-                raise AssertionError(f"{what}: not shown after {max_s} s of simulated time; state {self.state}, "
-                                     f"message {self.app.message}")
+                raise AssertionError(
+                    f"{what}: not shown after {max_s} s of simulated time; state {self.state}, "
+                    f"message {self.app.message}"
+                )
             target = self.clock.grant(chunk)
             assert self.clock.wait_done(target, timeout_s=30.0), "the loop thread stopped taking cycles"
 
@@ -161,7 +164,7 @@ async def test_arm_and_run_a_short_procedure_to_completion(config, tmp_path):
     app, feed = rig.app, rig.bridge.feed
     async with app.run_test(size=(80, 24)) as pilot:
         rig.loaded()
-        assert "estimated duration: 1.0 s in 3 segment(s)" in app.plan_text   # the 'rig check' table
+        assert "estimated duration: 1.0 s in 3 segment(s)" in app.plan_text  # the 'rig check' table
         rig.reach("ready")
         await rig.arm(pilot)
         assert rig.banner_word() == "ARMED"
@@ -184,10 +187,20 @@ async def test_the_monitor_shows_readouts_with_units_and_progress(config, tmp_pa
     app = rig.app
     async with app.run_test(size=(80, 24)) as pilot:
         await rig.arm_and_run(pilot)
-        rig.run_for(1.0)                       # up to 10 kN in 0.3 s, then holding it
+        rig.run_for(1.0)  # up to 10 kN in 0.3 s, then holding it
         labels = {label: (value, unit) for label, value, unit in app.view.readouts}
-        assert set(labels) == {"force cmd", "force", "p1", "p2", "dp", "velocity", "position", "valve cmd",
-                               "supply", "speed comp"}
+        assert set(labels) == {
+            "force cmd",
+            "force",
+            "p1",
+            "p2",
+            "dp",
+            "velocity",
+            "position",
+            "valve cmd",
+            "supply",
+            "speed comp",
+        }
         assert labels["force cmd"] == ("  +10.00", "kN") and labels["supply"][1] == "MPa"
         assert abs(float(labels["force"][0]) - 10.0) < 0.5
         assert labels["speed comp"][1] == ""
@@ -211,8 +224,8 @@ async def test_hold_freezes_the_procedure_and_resume_continues_it(config, tmp_pa
         assert rig.banner_word() == "HOLDING"
         held, fc = feed.run_running_s, feed.value("force_command")
         rig.run_for(0.5)
-        assert feed.run_running_s == held                   # progress does not move while held
-        assert feed.value("force_command") == fc            # nor does the force command
+        assert feed.run_running_s == held  # progress does not move while held
+        assert feed.value("force_command") == fc  # nor does the force command
         await pilot.press("c")
         rig.reach("running")
         rig.run_until(lambda: feed.run_running_s > held + 0.1, "progress after resume")
@@ -254,7 +267,7 @@ async def test_a_fault_trips_the_rig_and_a_reset_needs_an_acknowledgement(config
         await pilot.press("k")
         assert isinstance(app.screen, AckResetDialog)
         assert "p1_validity" in str(app.screen.query_one("#ack-reason", Static).content)
-        await pilot.press("escape")                           # not acknowledged: nothing is sent
+        await pilot.press("escape")  # not acknowledged: nothing is sent
         assert not isinstance(app.screen, AckResetDialog)
         assert app.message == ("reset cancelled: the trip is not acknowledged", False)
         rig.run_for(0.1)
@@ -263,7 +276,7 @@ async def test_a_fault_trips_the_rig_and_a_reset_needs_an_acknowledgement(config
         await pilot.press("enter")
         rig.reach("ready")
         assert str(app.screen.query_one(LimitsTable).get_cell("p1_validity", "state")) == "armed"
-        await rig.arm(pilot)                                  # and the rig arms again after the reset
+        await rig.arm(pilot)  # and the rig arms again after the reset
 
 
 async def test_a_reset_refused_by_the_supervisor_shows_why(config, tmp_path):
@@ -272,11 +285,11 @@ async def test_a_reset_refused_by_the_supervisor_shows_why(config, tmp_path):
     async with app.run_test(size=(80, 24)) as pilot:
         await rig.arm_and_run(pilot)
         backend.inject(Fault("sensor_dropout", start_s=backend.rig.t_s, duration_s=0.02, channel="p1"))
-        rig.reach("tripped")                                 # still pressurised this cycle
+        rig.reach("tripped")  # still pressurised this cycle
         await pilot.press("k")
         await pilot.press("enter")
         rig.run_until(lambda: "refused" in app.message[0], "the refusal")
-        text, ok = app.message             # the supervisor's reason: supply still up, or bypass still closed
+        text, ok = app.message  # the supervisor's reason: supply still up, or bypass still closed
         assert not ok and text.startswith(("reset refused: supply pressure", "reset refused: the bypass valves"))
         assert rig.state == "tripped"
 
@@ -295,11 +308,11 @@ async def test_an_action_refused_in_this_state_shows_why(config, tmp_path):
         assert bar.has_class("-refused") and "'run' refused in state ready" in str(bar.content)
         await pilot.press("h")
         rig.run_until(lambda: app.message[0].startswith("'hold' refused"), "the hold refusal")
-        await pilot.press("k")                              # reset with nothing to reset
+        await pilot.press("k")  # reset with nothing to reset
         rig.run_until(lambda: app.message[0].startswith("'reset' refused"), "the reset refusal")
         assert rig.state == "ready"
         await rig.arm(pilot)
-        rig.bridge.queue = None                             # armed, but nothing to run
+        rig.bridge.queue = None  # armed, but nothing to run
         await pilot.press("r")
         rig.run_until(lambda: "no procedure loaded" in app.message[0], "no-procedure refusal")
         assert rig.state == "armed"
@@ -314,18 +327,27 @@ async def test_a_file_the_check_refuses_is_not_queued_and_says_why(config, tmp_p
         assert "force_N" in app.plan_text and "900000" in app.plan_text
         await pilot.press("3")
         assert str(app.screen.query_one("#plan", Static).content).startswith("check failed:")
-        await pilot.press("f")                              # type a path and press enter
+        await pilot.press("f")  # type a path and press enter
         field = app.screen.query_one("#file", Input)
         field.value = write(tmp_path, "short.toml", SHORT)
         await pilot.press("enter")
         rig.loaded()
         assert app.message == ("checked short.toml: 1 test(s), may run (arm, then run)", True)
-        assert app.focused is None                          # keys act on the rig again
+        assert app.focused is None  # keys act on the rig again
 
 
 # -- emergency stop from every screen ------------------------------------------------------------------------
-@pytest.mark.parametrize("where", ["monitor-ready", "monitor-running", "limits-armed", "setup-typing-running",
-                                   "file-dialog-holding", "ack-dialog-tripped"])
+@pytest.mark.parametrize(
+    "where",
+    [
+        "monitor-ready",
+        "monitor-running",
+        "limits-armed",
+        "setup-typing-running",
+        "file-dialog-holding",
+        "ack-dialog-tripped",
+    ],
+)
 async def test_the_emergency_stop_key_works_from_every_screen(config, tmp_path, where):
     rig = Rig(config, write(tmp_path, "long.toml", LONG))
     app, feed, backend = rig.app, rig.bridge.feed, rig.backend
@@ -347,14 +369,14 @@ async def test_the_emergency_stop_key_works_from_every_screen(config, tmp_path, 
             await pilot.press("2")
         elif where.startswith("setup"):
             await pilot.press("3")
-            await pilot.press("f")                           # typing in the file field
+            await pilot.press("f")  # typing in the file field
             assert isinstance(app.focused, Input)
             await pilot.press("x")
         elif where.startswith("file-dialog"):
             await pilot.press("3")
             await pilot.press("o")
             assert isinstance(app.screen, FileDialog)
-        assert "E-STOP" in str(app.screen.query_one("#estop-key", Static).content)   # always shown
+        assert "E-STOP" in str(app.screen.query_one("#estop-key", Static).content)  # always shown
         await pilot.press("space")
         rig.reach("estopped")
         assert rig.bridge.supervisor.state is State.ESTOPPED
@@ -362,7 +384,7 @@ async def test_the_emergency_stop_key_works_from_every_screen(config, tmp_path, 
         row = feed.latest
         assert row[C["solenoid"]] == 0 and row[C["valve_command"]] == 0 and row[C["force_command"]] == 0
         if where.startswith("setup"):
-            assert app.screen.query_one("#file", Input).value.endswith("x")   # the space was not typed
+            assert app.screen.query_one("#file", Input).value.endswith("x")  # the space was not typed
         estops = [e for e in feed.events if e.kind == "operator" and e.data.get("command") == "estop"]
         assert estops and estops[-1].data["accepted"]
 
@@ -376,7 +398,7 @@ async def test_quitting_during_a_run_stops_the_rig_safely_first(config, tmp_path
         await pilot.press("q")
         assert app.message[0].startswith("quitting: stopping the rig safely first")
         rig.run_until(lambda: bridge.supervisor.state is State.READY, "the safe stop")
-        app.tick()                                          # the next poll sees it safe and exits
+        app.tick()  # the next poll sees it safe and exits
     assert bridge.closed and bridge.supervisor.state is State.OFF
     result = bridge.supervisor.last_result
     assert result is not None and result.status == "stopped" and result.reason == "stop by operator"
@@ -387,7 +409,7 @@ async def test_closing_the_ui_during_a_run_stops_the_rig_safely(config, tmp_path
     app, bridge = rig.app, rig.bridge
     async with app.run_test(size=(80, 24)) as pilot:
         await rig.arm_and_run(pilot)
-        app.exit()                      # the terminal went away: no safe-stop request from the UI
+        app.exit()  # the terminal went away: no safe-stop request from the UI
     assert bridge.closed and bridge.supervisor.state is State.OFF
     result = bridge.supervisor.last_result
     assert result is not None and result.status == "stopped" and result.reason == "supervisor shutting down"
@@ -401,12 +423,13 @@ async def test_a_test_run_from_the_ui_leaves_a_log_like_rig_run(config, tmp_path
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("3")
         assert f"logs: one HDF5 log per test in {tmp_path / 'logs'}" in str(
-            app.screen.query_one("#setup-note", Static).content)
+            app.screen.query_one("#setup-note", Static).content
+        )
         await pilot.press("1")
         await rig.arm_and_run(pilot)
         assert app.message == (f"test 1/1 tui-short started; log {log_file}", True)
         rig.run_until(lambda: app.message[0].startswith("test 1/1 tui-short: OK in"), "the log closed")
-        text, ok = app.message                                # the run's time includes its safe stop
+        text, ok = app.message  # the run's time includes its safe stop
         assert ok and re.fullmatch(rf"test 1/1 tui-short: OK in 1\.\d s; log {re.escape(str(log_file))}", text)
         assert rig.bridge.logs == (log_file,)
     log = open_log(log_file)
@@ -414,7 +437,7 @@ async def test_a_test_run_from_the_ui_leaves_a_log_like_rig_run(config, tmp_path
     info = log.run_info
     assert (info.test_name, info.procedure_name, info.operator, info.backend) == ("tui-short",) * 2 + ("tess", "sim")
     assert info.procedure_text == SHORT and info.config_text == config.text and info.seed == config.simulation.seed
-    assert log.rows >= 1000                                   # the 1 s procedure, then the safe stop
+    assert log.rows >= 1000  # the 1 s procedure, then the safe stop
     assert log.channels["force_command"].values.max() == pytest.approx(10000.0)
     kinds = [e.kind for e in log.events]
     assert kinds[0] == "run_start" and kinds.count("segment") == 3 and kinds[-2:] == ["run_end", "result"]
@@ -440,7 +463,7 @@ async def test_closing_the_ui_mid_run_closes_the_log_as_aborted(config, tmp_path
     async with app.run_test(size=(80, 24)) as pilot:
         await rig.arm_and_run(pilot)
         rig.run_for(0.5)
-        app.exit()                       # the terminal went away mid-run
+        app.exit()  # the terminal went away mid-run
     assert bridge.closed and bridge.supervisor.state is State.OFF
     log = open_log(tmp_path / "tui-long.h5")
     assert log.complete and log.status == "aborted"
@@ -463,7 +486,7 @@ async def test_a_trip_closes_the_log_as_tripped(config, tmp_path):
 
 # -- timing limits on the simulated rig -------------------------------------------------------------------------
 async def test_on_the_simulated_rig_timing_limits_only_indicate_and_the_ui_says_so(config, tmp_path):
-    rig = Rig(config)                                        # no file: the note is the first message
+    rig = Rig(config)  # no file: the note is the first message
     app = rig.app
     note = "sim: timing limits only indicate (loop_stall); its plant waits for late cycles"
     async with app.run_test(size=(80, 24)) as pilot:
@@ -473,13 +496,15 @@ async def test_on_the_simulated_rig_timing_limits_only_indicate_and_the_ui_says_
         assert str(app.screen.query_one("#setup-note", Static).content).splitlines()[1] == note
         await pilot.press("2")
         assert str(app.screen.query_one(LimitsTable).get_cell("loop_stall", "action")) == "indicate"
-        rig.run_until(lambda: any(e.kind == "info" and "timing limits only indicate" in e.message
-                                  for e in app.view.events), "the supervisor's info event")
+        rig.run_until(
+            lambda: any(e.kind == "info" and "timing limits only indicate" in e.message for e in app.view.events),
+            "the supervisor's info event",
+        )
 
 
 def test_a_paced_backend_keeps_its_timing_limits(config):
     backend = SimBackend(config)
-    backend.paced = True                                     # as hardware is
+    backend.paced = True  # as hardware is
     bridge = LiveBridge(config, backend, clock=SteppedClock(config.control.rate_Hz))
     assert bridge.supervisor.timing_limits == "act" and bridge.timing_note == ""
     assert {d.name: d.action for d in bridge.supervisor.limits.detectors}["loop_stall"] == "trip"
@@ -493,8 +518,9 @@ async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
     made: list[LiveBridge] = []
 
     def factory(name: str) -> LiveBridge:
-        made.append(LiveBridge(config, SimBackend(config), backend_name=name, clock=SteppedClock(1000.0),
-                               timing_limits="act"))          # as the real can-virtual's paced link
+        made.append(
+            LiveBridge(config, SimBackend(config), backend_name=name, clock=SteppedClock(1000.0), timing_limits="act")
+        )  # as the real can-virtual's paced link
         return made[-1]
 
     app.bridge_factory = factory
@@ -512,9 +538,11 @@ async def test_the_backend_is_changed_only_in_a_safe_state(config, tmp_path):
         await pilot.pause()
         assert app.message == ("backend can-virtual open", True)
         assert app.bridge is made[0] and old.closed and old.supervisor.state is State.OFF
-        assert app.bridge.queue is old.queue                     # the checked file stays loaded
-        assert app.view.source == "can-virtual" and "live: can-virtual" in app.screen.query_one(
-            "#state-info", LinesWidget).plain
+        assert app.bridge.queue is old.queue  # the checked file stays loaded
+        assert (
+            app.view.source == "can-virtual"
+            and "live: can-virtual" in app.screen.query_one("#state-info", LinesWidget).plain
+        )
 
 
 async def test_a_second_quit_exits_at_once_and_the_rig_still_ends_safe(config, tmp_path):

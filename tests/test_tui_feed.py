@@ -33,7 +33,7 @@ def rows(n: int, t0: float = 0.0, seq0: int = 0, state: State = State.RUNNING, *
 
 
 def test_the_window_keeps_the_last_seconds_in_time_order_across_the_ring_edge():
-    feed = Feed(rate_Hz=1000.0, window_s=0.1)        # 100 rows
+    feed = Feed(rate_Hz=1000.0, window_s=0.1)  # 100 rows
     for k in range(7):
         feed.add_rows(rows(30, t0=k * 0.03, seq0=k * 30))
     t = feed.window([C["time"]])[C["time"]]
@@ -45,8 +45,9 @@ def test_the_window_keeps_the_last_seconds_in_time_order_across_the_ring_edge():
 def test_running_time_counts_only_running_rows_and_segments_follow_events():
     feed = Feed(rate_Hz=1000.0)
     feed.add_event(Event(0.0, "run_start", "armed", "run started: x", {"procedure": "x"}))
-    feed.add_event(Event(0.0, "segment", "running", "segment 0", {"index": 0, "name": "up", "kind": "ramp",
-                                                                   "duration_s": 1.0}))
+    feed.add_event(
+        Event(0.0, "segment", "running", "segment 0", {"index": 0, "name": "up", "kind": "ramp", "duration_s": 1.0})
+    )
     feed.add_rows(rows(200))
     feed.add_rows(rows(300, t0=0.2, seq0=200, state=State.HOLDING))
     feed.add_rows(rows(100, t0=0.5, seq0=500))
@@ -59,25 +60,46 @@ def test_running_time_counts_only_running_rows_and_segments_follow_events():
 
 def test_trip_reason_and_fired_limits_last_until_a_reset():
     feed = Feed()
-    feed.add_event(Event(1.0, "limit", "running", "p1_validity: p1 is not a number -> trip",
-                         {"limit": "p1_validity", "action": "trip"}))
-    feed.add_event(Event(1.0, "state", "tripped", "running -> tripped",
-                         {"from": "running", "to": "tripped", "trigger": "trip", "reason": "p1_validity: ..."}))
+    feed.add_event(
+        Event(
+            1.0,
+            "limit",
+            "running",
+            "p1_validity: p1 is not a number -> trip",
+            {"limit": "p1_validity", "action": "trip"},
+        )
+    )
+    feed.add_event(
+        Event(
+            1.0,
+            "state",
+            "tripped",
+            "running -> tripped",
+            {"from": "running", "to": "tripped", "trigger": "trip", "reason": "p1_validity: ..."},
+        )
+    )
     assert feed.state == "tripped" and feed.trip_state == "tripped" and feed.trip_reason == "p1_validity: ..."
     assert "p1_validity" in feed.fired
-    feed.add_event(Event(2.0, "state", "ready", "tripped -> ready", {"from": "tripped", "to": "ready",
-                                                                      "trigger": "reset", "reason": "reset"}))
-    assert feed.fired == {} and feed.trip_reason == "p1_validity: ..."     # the last trip stays on show
+    feed.add_event(
+        Event(
+            2.0,
+            "state",
+            "ready",
+            "tripped -> ready",
+            {"from": "tripped", "to": "ready", "trigger": "reset", "reason": "reset"},
+        )
+    )
+    assert feed.fired == {} and feed.trip_reason == "p1_validity: ..."  # the last trip stays on show
 
 
 def test_missed_frames_count_repeats_and_gaps_at_the_source_but_not_ui_drops():
     feed = Feed()
     r = rows(10)
-    r[5:, C["seq"]] -= 1          # one repeated seq (no fresh sample)
-    r[8:, C["seq"]] += 3          # three skipped
+    r[5:, C["seq"]] -= 1  # one repeated seq (no fresh sample)
+    r[8:, C["seq"]] += 3  # three skipped
     feed.add_rows(r)
     assert feed.missed_frames == 4
-    feed.add_rows(rows(10, seq0=100))     # a jump across blocks may be rows this UI dropped: not counted
+    feed.add_rows(rows(10, seq0=100))  # a jump across blocks may be rows this UI dropped: not counted
     assert feed.missed_frames == 4
     feed.add_event(Event(math.nan, "overflow", "", "fell behind", {"dropped_blocks": 2, "dropped_rows": 100}))
     assert feed.health().dropped_rows == 100
@@ -89,7 +111,7 @@ def test_loop_health_from_period_lateness_and_compute():
     r[:, C["period"]] = 1.25e-3
     r[:, C["lateness"]] = 1e-4
     r[:, C["compute"]] = 2e-4
-    r[10, C["lateness"]] = 0.9e-3           # ends after the next deadline: an overrun
+    r[10, C["lateness"]] = 0.9e-3  # ends after the next deadline: an overrun
     feed.add_rows(r)
     h = feed.health()
     assert h.rate_Hz == pytest.approx(800.0) and h.paced
@@ -100,10 +122,12 @@ def test_loop_health_from_period_lateness_and_compute():
 
 
 def test_limit_views_say_off_armed_warning_or_fired():
-    specs = (DetectorSpec("a", "trip", channel="force", abs_max=1.0, persistence_cycles=5),
-             DetectorSpec("b", "trip", channel="force", abs_max=1.0, states=("armed",)),
-             DetectorSpec("c", "indicate", channel="force", abs_max=1.0, persistence_cycles=3),
-             DetectorSpec("d", "stop", channel="force", abs_max=1.0))
+    specs = (
+        DetectorSpec("a", "trip", channel="force", abs_max=1.0, persistence_cycles=5),
+        DetectorSpec("b", "trip", channel="force", abs_max=1.0, states=("armed",)),
+        DetectorSpec("c", "indicate", channel="force", abs_max=1.0, persistence_cycles=3),
+        DetectorSpec("d", "stop", channel="force", abs_max=1.0),
+    )
     views = limit_views(specs, "running", {"d": "d: force = 2 beyond +/- 1 -> stop"}, np.array([2, 0, 3, 0]))
     assert [v.status for v in views] == ["warning", "off", "fired", "fired"]
     assert views[0].detail == "violated 2/5 cycles" and views[3].detail.startswith("d: force = 2")
@@ -113,14 +137,17 @@ def test_a_sine_is_drawn_as_a_continuous_line_within_the_grid():
     v = np.sin(np.linspace(0, 4 * np.pi, 5000))
     g = dot_grid(v, 40, 16, *y_range(v, None, 0.1))
     assert g.shape == (16, 40)
-    assert np.all(g.any(axis=0))                       # every column has a dot
-    assert g[1].any() and g[-2].any() and not g[0].any()   # peaks and troughs reach the margins
+    assert np.all(g.any(axis=0))  # every column has a dot
+    assert g[1].any() and g[-2].any() and not g[0].any()  # peaks and troughs reach the margins
     codes = braille_codes(g)
     assert codes.shape == (4, 20) and codes.max() <= 255
 
 
-@given(st.lists(st.floats(allow_nan=True, allow_infinity=False, width=32), min_size=0, max_size=300),
-       st.integers(1, 60), st.integers(1, 6))
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=False, width=32), min_size=0, max_size=300),
+    st.integers(1, 60),
+    st.integers(1, 6),
+)
 def test_any_series_fits_the_grid(values, width, rows_):
     v = np.array(values, dtype=float)
     lo, hi = y_range(v, None, 1.0)

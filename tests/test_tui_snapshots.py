@@ -27,7 +27,7 @@ SIZE = (80, 24)
 
 @pytest.fixture(autouse=True)
 def _in_repo(monkeypatch):
-    monkeypatch.chdir(ROOT)      # relative paths on screen, the same on every machine
+    monkeypatch.chdir(ROOT)  # relative paths on screen, the same on every machine
 
 
 def frozen_app(trip: bool = False) -> RigApp:

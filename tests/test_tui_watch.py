@@ -42,7 +42,7 @@ def open_when_ready(path: Path, timeout_s: float = 60.0) -> WatchBridge:
         try:
             if path.exists():
                 return WatchBridge(path)
-        except LogError:          # being created (locked) or not yet a complete rig log
+        except LogError:  # being created (locked) or not yet a complete rig log
             pass
         if time.monotonic() > deadline:
             raise AssertionError(f"{path}: never became readable")
@@ -56,8 +56,9 @@ async def until(app: RigApp, cond, what: str, timeout_s: float = 60.0) -> None:
         if cond():
             return
         if time.monotonic() > deadline:
-            raise AssertionError(f"gave up waiting for {what}; view state {app.view.state if app.view else '?'}, "
-                                 f"message {app.message}")
+            raise AssertionError(
+                f"gave up waiting for {what}; view state {app.view.state if app.view else '?'}, message {app.message}"
+            )
         await asyncio.sleep(0.05)
 
 
@@ -65,9 +66,13 @@ async def test_watching_a_run_in_another_process_shows_it_and_leaves_it_alone(tm
     proc_file = tmp_path / "watched.toml"
     proc_file.write_text(LONG)
     out = tmp_path / "out"
-    run = subprocess.Popen([sys.executable, "-m", "rig.cli", "run", str(proc_file), "--backend", "sim",
-                            "--out", str(out), "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "run", str(proc_file), "--backend", "sim", "--out", str(out), "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         bridge = open_when_ready(out / "watched.h5")
         app = RigApp(bridge)
@@ -77,7 +82,7 @@ async def test_watching_a_run_in_another_process_shows_it_and_leaves_it_alone(tm
             await until(app, lambda: bridge.feed.rows_seen > rows, "more rows as the log grows")
             assert app.view.mode == "watch" and app.view.note == "log running"
             assert "watching: " in app.screen.query_one("#state-info", LinesWidget).plain
-            q = app.view.queue                           # the procedure from the log, checked again
+            q = app.view.queue  # the procedure from the log, checked again
             assert q.items[0][:2] == ("watched", "running") and q.segment == "2/2 hold 10 kN (hold)"
             assert 0 < q.progress < 0.01 and 3590 < q.time_left_s < 3600.3
             assert abs(bridge.feed.value("force_command") - 10_000.0) < 1.0
@@ -85,18 +90,18 @@ async def test_watching_a_run_in_another_process_shows_it_and_leaves_it_alone(tm
                 await pilot.press(key)
                 await until(app, lambda c=cmd: app.message[0].startswith(f"{c} refused"), f"{cmd} refused")
                 assert "only watches watched.h5" in app.message[0] and not app.message[1]
-            await pilot.press("q")                       # watching: quits at once, the run goes on
+            await pilot.press("q")  # watching: quits at once, the run goes on
         assert bridge.closed
         time.sleep(0.3)
         assert run.poll() is None, "closing the watching UI stopped the run"
-        run.send_signal(signal.SIGINT)                   # the engineer at the other terminal stops it
+        run.send_signal(signal.SIGINT)  # the engineer at the other terminal stops it
         _, err = run.communicate(timeout=60)
         assert run.returncode == 4, err
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
-    bridge = WatchBridge(out / "watched.h5")             # the closed log
+    bridge = WatchBridge(out / "watched.h5")  # the closed log
     app = RigApp(bridge)
     async with app.run_test(size=(80, 24)):
         await until(app, lambda: app.view.state == "ready", "the final state")

@@ -36,7 +36,8 @@ def test_max_force_follows_from_area_and_supply(cfg):
     force = cfg.actuator.area_m2 * (h.supply_pressure_Pa - h.return_pressure_Pa)
     assert force == pytest.approx(cfg.actuator.max_force_N, rel=0.005)
     assert h.supply_pressure_Pa == pytest.approx(
-        supply_pressure_for(cfg.actuator.max_force_N, cfg.actuator.area_m2, h.return_pressure_Pa), rel=0.005)
+        supply_pressure_for(cfg.actuator.max_force_N, cfg.actuator.area_m2, h.return_pressure_Pa), rel=0.005
+    )
 
 
 def test_bypass_orifice_passes_0_6_lpm_at_21_MPa(cfg):

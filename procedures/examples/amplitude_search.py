@@ -19,10 +19,15 @@ def procedure(config, force_N=33000.0, frequency_Hz=1.0):
     yield Ramp(name="ramp to the force", force_N=force_N, duration_s=2.0)
     yield Hold(name="settle", duration_s=1.0)
     for amplitude_mm in (2.5, 5.0, 7.5, 10.0, 12.5):
-        result = yield SineDisturbance(name=f"±{amplitude_mm:g} mm", amplitude_m=amplitude_mm / 1000.0,
-                                       frequency_Hz=frequency_Hz, cycles=5, taper_cycles=1.0,
-                                       speed_compensation=True)
-        worst = (result.metrics.get("force_error_max_N", 0.0) if result is not None else 0.0)
+        result = yield SineDisturbance(
+            name=f"±{amplitude_mm:g} mm",
+            amplitude_m=amplitude_mm / 1000.0,
+            frequency_Hz=frequency_Hz,
+            cycles=5,
+            taper_cycles=1.0,
+            speed_compensation=True,
+        )
+        worst = result.metrics.get("force_error_max_N", 0.0) if result is not None else 0.0
         if worst > LIMIT_N:
             break
         yield Hold(name=f"after ±{amplitude_mm:g} mm", duration_s=0.5)

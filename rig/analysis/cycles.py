@@ -16,8 +16,9 @@ import numpy as np
 from rig.analysis.window import AnalysisError, check_frequency, check_series, window_slice
 
 
-def cycle_average(t_s: np.ndarray, x: np.ndarray, frequency_Hz: float, settle_s: float = 0.0,
-                  bins: int = 200) -> np.ndarray:
+def cycle_average(
+    t_s: np.ndarray, x: np.ndarray, frequency_Hz: float, settle_s: float = 0.0, bins: int = 200
+) -> np.ndarray:
     """Mean waveform over the whole cycles after ``settle_s``, sampled in ``bins`` phase bins."""
     f = check_frequency(frequency_Hz)
     t, xv = check_series(t_s, x, names=("x",))
@@ -34,13 +35,13 @@ def cycle_average(t_s: np.ndarray, x: np.ndarray, frequency_Hz: float, settle_s:
     return sums / counts
 
 
-HARMONICS = 10   # harmonics of the disturbance kept in the averaged wave (20 Hz for a 2 Hz test)
+HARMONICS = 10  # harmonics of the disturbance kept in the averaged wave (20 Hz for a 2 Hz test)
 
 
 def smooth_waveform(wave: np.ndarray, harmonics: int = HARMONICS) -> np.ndarray:
     """The averaged wave keeping only its mean and first ``harmonics`` harmonics."""
     spec = np.fft.rfft(np.asarray(wave, dtype=float))
-    spec[harmonics + 1:] = 0.0
+    spec[harmonics + 1 :] = 0.0
     return np.fft.irfft(spec, n=len(wave))
 
 
@@ -50,7 +51,13 @@ def waveform_amplitude(wave: np.ndarray, harmonics: int = HARMONICS) -> float:
     return 0.5 * float(smooth.max() - smooth.min())
 
 
-def oscillation_amplitude(t_s: np.ndarray, x: np.ndarray, frequency_Hz: float, settle_s: float = 0.0,
-                          bins: int = 200, harmonics: int = HARMONICS) -> float:
+def oscillation_amplitude(
+    t_s: np.ndarray,
+    x: np.ndarray,
+    frequency_Hz: float,
+    settle_s: float = 0.0,
+    bins: int = 200,
+    harmonics: int = HARMONICS,
+) -> float:
     """Half the peak-to-peak of the cycle-averaged waveform: the paper's "+/-" amplitude."""
     return waveform_amplitude(cycle_average(t_s, x, frequency_Hz, settle_s, bins), harmonics)

@@ -14,8 +14,14 @@ import numpy as np
 from rig.analysis.window import AnalysisError, check_series, chunks, window_slice
 
 
-def _window_mean(t_s: np.ndarray, flow_m3_s: np.ndarray, frequency_Hz: float | None, settle_s: float,
-                 whole_cycles: bool, absolute: bool) -> float:
+def _window_mean(
+    t_s: np.ndarray,
+    flow_m3_s: np.ndarray,
+    frequency_Hz: float | None,
+    settle_s: float,
+    whole_cycles: bool,
+    absolute: bool,
+) -> float:
     t, q = check_series(t_s, flow_m3_s, names=("flow_m3_s",))
     sl, _ = window_slice(t, frequency_Hz, settle_s, whole_cycles)
     total = 0.0
@@ -24,16 +30,26 @@ def _window_mean(t_s: np.ndarray, flow_m3_s: np.ndarray, frequency_Hz: float | N
     return total / (sl.stop - sl.start)
 
 
-def mean_flow(t_s: np.ndarray, flow_m3_s: np.ndarray, frequency_Hz: float | None = None,
-              settle_s: float = 0.0, whole_cycles: bool = True) -> float:
+def mean_flow(
+    t_s: np.ndarray,
+    flow_m3_s: np.ndarray,
+    frequency_Hz: float | None = None,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+) -> float:
     """Signed mean flow (m^3/s): net volume per time, near zero for a symmetric oscillation.
     With ``frequency_Hz`` the mean is over whole cycles after ``settle_s``; without, over all
     samples after ``settle_s``. Samples are assumed evenly spaced."""
     return _window_mean(t_s, flow_m3_s, frequency_Hz, settle_s, whole_cycles, absolute=False)
 
 
-def mean_abs_flow(t_s: np.ndarray, flow_m3_s: np.ndarray, frequency_Hz: float | None = None,
-                  settle_s: float = 0.0, whole_cycles: bool = True) -> float:
+def mean_abs_flow(
+    t_s: np.ndarray,
+    flow_m3_s: np.ndarray,
+    frequency_Hz: float | None = None,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+) -> float:
     """Mean of |flow| (m^3/s): what the servovalve draws from the supply on average."""
     return _window_mean(t_s, flow_m3_s, frequency_Hz, settle_s, whole_cycles, absolute=True)
 

@@ -60,13 +60,20 @@ def _as_window(w: object) -> StepWindow:
         t0, t1, f = w  # type: ignore[misc]
         return StepWindow(float(t0), float(t1), float(f))
     except (KeyError, AttributeError, TypeError, ValueError) as exc:
-        raise AnalysisError(f"stepped-sine window {w!r}: expected (t_start_s, t_end_s, frequency_Hz) "
-                            "or a row with those fields") from exc
+        raise AnalysisError(
+            f"stepped-sine window {w!r}: expected (t_start_s, t_end_s, frequency_Hz) or a row with those fields"
+        ) from exc
 
 
-def stepped_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, windows: Iterable[object],
-                          settle_s: float = 0.0, whole_cycles: bool = True,
-                          harmonics: int = 1) -> FrequencyResponse:
+def stepped_sine_response(
+    t_s: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    windows: Iterable[object],
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+    harmonics: int = 1,
+) -> FrequencyResponse:
     """Gain and phase of y relative to u at each dwell: sine fits of both over whole cycles of
     the dwell after its first ``settle_s`` (the transient after a frequency step)."""
     t, uv, yv = check_series(t_s, u, y, names=("u", "y"))
@@ -79,8 +86,9 @@ def stepped_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, windows
         i0 = int(np.searchsorted(t, w.t_start_s, side="left"))
         i1 = int(np.searchsorted(t, w.t_end_s, side="right"))
         if i1 - i0 < 2:
-            raise AnalysisError(f"window {w}: holds {max(i1 - i0, 0)} samples of a log spanning "
-                                f"{t[0]:.6g}..{t[-1]:.6g} s")
+            raise AnalysisError(
+                f"window {w}: holds {max(i1 - i0, 0)} samples of a log spanning {t[0]:.6g}..{t[-1]:.6g} s"
+            )
         fu = sine_fit(t[i0:i1], uv[i0:i1], w.frequency_Hz, settle_s, whole_cycles, harmonics)
         fy = sine_fit(t[i0:i1], yv[i0:i1], w.frequency_Hz, settle_s, whole_cycles, harmonics)
         if fu.amplitude <= 0.0:
@@ -91,9 +99,15 @@ def stepped_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, windows
     return FrequencyResponse(np.array(freq), np.array(gain), _wrap_deg(np.array(phase)))
 
 
-def swept_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, frequencies_Hz: Sequence[float],
-                        segment_s: float | None = None, settle_s: float = 0.0,
-                        window: str = "hann") -> FrequencyResponse:
+def swept_sine_response(
+    t_s: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    frequencies_Hz: Sequence[float],
+    segment_s: float | None = None,
+    settle_s: float = 0.0,
+    window: str = "hann",
+) -> FrequencyResponse:
     """H = P_uy / P_uu (Welch, 50 % overlapping ``window`` segments of ``segment_s``, default
     8 periods of the lowest asked frequency, capped at the record) read off at
     ``frequencies_Hz`` by linear interpolation of Re/Im H; coherence |P_uy|^2/(P_uu P_yy).
@@ -109,8 +123,10 @@ def swept_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, frequenci
     dt_s = (t[-1] - t[0]) / (t.size - 1)
     steps = np.diff(t)
     if steps.max() > 1.5 * dt_s or steps.min() < 0.5 * dt_s:
-        raise AnalysisError(f"sample interval varies from {steps.min():.6g} to {steps.max():.6g} s: "
-                            "the swept-sine estimate needs evenly spaced samples (gaps in the log?)")
+        raise AnalysisError(
+            f"sample interval varies from {steps.min():.6g} to {steps.max():.6g} s: "
+            "the swept-sine estimate needs evenly spaced samples (gaps in the log?)"
+        )
     fs_Hz = 1.0 / dt_s
     seg = 8.0 / float(f_req.min()) if segment_s is None else float(segment_s)
     nperseg = min(t.size, max(16, round(seg * fs_Hz)))
@@ -120,9 +136,11 @@ def swept_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, frequenci
     _, p_uy = signal.csd(uv, yv, **kw)  # scipy: conj(U) * Y, so P_uy / P_uu is Y/U
     lo, hi = f_grid[1], f_grid[-1]
     if f_req.min() < lo or f_req.max() > hi:
-        raise AnalysisError(f"frequencies_Hz span {f_req.min():.6g}..{f_req.max():.6g} Hz but the "
-                            f"estimate covers {lo:.6g}..{hi:.6g} Hz (segment {nperseg / fs_Hz:.6g} s): "
-                            "lengthen segment_s or the record")
+        raise AnalysisError(
+            f"frequencies_Hz span {f_req.min():.6g}..{f_req.max():.6g} Hz but the "
+            f"estimate covers {lo:.6g}..{hi:.6g} Hz (segment {nperseg / fs_Hz:.6g} s): "
+            "lengthen segment_s or the record"
+        )
     with np.errstate(divide="ignore", invalid="ignore"):
         h = p_uy / p_uu
         coh = np.abs(p_uy) ** 2 / (p_uu * p_yy)
@@ -131,9 +149,15 @@ def swept_sine_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray, frequenci
     return FrequencyResponse(f_req, np.abs(h_req), _wrap_deg(np.degrees(np.angle(h_req))), coh_req)
 
 
-def frequency_response(t_s: np.ndarray, u: np.ndarray, y: np.ndarray,
-                       frequencies_Hz: Sequence[float] | None = None, *,
-                       windows: Iterable[object] | None = None, **options: object) -> FrequencyResponse:
+def frequency_response(
+    t_s: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    frequencies_Hz: Sequence[float] | None = None,
+    *,
+    windows: Iterable[object] | None = None,
+    **options: object,
+) -> FrequencyResponse:
     """Stepped sine when ``windows`` (dwells or a segment table) is given, else swept sine
     evaluated at ``frequencies_Hz``. ``options`` go to the chosen estimator."""
     if windows is not None:
@@ -152,8 +176,9 @@ def _log_frequency(frequency_Hz: np.ndarray) -> np.ndarray:
     return np.log(f)
 
 
-def bandwidth_3dB(frequency_Hz: np.ndarray, gain: np.ndarray, drop_dB: float = 3.0,
-                  reference_gain: float | None = None) -> float | None:
+def bandwidth_3dB(
+    frequency_Hz: np.ndarray, gain: np.ndarray, drop_dB: float = 3.0, reference_gain: float | None = None
+) -> float | None:
     """Lowest frequency where the gain falls ``drop_dB`` below its low-frequency value (the gain
     at the lowest frequency, unless ``reference_gain`` is given), interpolated linearly in
     (log f, dB). ``None`` if the gain never falls that far within the data."""
@@ -168,8 +193,10 @@ def bandwidth_3dB(frequency_Hz: np.ndarray, gain: np.ndarray, drop_dB: float = 3
         return None
     i = int(below[0])
     if i == 0:
-        raise AnalysisError(f"gain at the lowest frequency {frequency_Hz[0]:.6g} Hz is already "
-                            f"{drop_dB} dB below reference_gain: bandwidth lies below the data")
+        raise AnalysisError(
+            f"gain at the lowest frequency {frequency_Hz[0]:.6g} Hz is already "
+            f"{drop_dB} dB below reference_gain: bandwidth lies below the data"
+        )
     frac = (g_dB[i - 1] - (ref_dB - drop_dB)) / (g_dB[i - 1] - g_dB[i])
     return float(math.exp(logf[i - 1] + frac * (logf[i] - logf[i - 1])))
 
@@ -183,7 +210,8 @@ def phase_at(frequency_Hz: np.ndarray, phase_deg: np.ndarray, f: float | np.ndar
         raise AnalysisError("phase_deg must be finite and as long as frequency_Hz")
     fq = np.asarray(f, dtype=float)
     if not np.isfinite(fq).all() or (fq < frequency_Hz[0]).any() or (fq > frequency_Hz[-1]).any():
-        raise AnalysisError(f"f = {f!r} Hz: must lie within the measured "
-                            f"{frequency_Hz[0]:.6g}..{frequency_Hz[-1]:.6g} Hz")
+        raise AnalysisError(
+            f"f = {f!r} Hz: must lie within the measured {frequency_Hz[0]:.6g}..{frequency_Hz[-1]:.6g} Hz"
+        )
     out = np.interp(np.log(fq), logf, np.unwrap(p, period=360.0))
     return float(out) if out.ndim == 0 else out

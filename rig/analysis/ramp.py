@@ -25,9 +25,17 @@ class RampMetrics:
     step_height: float
 
 
-def ramp_metrics(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, t_ramp_start_s: float,
-                 t_ramp_end_s: float, final_value: float, settle_window_s: float | None = None,
-                 band_fraction: float = 0.02, initial_value: float | None = None) -> RampMetrics:
+def ramp_metrics(
+    t_s: np.ndarray,
+    command: np.ndarray,
+    response: np.ndarray,
+    t_ramp_start_s: float,
+    t_ramp_end_s: float,
+    final_value: float,
+    settle_window_s: float | None = None,
+    band_fraction: float = 0.02,
+    initial_value: float | None = None,
+) -> RampMetrics:
     """Metrics of ``response`` following a ramp of ``command`` from ``initial_value`` (default:
     the command at the ramp start) to ``final_value`` over ``t_ramp_start_s..t_ramp_end_s``.
 
@@ -40,8 +48,10 @@ def ramp_metrics(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, t_r
     """
     t, c, y = check_series(t_s, command, response, names=("command", "response"))
     if not (t[0] <= t_ramp_start_s < t_ramp_end_s < t[-1]):
-        raise AnalysisError(f"ramp {t_ramp_start_s!r}..{t_ramp_end_s!r} s: must satisfy "
-                            f"{t[0]:.6g} <= start < end < {t[-1]:.6g} s (the log's span)")
+        raise AnalysisError(
+            f"ramp {t_ramp_start_s!r}..{t_ramp_end_s!r} s: must satisfy "
+            f"{t[0]:.6g} <= start < end < {t[-1]:.6g} s (the log's span)"
+        )
     if not 0.0 < band_fraction < 1.0:
         raise AnalysisError(f"band_fraction = {band_fraction!r}: must lie in (0, 1)")
     t_win_end = t[-1] if settle_window_s is None else t_ramp_end_s + float(settle_window_s)
@@ -65,7 +75,7 @@ def ramp_metrics(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, t_r
         i_settled = i_end + int(outside[-1]) + 1
         settling_s = float(t[i_settled]) - t_ramp_end_s
 
-    err = c[i_start:max(i_settled, i_end + 1)] - y[i_start:max(i_settled, i_end + 1)]
+    err = c[i_start : max(i_settled, i_end + 1)] - y[i_start : max(i_settled, i_end + 1)]
     beyond = math.copysign(1.0, height) * (y[i_start:i_win] - final_value)
 
     i_mid = int(np.searchsorted(t, 0.5 * (t_ramp_start_s + t_ramp_end_s), side="left"))
@@ -77,6 +87,11 @@ def ramp_metrics(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, t_r
         raise AnalysisError("command does not change during the ramp: no lag to measure")
     lag_s = float((c[i_mid:i_end] - y[i_mid:i_end]) @ rate) / denom
 
-    return RampMetrics(max_error=float(np.abs(err).max()), rms_error=float(math.sqrt(err @ err / err.size)),
-                       overshoot_pct=100.0 * max(float(beyond.max()), 0.0) / abs(height),
-                       settling_time_s=settling_s, lag_s=lag_s, step_height=height)
+    return RampMetrics(
+        max_error=float(np.abs(err).max()),
+        rms_error=float(math.sqrt(err @ err / err.size)),
+        overshoot_pct=100.0 * max(float(beyond.max()), 0.0) / abs(height),
+        settling_time_s=settling_s,
+        lag_s=lag_s,
+        step_height=height,
+    )

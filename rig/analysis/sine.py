@@ -34,10 +34,10 @@ class SineFit:
     phase_rad: float
     offset: float
     residual_rms: float
-    cycles_used: float                    # a whole number when whole_cycles=True
+    cycles_used: float  # a whole number when whole_cycles=True
     frequency_Hz: float
     samples_used: int
-    window_s: tuple[float, float]         # first and last sample time of the fitted window
+    window_s: tuple[float, float]  # first and last sample time of the fitted window
     harmonic_amplitudes: tuple[float, ...]
     harmonic_phases_rad: tuple[float, ...]
 
@@ -90,15 +90,23 @@ class _NormalEquations:
         try:
             beta = np.linalg.solve(self.ata, self.atx)
         except np.linalg.LinAlgError as exc:
-            raise AnalysisError(f"sine fit is singular with {self.n} samples and {self.harmonics} "
-                                "harmonic(s): too few samples per cycle") from exc
+            raise AnalysisError(
+                f"sine fit is singular with {self.n} samples and {self.harmonics} "
+                "harmonic(s): too few samples per cycle"
+            ) from exc
         rss = max(self.xx - float(beta @ self.atx), 0.0)
         beta[0] += self.x_ref
         return beta, math.sqrt(rss / self.n)
 
 
-def _fit_stream(parts: Iterable[tuple[np.ndarray, np.ndarray]], frequency_Hz: float, settle_s: float,
-                whole_cycles: bool, harmonics: int, check: bool) -> SineFit:
+def _fit_stream(
+    parts: Iterable[tuple[np.ndarray, np.ndarray]],
+    frequency_Hz: float,
+    settle_s: float,
+    whole_cycles: bool,
+    harmonics: int,
+    check: bool,
+) -> SineFit:
     f = check_frequency(frequency_Hz)
     if not isinstance(harmonics, int | np.integer) or harmonics < 1:
         raise AnalysisError(f"harmonics = {harmonics!r}: must be an integer >= 1")
@@ -108,15 +116,17 @@ def _fit_stream(parts: Iterable[tuple[np.ndarray, np.ndarray]], frequency_Hz: fl
     acc: _NormalEquations | None = None
     t_first = t_prev = t_kept = None
     n_total = 0
-    held: list[tuple[np.ndarray, np.ndarray]] = []   # samples of the first cycle after settling
+    held: list[tuple[np.ndarray, np.ndarray]] = []  # samples of the first cycle after settling
     for t, x in parts:
         if check:
             t, x = check_series(t, x, names=("x",))
         if t.size == 0:
             continue
         if t_prev is not None and t[0] <= t_prev:
-            raise AnalysisError(f"chunk starts at t = {t[0]!r} s, not after the previous chunk's "
-                                f"last sample at {t_prev!r} s: times must increase strictly")
+            raise AnalysisError(
+                f"chunk starts at t = {t[0]!r} s, not after the previous chunk's "
+                f"last sample at {t_prev!r} s: times must increase strictly"
+            )
         if t_first is None:
             t_first = float(t[0])
             acc = _NormalEquations(f, int(harmonics), float(x[0]))
@@ -133,26 +143,46 @@ def _fit_stream(parts: Iterable[tuple[np.ndarray, np.ndarray]], frequency_Hz: fl
             held.append((t[:j].copy(), x[:j].copy()))
         acc.add(t[j:], x[j:])
     if acc is None or t_kept is None:
-        raise AnalysisError(f"settle_s = {settle_s!r} drops every sample (record is {t_prev - t_first:.6g} s "
-                            "long)" if acc is not None else "no samples given: nothing to fit")
+        raise AnalysisError(
+            f"settle_s = {settle_s!r} drops every sample (record is {t_prev - t_first:.6g} s long)"
+            if acc is not None
+            else "no samples given: nothing to fit"
+        )
     t_lo, cycles = cycle_window_start(t_first, t_kept, t_prev, n_total, f, whole_cycles)
     for ht, hx in held:
         keep = ht >= t_lo
         acc.add(ht[keep], hx[keep])
     fs_Hz = (n_total - 1) / (t_prev - t_first)
     if 2.0 * harmonics * f >= fs_Hz:
-        raise AnalysisError(f"harmonics = {harmonics} at {f:.6g} Hz reaches {harmonics * f:.6g} Hz, "
-                            f"above the Nyquist frequency {fs_Hz / 2:.6g} Hz of the samples")
+        raise AnalysisError(
+            f"harmonics = {harmonics} at {f:.6g} Hz reaches {harmonics * f:.6g} Hz, "
+            f"above the Nyquist frequency {fs_Hz / 2:.6g} Hz of the samples"
+        )
     beta, rms = acc.solve()
     amps = tuple(float(math.hypot(beta[2 * k - 1], beta[2 * k])) for k in range(1, harmonics + 1))
     phases = tuple(float(math.atan2(beta[2 * k], beta[2 * k - 1])) for k in range(1, harmonics + 1))
-    return SineFit(amplitude=amps[0], phase_rad=phases[0], offset=float(beta[0]), residual_rms=rms,
-                   cycles_used=cycles, frequency_Hz=f, samples_used=acc.n, window_s=(acc.t_lo, acc.t_hi),
-                   harmonic_amplitudes=amps, harmonic_phases_rad=phases)
+    return SineFit(
+        amplitude=amps[0],
+        phase_rad=phases[0],
+        offset=float(beta[0]),
+        residual_rms=rms,
+        cycles_used=cycles,
+        frequency_Hz=f,
+        samples_used=acc.n,
+        window_s=(acc.t_lo, acc.t_hi),
+        harmonic_amplitudes=amps,
+        harmonic_phases_rad=phases,
+    )
 
 
-def sine_fit(t_s: np.ndarray, x: np.ndarray, frequency_Hz: float, settle_s: float = 0.0,
-             whole_cycles: bool = True, harmonics: int = 1) -> SineFit:
+def sine_fit(
+    t_s: np.ndarray,
+    x: np.ndarray,
+    frequency_Hz: float,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+    harmonics: int = 1,
+) -> SineFit:
     """Least-squares fit of x ~= offset + amplitude*sin(2 pi f t + phase) (+ harmonics) at the
     known frequency ``frequency_Hz``, over whole cycles after dropping the first ``settle_s``."""
     t, xv = check_series(t_s, x, names=("x",))
@@ -167,8 +197,13 @@ def _with_exact_residual(fit: SineFit, t: np.ndarray, x: np.ndarray) -> SineFit:
     return replace(fit, residual_rms=math.sqrt(ss / fit.samples_used))
 
 
-def sine_fit_chunks(parts: Iterable[tuple[np.ndarray, np.ndarray]], frequency_Hz: float,
-                    settle_s: float = 0.0, whole_cycles: bool = True, harmonics: int = 1) -> SineFit:
+def sine_fit_chunks(
+    parts: Iterable[tuple[np.ndarray, np.ndarray]],
+    frequency_Hz: float,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+    harmonics: int = 1,
+) -> SineFit:
     """:func:`sine_fit` over an iterator of ``(t_s, x)`` chunks (e.g. blocks read from an HDF5
     log), holding only one cycle of samples in memory. Gives the same result as ``sine_fit``
     on the concatenated arrays, to rounding, except that ``residual_rms`` comes from the normal
@@ -176,8 +211,9 @@ def sine_fit_chunks(parts: Iterable[tuple[np.ndarray, np.ndarray]], frequency_Hz
     return _fit_stream(parts, frequency_Hz, settle_s, whole_cycles, harmonics, check=True)
 
 
-def _windowed(x: np.ndarray, t_s: np.ndarray | None, frequency_Hz: float | None, settle_s: float,
-              whole_cycles: bool) -> np.ndarray:
+def _windowed(
+    x: np.ndarray, t_s: np.ndarray | None, frequency_Hz: float | None, settle_s: float, whole_cycles: bool
+) -> np.ndarray:
     if t_s is None:
         xv = np.asarray(x, dtype=float)
         if xv.ndim != 1 or xv.size == 0 or not np.isfinite(xv).all():
@@ -187,15 +223,25 @@ def _windowed(x: np.ndarray, t_s: np.ndarray | None, frequency_Hz: float | None,
     return xv[window_slice(t, frequency_Hz, settle_s, whole_cycles)[0]]
 
 
-def peak_to_peak(x: np.ndarray, t_s: np.ndarray | None = None, frequency_Hz: float | None = None,
-                 settle_s: float = 0.0, whole_cycles: bool = True) -> float:
+def peak_to_peak(
+    x: np.ndarray,
+    t_s: np.ndarray | None = None,
+    frequency_Hz: float | None = None,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+) -> float:
     """max(x) - min(x), over the whole-cycle window when ``t_s`` and ``frequency_Hz`` are given."""
     w = _windowed(x, t_s, frequency_Hz, settle_s, whole_cycles)
     return float(w.max() - w.min())
 
 
-def half_peak_to_peak(x: np.ndarray, t_s: np.ndarray | None = None, frequency_Hz: float | None = None,
-                      settle_s: float = 0.0, whole_cycles: bool = True) -> float:
+def half_peak_to_peak(
+    x: np.ndarray,
+    t_s: np.ndarray | None = None,
+    frequency_Hz: float | None = None,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+) -> float:
     """Amplitude as half the peak-to-peak value (what an oscilloscope reading gives)."""
     return 0.5 * peak_to_peak(x, t_s, frequency_Hz, settle_s, whole_cycles)
 
@@ -211,14 +257,27 @@ class TrackingError:
     fit: SineFit
 
 
-def tracking_error(t_s: np.ndarray, force: np.ndarray, command: np.ndarray, frequency_Hz: float,
-                   settle_s: float = 0.0, whole_cycles: bool = True, harmonics: int = 1) -> TrackingError:
+def tracking_error(
+    t_s: np.ndarray,
+    force: np.ndarray,
+    command: np.ndarray,
+    frequency_Hz: float,
+    settle_s: float = 0.0,
+    whole_cycles: bool = True,
+    harmonics: int = 1,
+) -> TrackingError:
     """Residual of the force about its command at the disturbance/command frequency (paper
     section 6 quotes the force amplitude on the car body with a zero command)."""
     t, fv, cv = check_series(t_s, force, command, names=("force", "command"))
     sl, _ = window_slice(t, frequency_Hz, settle_s, whole_cycles)
-    fit = _fit_stream(((tc, fc - cc) for tc, fc, cc in chunks(t, fv, cv)), frequency_Hz, settle_s,
-                      whole_cycles, harmonics, check=False)
+    fit = _fit_stream(
+        ((tc, fc - cc) for tc, fc, cc in chunks(t, fv, cv)),
+        frequency_Hz,
+        settle_s,
+        whole_cycles,
+        harmonics,
+        check=False,
+    )
     ss, ss_fit, mx = 0.0, 0.0, 0.0
     for tc, fc, cc in chunks(t[sl], fv[sl], cv[sl]):
         e = fc - cc
@@ -226,5 +285,10 @@ def tracking_error(t_s: np.ndarray, force: np.ndarray, command: np.ndarray, freq
         ss_fit += float(np.sum((e - fit.evaluate(tc)) ** 2))
         mx = max(mx, float(np.abs(e).max()))
     n = sl.stop - sl.start
-    return TrackingError(amplitude=fit.amplitude, phase_rad=fit.phase_rad, rms=math.sqrt(ss / n),
-                         max_abs=mx, fit=replace(fit, residual_rms=math.sqrt(ss_fit / n)))
+    return TrackingError(
+        amplitude=fit.amplitude,
+        phase_rad=fit.phase_rad,
+        rms=math.sqrt(ss / n),
+        max_abs=mx,
+        fit=replace(fit, residual_rms=math.sqrt(ss_fit / n)),
+    )

@@ -13,8 +13,8 @@ import numpy as np
 
 from rig.errors import RigError
 
-CHUNK_SAMPLES = 1 << 16   # block size for O(n)-time, constant-memory passes over long logs
-_CYCLE_TOL = 1e-9         # a window within this many cycles of k counts as k whole cycles
+CHUNK_SAMPLES = 1 << 16  # block size for O(n)-time, constant-memory passes over long logs
+_CYCLE_TOL = 1e-9  # a window within this many cycles of k counts as k whole cycles
 
 
 class AnalysisError(RigError, ValueError):
@@ -51,8 +51,9 @@ def check_series(t_s: np.ndarray, *series: np.ndarray, names: tuple[str, ...] = 
     return tuple(out)
 
 
-def cycle_window_start(t_first_s: float, t_kept_s: float, t_last_s: float, n_samples: int,
-                       frequency_Hz: float, whole_cycles: bool) -> tuple[float, float]:
+def cycle_window_start(
+    t_first_s: float, t_kept_s: float, t_last_s: float, n_samples: int, frequency_Hz: float, whole_cycles: bool
+) -> tuple[float, float]:
     """Start time of the analysis window and the number of cycles it holds.
 
     ``t_kept_s`` is the first sample at or after the settling time. Each sample stands for one
@@ -67,15 +68,17 @@ def cycle_window_start(t_first_s: float, t_kept_s: float, t_last_s: float, n_sam
         span = t_last_s - t_kept_s if n_samples >= 1 else 0.0
         raise AnalysisError(
             f"{n_samples} samples spanning {span:.6g} s after settling hold fewer than one whole cycle "
-            f"of {frequency_Hz:.6g} Hz (period {period_s:.6g} s): record longer or reduce settle_s")
+            f"of {frequency_Hz:.6g} Hz (period {period_s:.6g} s): record longer or reduce settle_s"
+        )
     if not whole_cycles:
         return t_kept_s, cycles
     k = math.floor(cycles + _CYCLE_TOL)
     return max(t_last_s - k * period_s + 0.5 * dt_s, t_kept_s), float(k)
 
 
-def window_slice(t_s: np.ndarray, frequency_Hz: float | None, settle_s: float = 0.0,
-                 whole_cycles: bool = True) -> tuple[slice, float]:
+def window_slice(
+    t_s: np.ndarray, frequency_Hz: float | None, settle_s: float = 0.0, whole_cycles: bool = True
+) -> tuple[slice, float]:
     """Index slice of the analysis window in a sorted time array, and its cycle count
     (``nan`` when no frequency is given: then only the settling time is dropped)."""
     if not math.isfinite(settle_s) or settle_s < 0.0:
@@ -84,13 +87,11 @@ def window_slice(t_s: np.ndarray, frequency_Hz: float | None, settle_s: float = 
         raise AnalysisError("t_s is empty: nothing to analyse")
     i_kept = int(np.searchsorted(t_s, t_s[0] + settle_s, side="left"))
     if i_kept >= t_s.size:
-        raise AnalysisError(f"settle_s = {settle_s!r} drops every sample (record is "
-                            f"{t_s[-1] - t_s[0]:.6g} s long)")
+        raise AnalysisError(f"settle_s = {settle_s!r} drops every sample (record is {t_s[-1] - t_s[0]:.6g} s long)")
     if frequency_Hz is None:
         return slice(i_kept, t_s.size), math.nan
     f = check_frequency(frequency_Hz)
-    t_lo, cycles = cycle_window_start(float(t_s[0]), float(t_s[i_kept]), float(t_s[-1]), t_s.size,
-                                      f, whole_cycles)
+    t_lo, cycles = cycle_window_start(float(t_s[0]), float(t_s[i_kept]), float(t_s[-1]), t_s.size, f, whole_cycles)
     return slice(max(i_kept, int(np.searchsorted(t_s, t_lo, side="left"))), t_s.size), cycles
 
 
@@ -98,4 +99,4 @@ def chunks(*arrays: np.ndarray, size: int = CHUNK_SAMPLES):
     """Yield tuples of views, ``size`` samples at a time, so passes stay constant-memory."""
     n = arrays[0].size
     for i in range(0, n, size):
-        yield tuple(a[i:i + size] for a in arrays)
+        yield tuple(a[i : i + size] for a in arrays)

@@ -17,11 +17,13 @@ from rig.procedure.plan import CampaignPlan
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "check", help="validate a procedure or campaign against the schema and the rig's envelope",
+        "check",
+        help="validate a procedure or campaign against the schema and the rig's envelope",
         description="Validate a procedure (.toml or .py) or a campaign against the schema and the rig's "
         "envelope (force, stroke, velocity, servovalve flow, duration) and print the plan. Nothing moves. "
         "Exit 0 if it may run, 2 if refused (the message names the file, key, value and allowed range).",
-        epilog="example: rig check procedures/paper/campaign.toml --segments")
+        epilog="example: rig check procedures/paper/campaign.toml --segments",
+    )
     p.add_argument("file", help="procedure or campaign file (.toml, or .py defining procedure(config))")
     p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
     p.add_argument("--segments", action="store_true", help="for a campaign, also print every test's segments")

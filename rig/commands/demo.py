@@ -8,10 +8,12 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "demo", help="run the paper's campaign on the simulated rig and report it",
+        "demo",
+        help="run the paper's campaign on the simulated rig and report it",
         description="Runs procedures/paper/campaign.toml on the in-process digital twin (one HDF5 log per test in "
         "OUT/logs), writes the offline report to OUT/report, and prints the paper's figures (section 6) measured "
-        "on the twin beside the paper's own values.")
+        "on the twin beside the paper's own values.",
+    )
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--campaign", default=None, help="campaign file (default procedures/paper/campaign.toml)")
     p.set_defaults(func=run)
@@ -32,8 +34,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     logs, report = out / "logs", out / "report"
     print(f"rig demo: running the paper's campaign on the simulated rig -> {logs}")
-    status = main(["run", str(_campaign_path(args.campaign)), "--backend", "sim", "--out", str(logs),
-                   "--operator", "demo"])
+    status = main(
+        ["run", str(_campaign_path(args.campaign)), "--backend", "sim", "--out", str(logs), "--operator", "demo"]
+    )
     if status != EXIT_OK:
         print(f"rig demo: campaign ended with status {status}")
         return status

@@ -7,15 +7,22 @@ import argparse
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "design", help="print loop margins for a parameter set; --tune re-derives the gains",
+        "design",
+        help="print loop margins for a parameter set; --tune re-derives the gains",
         description="Linearise the digital twin about an operating point and print the gain and phase margins "
         "of the derivative, proportional and external loops (Figure 6), the closed-loop bandwidth and the phase "
         "at 10 Hz. With --tune, apply section 5's procedure (60 deg phase margin, at least 8 dB gain margin, "
-        "inner loop first) and print the gains as TOML to paste into a configuration.")
+        "inner loop first) and print the gains as TOML to paste into a configuration.",
+    )
     p.add_argument("--config", help="rig configuration file (default: the paper's demonstrator)")
-    p.add_argument("--force", type=float, action="append", default=None,
-                   help="operating force in N (repeatable; default: 0, 5000, 33000 and 55000 N, the range the "
-                   "gains are designed for)")
+    p.add_argument(
+        "--force",
+        type=float,
+        action="append",
+        default=None,
+        help="operating force in N (repeatable; default: 0, 5000, 33000 and 55000 N, the range the "
+        "gains are designed for)",
+    )
     p.add_argument("--no-compensation", action="store_true", help="analyse with speed compensation off")
     p.add_argument("--tune", action="store_true", help="design the gains, then analyse them")
     p.set_defaults(func=run)
@@ -49,8 +56,9 @@ def run(args: argparse.Namespace) -> int:
     forces = tuple(args.force) if args.force else DESIGN_FORCES_N
     reps = [analyse(cfg, lp, force_N=f, compensation=not args.no_compensation) for f in forces]
     for rep in reps:
-        print(f"operating point {rep.operating_force_N:g} N, speed compensation "
-              f"{'off' if args.no_compensation else 'on'}")
+        print(
+            f"operating point {rep.operating_force_N:g} N, speed compensation {'off' if args.no_compensation else 'on'}"
+        )
         print(f"  derivative loop    {_fmt(rep.derivative)}")
         print(f"  proportional loop  {_fmt(rep.proportional)}")
         print(f"  external loop      {_fmt(rep.external)}")

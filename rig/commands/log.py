@@ -1,8 +1,8 @@
 """``rig log``: inspect, recover and export HDF5 test logs.
 
-    rig log info FILE             what was run, when, how it ended, the channels and the duration
-    rig log recover FILE [--out]  a clean, closed copy of a log its writer never closed
-    rig log export FILE [--out]   channels as CSV (header: name [unit])
+rig log info FILE             what was run, when, how it ended, the channels and the duration
+rig log recover FILE [--out]  a clean, closed copy of a log its writer never closed
+rig log export FILE [--out]   channels as CSV (header: name [unit])
 """
 
 from __future__ import annotations
@@ -20,24 +20,34 @@ from rig.errors import LogError
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser("log", help="inspect, recover and export test logs",
-                              description="Inspect, recover and export HDF5 test logs (format: docs/log-format.md).")
+    p = subparsers.add_parser(
+        "log",
+        help="inspect, recover and export test logs",
+        description="Inspect, recover and export HDF5 test logs (format: docs/log-format.md).",
+    )
     sub = p.add_subparsers(dest="log_command", metavar="ACTION", required=True)
-    info = sub.add_parser("info", help="what was run, when, how it ended, channels, duration",
-                          description="Print what a log records: test, procedure, operator, backend, start and "
-                          "end, final status, duration, events and channels. Exit status 1 if the log is "
-                          "incomplete (its writer never closed it).")
+    info = sub.add_parser(
+        "info",
+        help="what was run, when, how it ended, channels, duration",
+        description="Print what a log records: test, procedure, operator, backend, start and "
+        "end, final status, duration, events and channels. Exit status 1 if the log is "
+        "incomplete (its writer never closed it).",
+    )
     info.add_argument("file", type=Path)
     info.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
-    rec = sub.add_parser("recover", help="clean copy of a log left open by a crash",
-                         description="Write a clean, closed copy of a log whose writer never closed it (crash, "
-                         "kill, power loss): every row and event up to the last flush, status "
-                         "'incomplete (recovered)'. The original is not modified.")
+    rec = sub.add_parser(
+        "recover",
+        help="clean copy of a log left open by a crash",
+        description="Write a clean, closed copy of a log whose writer never closed it (crash, "
+        "kill, power loss): every row and event up to the last flush, status "
+        "'incomplete (recovered)'. The original is not modified.",
+    )
     rec.add_argument("file", type=Path)
     rec.add_argument("--out", type=Path, help="output file (default: FILE.recovered.h5 beside it)")
     rec.add_argument("--force", action="store_true", help="overwrite the output file if it exists")
-    exp = sub.add_parser("export", help="channels as CSV",
-                         description="Write channels as CSV, one row per sample, header 'name [unit]'.")
+    exp = sub.add_parser(
+        "export", help="channels as CSV", description="Write channels as CSV, one row per sample, header 'name [unit]'."
+    )
     exp.add_argument("file", type=Path)
     exp.add_argument("--out", type=Path, help="CSV file (default: FILE with .csv; '-' for standard output)")
     exp.add_argument("--channels", help="comma-separated channel names (default: all)")
@@ -55,9 +65,14 @@ def _info(args: argparse.Namespace) -> int:
     with open_log(args.file) as log:
         md = log.metadata
         if args.json:
-            md = {**md, "rows": log.rows, "duration_s": log.duration_s, "swmr_opened": log.swmr,
-                  "channels": [[c.name, c.unit, c.description] for c in log.channel_info],
-                  "truth_channels": [[c.name, c.unit, c.description] for c in log.truth_info]}
+            md = {
+                **md,
+                "rows": log.rows,
+                "duration_s": log.duration_s,
+                "swmr_opened": log.swmr,
+                "channels": [[c.name, c.unit, c.description] for c in log.channel_info],
+                "truth_channels": [[c.name, c.unit, c.description] for c in log.truth_info],
+            }
             md.pop("config_text"), md.pop("procedure_text")
             print(json.dumps(md, indent=2, default=str))
             return EXIT_OK if log.complete else EXIT_FAILED
@@ -77,8 +92,8 @@ def _info(args: argparse.Namespace) -> int:
             f"duration   {log.duration_s:.3f} s   {log.rows} rows at {log.rate_Hz:g} Hz",
             f"software   rig {md['software_version']}   commit {md['git_commit']}{dirty}",
             f"host       {md['host_hostname']} ({md['host_platform']})",
-            f"events     {len(events)}" + (f"   ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})"
-                                           if kinds else ""),
+            f"events     {len(events)}"
+            + (f"   ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""),
         ]
         if md.get("dropped_blocks"):
             lines.append(f"dropped    {md['dropped_blocks']} blocks ({md['dropped_rows']} rows): see overflow events")
@@ -100,8 +115,10 @@ def _recover(args: argparse.Namespace) -> int:
             print(f"{args.file}: complete (status {log.status!r}); nothing to recover", file=sys.stderr)
             return EXIT_OK
     result = recover(args.file, args.out, overwrite=args.force)
-    print(f"{result.path}: {result.rows} rows, {result.events} events recovered from {result.source} "
-          f"(status was {result.original_status!r})")
+    print(
+        f"{result.path}: {result.rows} rows, {result.events} events recovered from {result.source} "
+        f"(status was {result.original_status!r})"
+    )
     return EXIT_OK
 
 

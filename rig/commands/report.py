@@ -17,16 +17,22 @@ from rig.cli import EXIT_FAILED, EXIT_OK
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "report", help="make an offline HTML report, figures, summary.json and CSV from test logs",
+        "report",
+        help="make an offline HTML report, figures, summary.json and CSV from test logs",
         description="Report test logs: what was run, time histories, steady-state amplitudes, speed "
         "compensation pairs (reduction factor, residual force, artificial stiffness against the passive "
         "stiffness), Figure 8 ramp, Figure 9 frequency response, flow, acceptance limits, events and trips, "
         "and the campaign beside the paper's values. A report is a pure function of the logs: the same logs "
         "regenerate the same files. Exit 0 when every input was reported, 1 when any input could not be "
         "(the message names it; the other logs are still reported).",
-        epilog="example: rig report runs/paper/ --out reports/paper")
-    p.add_argument("inputs", nargs="+", metavar="LOG_OR_DIR",
-                   help="log files, or directories searched recursively for *.h5 / *.hdf5")
+        epilog="example: rig report runs/paper/ --out reports/paper",
+    )
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="LOG_OR_DIR",
+        help="log files, or directories searched recursively for *.h5 / *.hdf5",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write the report into (created)")
     p.add_argument("--title", default="Test report", help="title of the HTML report")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")

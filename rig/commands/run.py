@@ -46,28 +46,40 @@ from rig.segment import Segment
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "run", help="run a procedure or campaign through the supervisor (one log per test)",
+        "run",
+        help="run a procedure or campaign through the supervisor (one log per test)",
         description="Check a procedure or campaign (as 'rig check'), then run it through the supervisor on "
         "the chosen backend, writing one HDF5 log per test into --out. Progress goes to stderr, one result "
         "line per test to stdout. Ctrl-C stops safely (ramp to zero, de-energise, log closed as aborted; a "
         "second Ctrl-C is an emergency stop). Running a campaign again resumes it: completed tests are "
         "skipped, an interrupted one is run again.",
         epilog="exit status: 0 all passed, 1 a test failed, 2 invalid input, 3 tripped, 4 aborted, "
-        "5 backend error, 6 log error. Example: rig run procedures/paper/campaign.toml --out out/paper")
+        "5 backend error, 6 log error. Example: rig run procedures/paper/campaign.toml --out out/paper",
+    )
     p.add_argument("file", help="procedure or campaign file (.toml or .py)")
     p.add_argument("--backend", default="sim", choices=backend_names(), help="backend to run on (default: sim)")
     p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
-    p.add_argument("--out", metavar="DIR", help="directory for the logs and the campaign state "
-                   "(default: out/<campaign or procedure name>)")
-    p.add_argument("--operator", metavar="NAME", help="operator recorded in the logs (default: the "
-                   "campaign's operator, else $USER)")
-    p.add_argument("--restart", action="store_true", help="campaign: run every test again, ignoring the "
-                   "state of an earlier run (its logs are kept)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="directory for the logs and the campaign state (default: out/<campaign or procedure name>)",
+    )
+    p.add_argument(
+        "--operator",
+        metavar="NAME",
+        help="operator recorded in the logs (default: the campaign's operator, else $USER)",
+    )
+    p.add_argument(
+        "--restart",
+        action="store_true",
+        help="campaign: run every test again, ignoring the state of an earlier run (its logs are kept)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     p.set_defaults(func=run)
 
 
 # --- Ctrl-C -------------------------------------------------------------------------------------
+
 
 class Interrupts:
     """SIGINT / SIGTERM while running: the first asks for a safe stop, the next for an emergency stop."""
@@ -93,7 +105,7 @@ class Interrupts:
         sup = self.supervisor
         if sup is None:
             return
-        try:   # only queue a request: the loop acts on it at its next cycle
+        try:  # only queue a request: the loop acts on it at its next cycle
             source = f"{self.signal_name} in rig run"
             if self.count == 1:
                 sup.operator.stop(source=source)
@@ -104,6 +116,7 @@ class Interrupts:
 
 
 # --- the plan the supervisor runs -----------------------------------------------------------------
+
 
 class NamedPlan:
     """What the supervisor runs: the checked segments, under the test's name (for its events).
@@ -124,8 +137,9 @@ class NamedPlan:
         result = None
         while True:
             if self._interrupts.count:
-                raise ProcedureError(f"{self._interrupts.signal_name or 'interrupt'} (Ctrl-C) before the next "
-                                     "segment: stopping")
+                raise ProcedureError(
+                    f"{self._interrupts.signal_name or 'interrupt'} (Ctrl-C) before the next segment: stopping"
+                )
             try:
                 seg = next(self._segments) if result is None else self._segments.send(result)
             except StopIteration:
@@ -134,6 +148,7 @@ class NamedPlan:
 
 
 # --- one test -----------------------------------------------------------------------------------
+
 
 @dataclass
 class Job:
@@ -144,16 +159,41 @@ class Job:
     parameters: dict[str, Any]
 
 
-def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, campaign: str, operator: str,
-            backend: str, progress: Progress | None, interrupts: Interrupts) -> Outcome:
+def run_job(
+    job: Job,
+    sup: Any,
+    config: RigConfig,
+    env: Envelope,
+    log: Path,
+    campaign: str,
+    operator: str,
+    backend: str,
+    progress: Progress | None,
+    interrupts: Interrupts,
+) -> Outcome:
     """Run one test with its own log; whatever happens, the log is closed with its status."""
     proc = job.procedure
-    info = run_info(proc, config, test_name=job.name, campaign=campaign, operator=operator, backend=backend,
-                    parameters=job.parameters)
+    info = run_info(
+        proc,
+        config,
+        test_name=job.name,
+        campaign=campaign,
+        operator=operator,
+        backend=backend,
+        parameters=job.parameters,
+    )
     yielded: list[Segment] = []
-    rec = RunRecording(sup.stream, log, info, config, proc.acceptance, yielded,
-                       has_truth=getattr(sup.backend, "truth_row", None) is not None, progress=progress,
-                       interrupts=interrupts)
+    rec = RunRecording(
+        sup.stream,
+        log,
+        info,
+        config,
+        proc.acceptance,
+        yielded,
+        has_truth=getattr(sup.backend, "truth_row", None) is not None,
+        progress=progress,
+        interrupts=interrupts,
+    )
     if progress is not None:
         progress.test_started(job.number, job.name, job.plan.duration_s, len(job.plan.segments))
     backend_error: BaseException | None = None
@@ -162,14 +202,14 @@ def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, cam
         try:
             result = sup.run(NamedPlan(job.name, guarded(proc, config, job.plan, env, yielded), interrupts))
             run_status, reason = result.status, result.reason
-        except ProcedureError as exc:      # the supervisor stopped safely; its result says how
+        except ProcedureError as exc:  # the supervisor stopped safely; its result says how
             res = sup.last_result
             run_status = res.status if res is not None else "error"
             reason = res.reason if res is not None else str(exc)
         except BackendError as exc:
             backend_error = exc
             run_status, reason = "tripped", f"backend error: {exc}"
-        except RigError as exc:            # e.g. run refused in this state
+        except RigError as exc:  # e.g. run refused in this state
             other_error = exc
             run_status, reason = "error", str(exc)
     finally:
@@ -182,8 +222,9 @@ def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, cam
     if interrupts.count and run_status in ("stopped", "estopped"):
         how = "stopped safely" if run_status == "stopped" else "emergency stop"
         reason = f"{interrupts.signal_name} (Ctrl-C): {how} ({reason})"
-    out = rec.close(run_status, reason, duration, interrupted=interrupts.count > 0,
-                    backend_failed=backend_error is not None)
+    out = rec.close(
+        run_status, reason, duration, interrupted=interrupts.count > 0, backend_failed=backend_error is not None
+    )
     if other_error is not None:
         raise other_error
     return out
@@ -191,11 +232,12 @@ def run_job(job: Job, sup: Any, config: RigConfig, env: Envelope, log: Path, cam
 
 # --- the command --------------------------------------------------------------------------------
 
+
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     target = load(args.file, config)
     env = Envelope.from_config(config)
-    plan = check(target, config, env)       # refused: ProcedureError -> exit 2, nothing moved
+    plan = check(target, config, env)  # refused: ProcedureError -> exit 2, nothing moved
     if isinstance(target, Campaign):
         assert isinstance(plan, CampaignPlan)
         jobs = [Job(i + 1, t.name, t.procedure, p, dict(t.parameters)) for i, (t, p) in enumerate(plan.tests)]
@@ -210,8 +252,11 @@ def run(args: argparse.Namespace) -> int:
     state: CampaignState | None = None
     if isinstance(target, Campaign):
         state_path = out_dir / f"{safe_name(target.name)}.campaign-state.json"
-        state = CampaignState(state_path, target.name, target.source) if args.restart else \
-            CampaignState.load(state_path, target.name, target.source)
+        state = (
+            CampaignState(state_path, target.name, target.source)
+            if args.restart
+            else CampaignState.load(state_path, target.name, target.source)
+        )
 
     total = len(jobs)
     todo = [j for j in jobs if state is None or state.done(j.name, j.procedure.sha256) is None]
@@ -241,20 +286,25 @@ def run(args: argparse.Namespace) -> int:
                 if done is not None:
                     counts["SKIPPED"] += 1
                     verdict = done.verdict.upper() or "OK"
-                    say(f"test {job.number}/{total} {job.name}: SKIPPED (completed in an earlier run: {verdict}; "
-                        f"log {done.log})")
+                    say(
+                        f"test {job.number}/{total} {job.name}: SKIPPED (completed in an earlier run: {verdict}; "
+                        f"log {done.log})"
+                    )
                     if verdict == "FAIL":
                         codes.append(EXIT_FAILED)
                     continue
                 if state is not None and state.changed(job.name, job.procedure.sha256):
-                    say(f"test {job.number}/{total} {job.name}: its procedure changed since it completed: "
-                        "running it again")
+                    say(
+                        f"test {job.number}/{total} {job.name}: its procedure changed since it completed: "
+                        "running it again"
+                    )
                 log = run_log_path(out_dir, job.name, job.number if state is not None else None)
                 if state is not None:
                     state.start(job.name, job.procedure.sha256, log)
                 try:
-                    outcome = run_job(job, sup, config, env, log, name if state else "", operator,
-                                      args.backend, progress, interrupts)
+                    outcome = run_job(
+                        job, sup, config, env, log, name if state else "", operator, args.backend, progress, interrupts
+                    )
                 except (LogError, RigError) as exc:
                     if state is not None:
                         state.finish(job.name, "error", "", str(exc))
@@ -277,9 +327,10 @@ def run(args: argparse.Namespace) -> int:
         codes.append(EXIT_ABORTED)
     if isinstance(target, Campaign):
         left = total - ran
-        summary = (f"campaign {target.name}: {counts['PASS'] + counts['OK']} passed, {counts['FAIL']} failed, "
-                   f"{counts['SKIPPED']} skipped" + (f", {left} not run" if left else "")
-                   + f"; logs and state in {out_dir}")
+        summary = (
+            f"campaign {target.name}: {counts['PASS'] + counts['OK']} passed, {counts['FAIL']} failed, "
+            f"{counts['SKIPPED']} skipped" + (f", {left} not run" if left else "") + f"; logs and state in {out_dir}"
+        )
         print(summary, flush=True)
     if EXIT_BACKEND in codes:
         print("rig: backend error: see the test's result above", file=sys.stderr)

@@ -17,27 +17,42 @@ from rig.config import load_config
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("sim", help="the virtual rig (simulated demonstrator) behind the CAN and serial "
-                              "protocols", description="The simulated demonstrator as a rig you connect to.")
+    p = subparsers.add_parser(
+        "sim",
+        help="the virtual rig (simulated demonstrator) behind the CAN and serial protocols",
+        description="The simulated demonstrator as a rig you connect to.",
+    )
     sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     s = sub.add_parser(
-        "serve", help="serve the virtual rig on pseudo-terminals (SLCAN for CAN, serial)",
+        "serve",
+        help="serve the virtual rig on pseudo-terminals (SLCAN for CAN, serial)",
         description="Run the virtual rig in this process until interrupted. It opens one pseudo-terminal "
         "that behaves as an SLCAN USB-CAN adapter and one for the serial link, and prints their paths. "
         "In lockstep (the default) the rig advances one control period per SYNC frame, so a test over "
         "these links is as repeatable as one in-process; --realtime runs it on its own 1 kHz clock.",
         epilog="example: rig sim serve --realtime   then   rig run --backend can "
-        "(with [can] interface = \"slcan\", channel = the printed path)")
+        '(with [can] interface = "slcan", channel = the printed path)',
+    )
     mode = s.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
-                      help="advance one period per SYNC frame (default)")
+    mode.add_argument(
+        "--lockstep",
+        dest="lockstep",
+        action="store_true",
+        default=True,
+        help="advance one period per SYNC frame (default)",
+    )
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="run on the rig's own clock")
     s.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
     s.add_argument("--seed", type=int, default=None, help="noise seed (default: [simulation] seed)")
-    s.add_argument("--watchdog-ms", type=float, default=None,
-                   help="de-energise the shutoff valve after this long without commands (default: [can])")
-    s.add_argument("--vcan", metavar="IFACE", default=None,
-                   help="also serve on a SocketCAN interface, e.g. vcan0 (Linux)")
+    s.add_argument(
+        "--watchdog-ms",
+        type=float,
+        default=None,
+        help="de-energise the shutoff valve after this long without commands (default: [can])",
+    )
+    s.add_argument(
+        "--vcan", metavar="IFACE", default=None, help="also serve on a SocketCAN interface, e.g. vcan0 (Linux)"
+    )
     s.add_argument("--no-serial", action="store_true", help="do not open the serial pseudo-terminal")
     s.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -53,8 +68,14 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = signal.signal(signal.SIGTERM, _stop)
-    server = VirtualRigServer(config, lockstep=args.lockstep, seed=args.seed, watchdog_ms=args.watchdog_ms,
-                              vcan=args.vcan, serial=not args.no_serial)
+    server = VirtualRigServer(
+        config,
+        lockstep=args.lockstep,
+        seed=args.seed,
+        watchdog_ms=args.watchdog_ms,
+        vcan=args.vcan,
+        serial=not args.no_serial,
+    )
     try:
         server.start()
         mode = "lockstep (one period per SYNC)" if args.lockstep else "real time"

@@ -19,7 +19,8 @@ from rig.config import load_config
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "tui", help="terminal UI: state, live values and plots, limits, events; arm, run, hold, stop",
+        "tui",
+        help="terminal UI: state, live values and plots, limits, events; arm, run, hold, stop",
         description="The terminal UI for test engineers. Shows the supervisor state (large, coloured), live "
         "readouts and plots, limit detectors, events, the procedure or campaign queue and loop health; checks "
         "a procedure or campaign as 'rig check' does and runs it. Keys: a arm, r run, h hold, c resume, "
@@ -27,18 +28,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "1/2/3 screens, q quit (stops a live run safely first). Every test it runs leaves an HDF5 log in --out, "
         "named and closed as 'rig run' does. Works in an 80x24 terminal and over SSH.",
         epilog="examples: rig tui procedures/paper/fig08_ramp.toml --backend sim    "
-        "rig tui --watch out/run.h5   (while 'rig run' writes out/run.h5 in another terminal)")
+        "rig tui --watch out/run.h5   (while 'rig run' writes out/run.h5 in another terminal)",
+    )
     p.add_argument("file", nargs="?", help="procedure or campaign file to load and check at start")
-    p.add_argument("--backend", default="sim", choices=backend_names(),
-                   help="backend to open (default: sim, the in-process simulated demonstrator)")
+    p.add_argument(
+        "--backend",
+        default="sim",
+        choices=backend_names(),
+        help="backend to open (default: sim, the in-process simulated demonstrator)",
+    )
     p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
     p.add_argument("--watch", metavar="LOG", help="watch the run logging to LOG (read-only; commands refused)")
-    p.add_argument("--out", metavar="DIR", default="out/tui",
-                   help="live: directory for the logs, one per test run (default: out/tui)")
-    p.add_argument("--operator", metavar="NAME", help="live: operator recorded in the logs (default: the "
-                   "campaign's operator, else $USER)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="sim only: run the simulated rig as fast as it computes instead of at real time")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default="out/tui",
+        help="live: directory for the logs, one per test run (default: out/tui)",
+    )
+    p.add_argument(
+        "--operator",
+        metavar="NAME",
+        help="live: operator recorded in the logs (default: the campaign's operator, else $USER)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="sim only: run the simulated rig as fast as it computes instead of at real time",
+    )
     p.set_defaults(func=run)
 
 
@@ -61,14 +77,14 @@ def run(args: argparse.Namespace) -> int:
         bridge = factory(args.backend)
     app = RigApp(bridge, file=args.file, bridge_factory=factory)
 
-    def _hangup(signum: int, frame: object) -> None:   # SSH dropped, or killed: close the UI, stop the rig
+    def _hangup(signum: int, frame: object) -> None:  # SSH dropped, or killed: close the UI, stop the rig
         app.exit(EXIT_ABORTED)
 
     previous = {sig: signal.signal(sig, _hangup) for sig in (signal.SIGHUP, signal.SIGTERM)}
     try:
         code = app.run()
     finally:
-        app.bridge.close()     # also after a crash of the UI: a live rig is stopped safely
+        app.bridge.close()  # also after a crash of the UI: a live rig is stopped safely
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return EXIT_OK if code is None else int(code)

@@ -55,10 +55,11 @@ def load_adaptive_gain(force_N: float, area_m2: float, supply_Pa: float, delta_P
 
 
 @njit(cache=True)
-def speed_compensation_gain(force_N: float, area_m2: float, supply_Pa: float, delta_Pa: float,
-                            coefficient: float, exponent: float) -> float:
+def speed_compensation_gain(
+    force_N: float, area_m2: float, supply_Pa: float, delta_Pa: float, coefficient: float, exponent: float
+) -> float:
     """Y of equation (6), read as 1 + c (|F| / (A (p_s + Delta)))^n (see docs/control-law.md)."""
     ratio = abs(force_N) / (area_m2 * (supply_Pa + delta_Pa))
     if ratio <= 0.0:
         return 1.0
-    return 1.0 + coefficient * ratio ** exponent
+    return 1.0 + coefficient * ratio**exponent

@@ -45,7 +45,7 @@ class LoopReport:
     derivative: Margins
     proportional: Margins
     external: Margins
-    bandwidth_Hz: float | None      # -3 dB of the closed external loop F / F_c
+    bandwidth_Hz: float | None  # -3 dB of the closed external loop F / F_c
     phase_10Hz_deg: float
     operating_force_N: float
 
@@ -68,8 +68,9 @@ def operating_point(cfg: RigConfig, force_N: float = 0.0, settle_s: float = 3.0)
     return backend.rig.x.copy()
 
 
-def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def linearise(
+    cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(A, b, c_force, c_velocity): dx/dt = A dx + b d(valve), measured force = c_force dx and
     measured velocity = c_velocity dx, by central differences; the driving actuator's position
     loop (proportional, setpoint held) is closed inside A, as it is on the rig."""
@@ -118,8 +119,9 @@ def linearise(cfg: RigConfig, x0: np.ndarray, valve0: float = 0.0
     return a, b, c, cv
 
 
-def plant_response(a: np.ndarray, b: np.ndarray, cs: list[np.ndarray], w: np.ndarray, period_s: float,
-                   delay_s: float) -> list[np.ndarray]:
+def plant_response(
+    a: np.ndarray, b: np.ndarray, cs: list[np.ndarray], w: np.ndarray, period_s: float, delay_s: float
+) -> list[np.ndarray]:
     """Responses of each output c in cs per valve command at angular frequencies w, with the hold
     and the I/O delay."""
     n = a.shape[0]
@@ -183,9 +185,14 @@ def frequency_grid(period_s: float, n: int = 1500) -> np.ndarray:
     return np.logspace(math.log10(2 * math.pi * 0.05), math.log10(0.98 * nyquist), n)
 
 
-def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.ndarray | None = None,
-                   w: np.ndarray | None = None, compensation: bool = False
-                   ) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
+def loop_responses(
+    cfg: RigConfig,
+    lp: LawParams,
+    force_N: float = 0.0,
+    x0: np.ndarray | None = None,
+    w: np.ndarray | None = None,
+    compensation: bool = False,
+) -> tuple[np.ndarray, dict[str, np.ndarray], float]:
     """Frequency responses of the three loops. With ``compensation`` the speed compensation path
     (velocity transducer -> G_v(s) Y -> valve) is part of the plant: on the rig the force itself moves
     the driving actuator a little, so the compensation also closes a loop."""
@@ -198,8 +205,9 @@ def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.n
     from rig.control.blocks import load_adaptive_gain, speed_compensation_gain
 
     if compensation:
-        y_gain = float(speed_compensation_gain(force_N, lp.area_m2, lp.supply_Pa, lp.y_delta_Pa, lp.y_coefficient,
-                                               lp.y_exponent))
+        y_gain = float(
+            speed_compensation_gain(force_N, lp.area_m2, lp.supply_Pa, lp.y_delta_Pa, lp.y_coefficient, lp.y_exponent)
+        )
         vel = _tustin(0.0, 1.0, lp.velocity_filter_s, 1.0, w, lp.period_s)
         acc = _tustin(1.0, 0.0, lp.acceleration_filter_s, 1.0, w, lp.period_s)
         g_v = y_gain * lp.comp_gain_s_m * vel * (1.0 + lp.comp_lead_s * acc)
@@ -214,8 +222,13 @@ def loop_responses(cfg: RigConfig, lp: LawParams, force_N: float = 0.0, x0: np.n
     return w, loops, x_gain
 
 
-def analyse(cfg: RigConfig, lp: LawParams | None = None, force_N: float = 0.0,
-            x0: np.ndarray | None = None, compensation: bool = True) -> LoopReport:
+def analyse(
+    cfg: RigConfig,
+    lp: LawParams | None = None,
+    force_N: float = 0.0,
+    x0: np.ndarray | None = None,
+    compensation: bool = True,
+) -> LoopReport:
     """Margins of the three loops and the closed-loop bandwidth for a parameter set."""
     lp = LawParams.from_config(cfg) if lp is None else lp
     w, loops, _ = loop_responses(cfg, lp, force_N, x0, compensation=compensation)
@@ -230,8 +243,9 @@ def analyse(cfg: RigConfig, lp: LawParams | None = None, force_N: float = 0.0,
         fr = (ref - 3.0 - mag_db[i - 1]) / (mag_db[i] - mag_db[i - 1])
         bw = float(w[i - 1] * (w[i] / w[i - 1]) ** fr / (2 * math.pi))
     ph10 = float(np.degrees(np.interp(2 * math.pi * 10.0, w, np.unwrap(np.angle(closed)))))
-    return LoopReport(margins(w, loops["derivative"]), margins(w, loops["proportional"]), margins(w, ext), bw,
-                      ph10, force_N)
+    return LoopReport(
+        margins(w, loops["derivative"]), margins(w, loops["proportional"]), margins(w, ext), bw, ph10, force_N
+    )
 
 
 @dataclass(frozen=True)
@@ -240,7 +254,7 @@ class DesignStep:
     parameter: str
     value: float
     margins: Margins
-    limited_by: str   # "phase margin" or "gain margin"
+    limited_by: str  # "phase margin" or "gain margin"
 
 
 # Operating points the gains must hold at (section 5 asks for the margins; X is meant to keep the
@@ -256,8 +270,14 @@ def worst(ms: list[Margins]) -> Margins:
     return Margins(g.gain_margin_dB, g.phase_crossover_Hz, p.phase_margin_deg, p.gain_crossover_Hz)
 
 
-def _loop_of(cfg: RigConfig, lp: LawParams, name: str, points: list[tuple[float, np.ndarray]], w: np.ndarray,
-             compensation: bool = True) -> Margins:
+def _loop_of(
+    cfg: RigConfig,
+    lp: LawParams,
+    name: str,
+    points: list[tuple[float, np.ndarray]],
+    w: np.ndarray,
+    compensation: bool = True,
+) -> Margins:
     ms = []
     for force, x0 in points:
         _, loops, _ = loop_responses(cfg, lp, force, x0, w, compensation=compensation)
@@ -265,8 +285,16 @@ def _loop_of(cfg: RigConfig, lp: LawParams, name: str, points: list[tuple[float,
     return worst(ms)
 
 
-def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, points: list[tuple[float, np.ndarray]],
-                w: np.ndarray, lo: float, hi: float) -> tuple[LawParams, DesignStep]:
+def _solve_gain(
+    cfg: RigConfig,
+    lp: LawParams,
+    loop: str,
+    param: str,
+    points: list[tuple[float, np.ndarray]],
+    w: np.ndarray,
+    lo: float,
+    hi: float,
+) -> tuple[LawParams, DesignStep]:
     """Largest gain in [lo, hi] with phase margin >= 60 deg and gain margin >= 8 dB at every operating
     point (bisection, log scale)."""
     import dataclasses
@@ -291,8 +319,9 @@ def _solve_gain(cfg: RigConfig, lp: LawParams, loop: str, param: str, points: li
     return dataclasses.replace(lp, **{param: g}), DesignStep(loop, param, g, m, limited)
 
 
-def design_gains(cfg: RigConfig, include_derivative: bool = True,
-                 forces_N: tuple[float, ...] = DESIGN_FORCES_N) -> tuple[LawParams, list[DesignStep]]:
+def design_gains(
+    cfg: RigConfig, include_derivative: bool = True, forces_N: tuple[float, ...] = DESIGN_FORCES_N
+) -> tuple[LawParams, list[DesignStep]]:
     """Section 5's procedure: derivative loop first, then proportional, then external; with the speed
     compensation on, as the rig runs; the margins must hold at every force in ``forces_N``."""
     import dataclasses
@@ -312,8 +341,12 @@ def design_gains(cfg: RigConfig, include_derivative: bool = True,
     return lp, steps
 
 
-def analyse_range(cfg: RigConfig, lp: LawParams | None = None, forces_N: tuple[float, ...] = DESIGN_FORCES_N,
-                  compensation: bool = True) -> list[LoopReport]:
+def analyse_range(
+    cfg: RigConfig,
+    lp: LawParams | None = None,
+    forces_N: tuple[float, ...] = DESIGN_FORCES_N,
+    compensation: bool = True,
+) -> list[LoopReport]:
     """analyse() at each operating force."""
     return [analyse(cfg, lp, force_N=f, compensation=compensation) for f in forces_N]
 
@@ -322,10 +355,10 @@ def analyse_range(cfg: RigConfig, lp: LawParams | None = None, forces_N: tuple[f
 class CompensationGains:
     """Equations (4) and (5) evaluated from the twin's parameters."""
 
-    flow_gain_m3_s: float        # G_Q: load flow per unit command at zero load
-    flow_pressure_coeff: float   # G_Q / G_P: load-flow drop per Pa of load pressure at null (m^3/(s Pa))
-    leakage_coeff: float         # k_L: bypass orifice slope at zero differential (m^3/(s Pa))
-    gain_s_m: float              # H_s = A / G_Q
+    flow_gain_m3_s: float  # G_Q: load flow per unit command at zero load
+    flow_pressure_coeff: float  # G_Q / G_P: load-flow drop per Pa of load pressure at null (m^3/(s Pa))
+    leakage_coeff: float  # k_L: bypass orifice slope at zero differential (m^3/(s Pa))
+    gain_s_m: float  # H_s = A / G_Q
     lead_time_constant_s: float  # tau_z5 = m (k_L + G_Q/G_P) / A^2
 
 
@@ -336,6 +369,6 @@ def compensation_from_equations(cfg: RigConfig) -> CompensationGains:
     p = plant_params(cfg)
     a = cfg.actuator.area_m2
     g_q = no_load_flow_gain(cfg)
-    k_c = float(p[P_G_LEAK])          # at null only the clearance leakage passes: dQ_L/d(p_L) = g_leak
+    k_c = float(p[P_G_LEAK])  # at null only the clearance leakage passes: dQ_L/d(p_L) = g_leak
     k_l = float(orifice_conductance_max(p[P_K_ORIFICE], p[P_T]))
     return CompensationGains(g_q, k_c, k_l, a / g_q, cfg.actuator.piston_mass_kg * (k_l + k_c) / a**2)

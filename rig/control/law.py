@@ -87,16 +87,34 @@ class LawParams:
     def to_array(self) -> np.ndarray:
         """The compiled step's parameter vector (K_* indices), with the discretised filters."""
         t = self.period_s
-        lag = tustin_first_order(self.proportional_gain_1_N * self.lag_zero_s, self.proportional_gain_1_N,
-                                 self.lag_pole_s, 1.0, t)
+        lag = tustin_first_order(
+            self.proportional_gain_1_N * self.lag_zero_s, self.proportional_gain_1_N, self.lag_pole_s, 1.0, t
+        )
         der = tustin_first_order(self.derivative_gain_s_N, 0.0, self.derivative_filter_s, 1.0, t)
         acc = tustin_first_order(1.0, 0.0, self.acceleration_filter_s, 1.0, t)
         vel = tustin_first_order(0.0, 1.0, self.velocity_filter_s, 1.0, t)
-        return np.array([
-            t, self.area_m2, self.supply_Pa, self.dead_band_N, self.integrator_gain_1_N_s, self.integrator_limit,
-            *lag, *der, *acc, self.x_delta_Pa, self.x_load_coefficient, self.comp_gain_s_m, self.comp_lead_s,
-            self.y_delta_Pa, self.y_coefficient, self.y_exponent, self.valve_limit, *vel,
-        ])
+        return np.array(
+            [
+                t,
+                self.area_m2,
+                self.supply_Pa,
+                self.dead_band_N,
+                self.integrator_gain_1_N_s,
+                self.integrator_limit,
+                *lag,
+                *der,
+                *acc,
+                self.x_delta_Pa,
+                self.x_load_coefficient,
+                self.comp_gain_s_m,
+                self.comp_lead_s,
+                self.y_delta_Pa,
+                self.y_coefficient,
+                self.y_exponent,
+                self.valve_limit,
+                *vel,
+            ]
+        )
 
 
 # Parameter vector indices
@@ -116,8 +134,16 @@ OUTPUT_NAMES = ("valve_command", "force_N", "V_I", "V_P", "V_D", "V_C", "V_S", "
 
 
 @njit(cache=True)
-def law_step(k: np.ndarray, z: np.ndarray, force_command: float, p1: float, p2: float, velocity: float,
-             compensation_on: bool, out: np.ndarray) -> None:
+def law_step(
+    k: np.ndarray,
+    z: np.ndarray,
+    force_command: float,
+    p1: float,
+    p2: float,
+    velocity: float,
+    compensation_on: bool,
+    out: np.ndarray,
+) -> None:
     """One control period: update state z in place and write the outputs (OUTPUT_NAMES order)."""
     f = k[K_A] * (p1 - p2)
     if z[Z_INIT] == 0.0:  # start bumpless: filters see a constant past
@@ -187,13 +213,15 @@ class AdaptiveForceLaw:
         """Forget all history (integrator and filters): used whenever the loop is (re)closed."""
         self.state[:] = 0.0
 
-    def step(self, force_command_N: float, p1_Pa: float, p2_Pa: float, velocity_m_s: float,
-             compensation_on: bool) -> LawOutput:
+    def step(
+        self, force_command_N: float, p1_Pa: float, p2_Pa: float, velocity_m_s: float, compensation_on: bool
+    ) -> LawOutput:
         law_step(self._k, self.state, force_command_N, p1_Pa, p2_Pa, velocity_m_s, compensation_on, self._out)
         return LawOutput(*self._out.tolist())
 
-    def step_array(self, force_command_N: float, p1_Pa: float, p2_Pa: float, velocity_m_s: float,
-                   compensation_on: bool) -> np.ndarray:
+    def step_array(
+        self, force_command_N: float, p1_Pa: float, p2_Pa: float, velocity_m_s: float, compensation_on: bool
+    ) -> np.ndarray:
         """As step, returning the shared output array (OUTPUT_NAMES order) without building an object."""
         law_step(self._k, self.state, force_command_N, p1_Pa, p2_Pa, velocity_m_s, compensation_on, self._out)
         return self._out

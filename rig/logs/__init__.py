@@ -23,7 +23,7 @@ _EXPORTS = {
     "open_log": "rig.logs.reader",
     "Log": "rig.logs.reader",
     "Channel": "rig.logs.reader",
-    "recover_log": "rig.logs.recover:recover",   # the module rig.logs.recover shadows the name 'recover'
+    "recover_log": "rig.logs.recover:recover",  # the module rig.logs.recover shadows the name 'recover'
     "Recovery": "rig.logs.recover",
     "LoggingSettings": "rig.logs.settings",
     "FINAL_STATUSES": "rig.logs.format",

@@ -28,15 +28,17 @@ def capture_path(log_path: str | Path, fmt: str) -> Path:
 class BusCapture(can.Listener):
     """Buffered, thread-written BLF or ASC capture of every message it receives."""
 
-    def __init__(self, path: str | Path, fmt: str = "blf", max_messages: int = 200_000,
-                 interval_s: float = 0.2) -> None:
+    def __init__(
+        self, path: str | Path, fmt: str = "blf", max_messages: int = 200_000, interval_s: float = 0.2
+    ) -> None:
         if fmt not in FORMATS:
             raise LogError(f"{path}: bus capture format {fmt!r}: expected one of {', '.join(FORMATS)}")
         self.path = Path(path)
         self.fmt = fmt
         try:
-            self._writer: can.io.generic.MessageWriter = (can.BLFWriter(self.path) if fmt == "blf"
-                                                           else can.ASCWriter(self.path))
+            self._writer: can.io.generic.MessageWriter = (
+                can.BLFWriter(self.path) if fmt == "blf" else can.ASCWriter(self.path)
+            )
         except OSError as exc:
             raise LogError(f"{self.path}: cannot create bus capture: {exc}") from exc
         self._queue: deque[can.Message] = deque()

@@ -19,7 +19,7 @@ from concurrent.futures import Executor
 import h5py
 import numpy as np
 
-SKIP_ALL_FILTERS = 0b11   # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied
+SKIP_ALL_FILTERS = 0b11  # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied
 
 
 STRATEGIES = {"rle": zlib.Z_RLE, "default": zlib.Z_DEFAULT_STRATEGY}
@@ -33,7 +33,7 @@ def encode_chunk(rows: np.ndarray, compression: str, level: int, strategy: str =
     t0 = time.thread_time()
     raw = np.ascontiguousarray(rows, dtype="<f8")
     if compression == "gzip":
-        shuffled = raw.view(np.uint8).reshape(-1, 8).T.tobytes()   # HDF5 shuffle filter, element size 8
+        shuffled = raw.view(np.uint8).reshape(-1, 8).T.tobytes()  # HDF5 shuffle filter, element size 8
         z = zlib.compressobj(level, zlib.DEFLATED, 15, 8, STRATEGIES[strategy])
         data = z.compress(shuffled) + z.flush()
     else:
@@ -41,19 +41,28 @@ def encode_chunk(rows: np.ndarray, compression: str, level: int, strategy: str =
     return data, time.thread_time() - t0
 
 
-def create_table(group: h5py.Group, name: str, n_columns: int, chunk_rows: int, compression: str,
-                 level: int) -> h5py.Dataset:
+def create_table(
+    group: h5py.Group, name: str, n_columns: int, chunk_rows: int, compression: str, level: int
+) -> h5py.Dataset:
     """An empty, resizable (rows x n_columns) float64 dataset whose unwritten rows read as NaN."""
     opts = dict(compression="gzip", compression_opts=level, shuffle=True) if compression == "gzip" else {}
-    return group.create_dataset(name, shape=(0, n_columns), maxshape=(None, n_columns), dtype="<f8",
-                                chunks=(chunk_rows, n_columns), fillvalue=np.nan, **opts)
+    return group.create_dataset(
+        name,
+        shape=(0, n_columns),
+        maxshape=(None, n_columns),
+        dtype="<f8",
+        chunks=(chunk_rows, n_columns),
+        fillvalue=np.nan,
+        **opts,
+    )
 
 
 class ChunkAppender:
     """Buffers appended rows and stores them chunk by chunk (see the module docstring)."""
 
-    def __init__(self, ds: h5py.Dataset, compression: str, level: int, pool: Executor | None = None,
-                 strategy: str = "rle") -> None:
+    def __init__(
+        self, ds: h5py.Dataset, compression: str, level: int, pool: Executor | None = None, strategy: str = "rle"
+    ) -> None:
         if ds.chunks is None or ds.chunks[1] != ds.shape[1]:
             raise ValueError(f"{ds.name}: needs chunks that span every column")
         self.ds = ds
@@ -63,16 +72,16 @@ class ChunkAppender:
         self.level = level
         self.strategy = strategy
         self.pool = pool
-        self.pool_cpu_s = 0.0             # compression CPU spent in pool threads
-        self._base = ds.shape[0]          # first row of the partial (tail) chunk; a chunk boundary
+        self.pool_cpu_s = 0.0  # compression CPU spent in pool threads
+        self._base = ds.shape[0]  # first row of the partial (tail) chunk; a chunk boundary
         if self._base % self.chunk_rows:
             raise ValueError(f"{ds.name}: can only append to a dataset that ends on a chunk boundary")
         self._tail = np.empty((0, self.n_columns))
         self._tail_stored = True
-        self._tail_packed = True          # the stored tail went through the filters (compressed)
+        self._tail_packed = True  # the stored tail went through the filters (compressed)
         self._pending: list[np.ndarray] = []
         self._pending_rows = 0
-        self.stored_rows = self._base     # rows inside the dataset's extent, i.e. visible to readers
+        self.stored_rows = self._base  # rows inside the dataset's extent, i.e. visible to readers
 
     @property
     def rows(self) -> int:
@@ -91,7 +100,7 @@ class ChunkAppender:
         cr = self.chunk_rows
         if self._pending:
             if not partial and len(self._tail) + self._pending_rows < cr:
-                return                    # nothing full yet: leave the rows queued, copy nothing
+                return  # nothing full yet: leave the rows queued, copy nothing
             pieces, rest = self._cut([self._tail, *self._pending])
             self._pending, self._pending_rows = [], 0
             self._tail_stored = False
@@ -114,7 +123,7 @@ class ChunkAppender:
         if payloads:
             extent = self._base + n_full * cr + (len(rest) if write_tail else 0)
             if extent > self.ds.shape[0]:
-                self.ds.resize((extent, self.n_columns))   # a chunk must lie inside the extent to be written
+                self.ds.resize((extent, self.n_columns))  # a chunk must lie inside the extent to be written
             for k, (data, mask) in enumerate(zip(payloads, masks, strict=True)):
                 self.ds.id.write_direct_chunk((self._base + k * cr, 0), data, mask)
             self.stored_rows = max(self.stored_rows, extent)
@@ -132,10 +141,10 @@ class ChunkAppender:
         for a in arrays:
             i = 0
             while i < len(a):
-                piece = a[i:i + cr - part_rows]
+                piece = a[i : i + cr - part_rows]
                 i += len(piece)
                 if part_rows == 0 and len(piece) == cr:
-                    full.append(piece)    # a whole chunk inside one block: no copy
+                    full.append(piece)  # a whole chunk inside one block: no copy
                     continue
                 part.append(piece)
                 part_rows += len(piece)
@@ -151,7 +160,8 @@ class ChunkAppender:
         if self.pool is None or len(pieces) < 2:
             return [encode_chunk(p, self.compression, self.level, self.strategy)[0] for p in pieces]
         n = len(pieces)
-        results = list(self.pool.map(encode_chunk, pieces, [self.compression] * n, [self.level] * n,
-                                     [self.strategy] * n))
+        results = list(
+            self.pool.map(encode_chunk, pieces, [self.compression] * n, [self.level] * n, [self.strategy] * n)
+        )
         self.pool_cpu_s += sum(cpu for _, cpu in results)
         return [data for data, _ in results]

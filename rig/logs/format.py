@@ -19,65 +19,71 @@ from rig.stream import Event
 
 __all__ = ["to_json"]  # re-exported: one JSON convention for metadata and event data
 
-FORMAT_NAME = "rig-log"              # root attribute 'format': what marks an HDF5 file as a rig log
-FORMAT_VERSION = 1                   # root attribute 'format_version'
-LIBVER = ("v110", "v110")            # SWMR needs the 1.10 file format; capping it keeps HDF5 >= 1.10 readers
+FORMAT_NAME = "rig-log"  # root attribute 'format': what marks an HDF5 file as a rig log
+FORMAT_VERSION = 1  # root attribute 'format_version'
+LIBVER = ("v110", "v110")  # SWMR needs the 1.10 file format; capping it keeps HDF5 >= 1.10 readers
 
-CONTROL_GROUP = "control"            # channels at the control rate
-TRUTH_GROUP = "truth"                # simulator truth: never measurements
-DATA = "data"                        # 2-D float64 (rows x channels) in each rate group
-CHANNEL_TABLE = "channels"           # compound (column, name, unit, description) in each rate group
-EVENTS = "events"                    # compound table at the root
-PROVENANCE = "provenance"            # group: what was run, on what, by whom
-STATUS = "status"                    # one-row compound dataset at the root: how the run ended, counters
-LIBRARIES = "libraries"              # subgroup of provenance: library versions as attributes
-TIME_CHANNEL = "time"                # the column holding run time in seconds (monotonic)
+CONTROL_GROUP = "control"  # channels at the control rate
+TRUTH_GROUP = "truth"  # simulator truth: never measurements
+DATA = "data"  # 2-D float64 (rows x channels) in each rate group
+CHANNEL_TABLE = "channels"  # compound (column, name, unit, description) in each rate group
+EVENTS = "events"  # compound table at the root
+PROVENANCE = "provenance"  # group: what was run, on what, by whom
+STATUS = "status"  # one-row compound dataset at the root: how the run ended, counters
+LIBRARIES = "libraries"  # subgroup of provenance: library versions as attributes
+TIME_CHANNEL = "time"  # the column holding run time in seconds (monotonic)
 
-STATUS_RUNNING = "running"           # written at creation; still there after a crash or kill
+STATUS_RUNNING = "running"  # written at creation; still there after a crash or kill
 STATUS_RECOVERED = "incomplete (recovered)"
 FINAL_STATUSES = ("completed", "stopped", "tripped", "aborted")
 
-KIND_BYTES = 32                      # fixed-length UTF-8 fields: SWMR appends need fixed-size records
+KIND_BYTES = 32  # fixed-length UTF-8 fields: SWMR appends need fixed-size records
 STATE_BYTES = 32
 MESSAGE_BYTES = 1024
 DATA_BYTES = 4096
 EVENT_CHUNK = 64
 
-EVENT_DTYPE = np.dtype([
-    ("time_s", "<f8"),
-    ("kind", h5py.string_dtype("utf-8", KIND_BYTES)),
-    ("state", h5py.string_dtype("utf-8", STATE_BYTES)),
-    ("message", h5py.string_dtype("utf-8", MESSAGE_BYTES)),
-    ("data", h5py.string_dtype("utf-8", DATA_BYTES)),
-])
+EVENT_DTYPE = np.dtype(
+    [
+        ("time_s", "<f8"),
+        ("kind", h5py.string_dtype("utf-8", KIND_BYTES)),
+        ("state", h5py.string_dtype("utf-8", STATE_BYTES)),
+        ("message", h5py.string_dtype("utf-8", MESSAGE_BYTES)),
+        ("data", h5py.string_dtype("utf-8", DATA_BYTES)),
+    ]
+)
 
 # Written in place at every flush and at close: raw-data writes are what SWMR allows (new or
 # resized attributes are not), and live readers see the final status with a refresh.
-STATUS_DTYPE = np.dtype([
-    ("status", h5py.string_dtype("utf-8", 32)),
-    ("reason", h5py.string_dtype("utf-8", 1024)),
-    ("end_time_utc", h5py.string_dtype("utf-8", 40)),
-    ("duration_s", "<f8"),
-    ("rows", "<i8"),
-    ("events", "<i8"),
-    ("dropped_blocks", "<i8"),
-    ("dropped_rows", "<i8"),
-    ("rejected_blocks", "<i8"),
-    ("flushes", "<i8"),
-    ("writer_error", h5py.string_dtype("utf-8", 512)),
-])
+STATUS_DTYPE = np.dtype(
+    [
+        ("status", h5py.string_dtype("utf-8", 32)),
+        ("reason", h5py.string_dtype("utf-8", 1024)),
+        ("end_time_utc", h5py.string_dtype("utf-8", 40)),
+        ("duration_s", "<f8"),
+        ("rows", "<i8"),
+        ("events", "<i8"),
+        ("dropped_blocks", "<i8"),
+        ("dropped_rows", "<i8"),
+        ("rejected_blocks", "<i8"),
+        ("flushes", "<i8"),
+        ("writer_error", h5py.string_dtype("utf-8", 512)),
+    ]
+)
 
-CHANNEL_TABLE_DTYPE = np.dtype([
-    ("column", "<i4"),
-    ("name", h5py.string_dtype("utf-8", 64)),
-    ("unit", h5py.string_dtype("utf-8", 32)),
-    ("description", h5py.string_dtype("utf-8", 256)),
-])
+CHANNEL_TABLE_DTYPE = np.dtype(
+    [
+        ("column", "<i4"),
+        ("name", h5py.string_dtype("utf-8", 64)),
+        ("unit", h5py.string_dtype("utf-8", 32)),
+        ("description", h5py.string_dtype("utf-8", 256)),
+    ]
+)
 
 
 def fit_utf8(text: str, nbytes: int) -> bytes:
     """``text`` as UTF-8 in at most ``nbytes``, cut on a character boundary and marked with an ellipsis."""
-    raw = text.encode("utf-8", errors="replace")     # a lone surrogate becomes '?', never an exception
+    raw = text.encode("utf-8", errors="replace")  # a lone surrogate becomes '?', never an exception
     if len(raw) <= nbytes:
         return raw
     cut = raw[: nbytes - 3]
@@ -96,8 +102,10 @@ def status_record(**values: Any) -> np.ndarray:
 
 def decode_status(rec: np.void) -> dict[str, Any]:
     """A status row as a plain dict (strings decoded, numbers as Python numbers)."""
-    return {name: _text(rec[name]) if STATUS_DTYPE[name].kind == "S" else rec[name].item()
-            for name in STATUS_DTYPE.names or ()}
+    return {
+        name: _text(rec[name]) if STATUS_DTYPE[name].kind == "S" else rec[name].item()
+        for name in STATUS_DTYPE.names or ()
+    }
 
 
 def event_record(event: Event, time_s: float | None = None) -> tuple:
@@ -109,9 +117,13 @@ def event_record(event: Event, time_s: float | None = None) -> tuple:
     if len(data.encode("utf-8", errors="replace")) > DATA_BYTES:
         data = to_json({"_truncated": True, "keys": sorted(map(str, event.data))})
         data = fit_utf8(data, DATA_BYTES).decode("utf-8", errors="ignore")
-    return (float("nan") if t is None else float(t), fit_utf8(event.kind or "info", KIND_BYTES),
-            fit_utf8(event.state or "", STATE_BYTES), fit_utf8(event.message or "", MESSAGE_BYTES),
-            data.encode("utf-8", errors="replace"))
+    return (
+        float("nan") if t is None else float(t),
+        fit_utf8(event.kind or "info", KIND_BYTES),
+        fit_utf8(event.state or "", STATE_BYTES),
+        fit_utf8(event.message or "", MESSAGE_BYTES),
+        data.encode("utf-8", errors="replace"),
+    )
 
 
 def decode_event(rec: np.void) -> Event:

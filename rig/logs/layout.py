@@ -30,13 +30,26 @@ def utc_now() -> str:
     return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
-def _channel_table(group: h5py.Group, channels: Sequence[Channel], chunk_rows: int, settings: LoggingSettings,
-                   rate_Hz: float, start_utc: str, description: str, time_reference: str = "") -> h5py.Dataset:
+def _channel_table(
+    group: h5py.Group,
+    channels: Sequence[Channel],
+    chunk_rows: int,
+    settings: LoggingSettings,
+    rate_Hz: float,
+    start_utc: str,
+    description: str,
+    time_reference: str = "",
+) -> h5py.Dataset:
     names = [c.name for c in channels]
     if len(set(names)) != len(names):
         raise LogError(f"{group.file.filename}: duplicate channel names in {names}")
-    table = np.array([(i, fmt.fit_utf8(c.name, 64), fmt.fit_utf8(c.unit, 32), fmt.fit_utf8(c.description, 256))
-                      for i, c in enumerate(channels)], dtype=fmt.CHANNEL_TABLE_DTYPE)
+    table = np.array(
+        [
+            (i, fmt.fit_utf8(c.name, 64), fmt.fit_utf8(c.unit, 32), fmt.fit_utf8(c.description, 256))
+            for i, c in enumerate(channels)
+        ],
+        dtype=fmt.CHANNEL_TABLE_DTYPE,
+    )
     group.create_dataset(fmt.CHANNEL_TABLE, data=table)
     ds = create_table(group, fmt.DATA, len(channels), chunk_rows, settings.compression, settings.compression_level)
     for obj in (group, ds):
@@ -48,8 +61,9 @@ def _channel_table(group: h5py.Group, channels: Sequence[Channel], chunk_rows: i
     ds.attrs["units"] = [c.unit for c in channels]
     ds.attrs["descriptions"] = [c.description for c in channels]
     ds.attrs["time_unit"] = "s"
-    ds.attrs["time_reference"] = time_reference or ("run start; monotonic clock (column 'time')"
-                                                    if fmt.TIME_CHANNEL in names else "row i at i / rate_Hz")
+    ds.attrs["time_reference"] = time_reference or (
+        "run start; monotonic clock (column 'time')" if fmt.TIME_CHANNEL in names else "row i at i / rate_Hz"
+    )
     return ds
 
 
@@ -58,8 +72,9 @@ def _write_tree(group: h5py.Group, mapping: Mapping[str, Any]) -> None:
     for key, value in mapping.items():
         if isinstance(value, Mapping):
             _write_tree(group.create_group(str(key)), value)
-        elif isinstance(value, (bool, int, float, str, np.generic)) and not (isinstance(value, int) and
-                                                                               abs(value) >= 2**63):
+        elif isinstance(value, (bool, int, float, str, np.generic)) and not (
+            isinstance(value, int) and abs(value) >= 2**63
+        ):
             group.attrs[str(key)] = value
         else:
             group.attrs[str(key)] = fmt.to_json(value)
@@ -93,8 +108,14 @@ def _provenance(root: h5py.File, info: RunInfo, software: Mapping[str, Any]) -> 
         libs.attrs[key] = value
 
 
-def create_log_file(path: Path, info: RunInfo, channels: Sequence[Channel], truth_channels: Sequence[Channel] | None,
-                    settings: LoggingSettings, overwrite: bool = False) -> h5py.File:
+def create_log_file(
+    path: Path,
+    info: RunInfo,
+    channels: Sequence[Channel],
+    truth_channels: Sequence[Channel] | None,
+    settings: LoggingSettings,
+    overwrite: bool = False,
+) -> h5py.File:
     """A new log at ``path`` with every object in place, already in SWMR-write mode."""
     if path.exists() and not overwrite:
         raise LogError(f"{path}: a file of that name exists; refusing to overwrite a log")
@@ -113,19 +134,40 @@ def create_log_file(path: Path, info: RunInfo, channels: Sequence[Channel], trut
         f.attrs["test_name"] = info.test_name
         f.attrs["flush_interval_s"] = settings.flush_interval_s
         f.create_dataset(fmt.STATUS, data=fmt.status_record())
-        _channel_table(f.create_group(fmt.CONTROL_GROUP), channels, settings.chunk_rows, settings, info.rate_Hz,
-                       start_utc, "Channels at the control rate, one row per control period")
+        _channel_table(
+            f.create_group(fmt.CONTROL_GROUP),
+            channels,
+            settings.chunk_rows,
+            settings,
+            info.rate_Hz,
+            start_utc,
+            "Channels at the control rate, one row per control period",
+        )
         if truth_channels:
-            _channel_table(f.create_group(fmt.TRUTH_GROUP), truth_channels, settings.chunk_rows, settings,
-                           info.rate_Hz, start_utc, "Simulator truth (the model's true values): NOT measurements. "
-                           "Row i belongs to row i of /control/data.",
-                           time_reference=f"row i was sampled with row i of /{fmt.CONTROL_GROUP}/{fmt.DATA}")
-        f.create_dataset(fmt.EVENTS, shape=(0,), maxshape=(None,), dtype=fmt.EVENT_DTYPE, chunks=(fmt.EVENT_CHUNK,),
-                         compression="gzip", compression_opts=4, shuffle=True)
+            _channel_table(
+                f.create_group(fmt.TRUTH_GROUP),
+                truth_channels,
+                settings.chunk_rows,
+                settings,
+                info.rate_Hz,
+                start_utc,
+                "Simulator truth (the model's true values): NOT measurements. Row i belongs to row i of /control/data.",
+                time_reference=f"row i was sampled with row i of /{fmt.CONTROL_GROUP}/{fmt.DATA}",
+            )
+        f.create_dataset(
+            fmt.EVENTS,
+            shape=(0,),
+            maxshape=(None,),
+            dtype=fmt.EVENT_DTYPE,
+            chunks=(fmt.EVENT_CHUNK,),
+            compression="gzip",
+            compression_opts=4,
+            shuffle=True,
+        )
         _provenance(f, info, software)
         f.swmr_mode = True
     except BaseException:
         f.close()
-        path.unlink(missing_ok=True)     # never leave a half-made log behind
+        path.unlink(missing_ok=True)  # never leave a half-made log behind
         raise
     return f

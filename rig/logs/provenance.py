@@ -20,8 +20,15 @@ UNKNOWN = "unknown"
 
 # distribution name -> key in the log
 LIBRARIES = {
-    "numpy": "numpy", "scipy": "scipy", "numba": "numba", "h5py": "h5py", "python-can": "python-can",
-    "cantools": "cantools", "pyserial": "pyserial", "textual": "textual", "matplotlib": "matplotlib",
+    "numpy": "numpy",
+    "scipy": "scipy",
+    "numba": "numba",
+    "h5py": "h5py",
+    "python-can": "python-can",
+    "cantools": "cantools",
+    "pyserial": "pyserial",
+    "textual": "textual",
+    "matplotlib": "matplotlib",
 }
 
 
@@ -35,8 +42,7 @@ def _version(dist: str) -> str:
 def _git(*args: str) -> str | None:
     root = Path(__file__).resolve().parents[2]
     try:
-        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=5,
-                             check=False)
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() if out.returncode == 0 else None

@@ -48,16 +48,19 @@ def _open_h5(path: Path) -> tuple[h5py.File, bool]:
     except OSError as exc:
         first = str(exc)
     if "unable to lock file" in first:
-        raise LogError(f"{path}: locked by another process (a writer creating it, or holding it open outside "
-                       f"SWMR mode); try again in a moment")
+        raise LogError(
+            f"{path}: locked by another process (a writer creating it, or holding it open outside "
+            f"SWMR mode); try again in a moment"
+        )
     if "already open for write" not in first and "consistency flags" not in first:
         what = "truncated" if "truncated" in first else "damaged or unreadable"
         raise LogFormatError(f"{path}: HDF5 file is {what}: {first}")
-    try:   # the writer's SWMR session was not closed: crashed, killed or still running
+    try:  # the writer's SWMR session was not closed: crashed, killed or still running
         return h5py.File(path, "r", swmr=True), True
     except OSError as exc:
-        raise LogFormatError(f"{path}: HDF5 file left open by its writer cannot be read "
-                             f"(truncated or damaged): {exc}") from exc
+        raise LogFormatError(
+            f"{path}: HDF5 file left open by its writer cannot be read (truncated or damaged): {exc}"
+        ) from exc
 
 
 def _channel_infos(path: Path, group: h5py.Group) -> tuple[ChannelInfo, ...]:
@@ -65,8 +68,9 @@ def _channel_infos(path: Path, group: h5py.Group) -> tuple[ChannelInfo, ...]:
         table = group[fmt.CHANNEL_TABLE][()]
     except (KeyError, OSError) as exc:
         raise LogFormatError(f"{path}: rig log is damaged: no readable {group.name}/{fmt.CHANNEL_TABLE}") from exc
-    return tuple(ChannelInfo(fmt.attr_text(r["name"]), fmt.attr_text(r["unit"]), fmt.attr_text(r["description"]))
-                 for r in table)
+    return tuple(
+        ChannelInfo(fmt.attr_text(r["name"]), fmt.attr_text(r["unit"]), fmt.attr_text(r["description"])) for r in table
+    )
 
 
 class Log:
@@ -79,8 +83,9 @@ class Log:
             self._cache: dict[str, Any] = {}
             self._check_format()
             self.channel_info = _channel_infos(self.path, self.file[fmt.CONTROL_GROUP])
-            self.truth_info = (_channel_infos(self.path, self.file[fmt.TRUTH_GROUP])
-                               if fmt.TRUTH_GROUP in self.file else ())
+            self.truth_info = (
+                _channel_infos(self.path, self.file[fmt.TRUTH_GROUP]) if fmt.TRUTH_GROUP in self.file else ()
+            )
             self.rows = self._valid_rows()
         except BaseException:
             self.file.close()
@@ -91,14 +96,23 @@ class Log:
         attrs = self.file.attrs
         name = fmt.attr_text(attrs["format"]) if "format" in attrs else None
         if name != fmt.FORMAT_NAME:
-            raise LogFormatError(f"{self.path}: an HDF5 file but not a rig log (root attribute 'format' is "
-                                 f"{name!r}, expected {fmt.FORMAT_NAME!r})")
+            raise LogFormatError(
+                f"{self.path}: an HDF5 file but not a rig log (root attribute 'format' is "
+                f"{name!r}, expected {fmt.FORMAT_NAME!r})"
+            )
         version = int(attrs.get("format_version", -1))
         if version > fmt.FORMAT_VERSION or version < 1:
-            raise LogFormatError(f"{self.path}: rig log format version {version}; this reader knows 1 to "
-                                 f"{fmt.FORMAT_VERSION} (update rig)")
-        for item in (f"{fmt.CONTROL_GROUP}/{fmt.DATA}", f"{fmt.CONTROL_GROUP}/{fmt.CHANNEL_TABLE}", fmt.EVENTS,
-                     fmt.PROVENANCE, fmt.STATUS):
+            raise LogFormatError(
+                f"{self.path}: rig log format version {version}; this reader knows 1 to "
+                f"{fmt.FORMAT_VERSION} (update rig)"
+            )
+        for item in (
+            f"{fmt.CONTROL_GROUP}/{fmt.DATA}",
+            f"{fmt.CONTROL_GROUP}/{fmt.CHANNEL_TABLE}",
+            fmt.EVENTS,
+            fmt.PROVENANCE,
+            fmt.STATUS,
+        ):
             if item not in self.file:
                 raise LogFormatError(f"{self.path}: rig log is damaged: /{item} is missing")
 
@@ -135,8 +149,10 @@ class Log:
             return ""
         if self.recovered:
             return "a recovered copy: rows up to the original's last flush; the end of the run is missing"
-        return ("the writer never closed this log (crash or kill, or the run is still going): rows up to "
-                "its last flush are readable; 'rig log recover' writes a clean copy")
+        return (
+            "the writer never closed this log (crash or kill, or the run is still going): rows up to "
+            "its last flush are readable; 'rig log recover' writes a clean copy"
+        )
 
     # --- data --------------------------------------------------------------------------------------------
     def _dataset(self, group: str) -> h5py.Dataset:
@@ -152,11 +168,11 @@ class Log:
         col = names.index(fmt.TIME_CHANNEL) if fmt.TIME_CHANNEL in names else None
         ds = self._dataset(fmt.CONTROL_GROUP)
         step = ds.chunks[0] if ds.chunks else 4096
-        while n > 0:   # drop trailing rows an interrupted write left unwritten (NaN time, the fill value)
+        while n > 0:  # drop trailing rows an interrupted write left unwritten (NaN time, the fill value)
             lo = max(0, n - step)
             try:
                 block = ds[lo:n]
-            except OSError:      # a chunk the crash left unreadable: keep what precedes it
+            except OSError:  # a chunk the crash left unreadable: keep what precedes it
                 n = lo
                 continue
             t = block[:, col] if col is not None else np.where(np.all(np.isnan(block), axis=1), np.nan, 0.0)
@@ -169,8 +185,7 @@ class Log:
     def refresh(self) -> int:
         """See rows and events a live writer has flushed since opening; returns the row count."""
         if self.swmr:
-            for name in (f"{fmt.CONTROL_GROUP}/{fmt.DATA}", f"{fmt.TRUTH_GROUP}/{fmt.DATA}", fmt.EVENTS,
-                         fmt.STATUS):
+            for name in (f"{fmt.CONTROL_GROUP}/{fmt.DATA}", f"{fmt.TRUTH_GROUP}/{fmt.DATA}", fmt.EVENTS, fmt.STATUS):
                 if name in self.file:
                     self.file[name].refresh()
             self._cache.clear()
@@ -183,8 +198,9 @@ class Log:
                 block = self._dataset(group)[: self.rows]
             except OSError as exc:
                 raise LogFormatError(f"{self.path}: cannot read /{group}/{fmt.DATA}: {exc}") from exc
-            self._cache[group] = {c.name: Channel(c.name, block[:, i], c.unit, c.description)
-                                  for i, c in enumerate(infos)}
+            self._cache[group] = {
+                c.name: Channel(c.name, block[:, i], c.unit, c.description) for i, c in enumerate(infos)
+            }
         return self._cache[group]
 
     @property
@@ -197,8 +213,9 @@ class Log:
         """Simulator truth channels by name; empty when the run had none."""
         return self._read(fmt.TRUTH_GROUP, self.truth_info) if self.truth_info else {}
 
-    def iter_chunks(self, names: Sequence[str] | None = None, rows: int = 65536,
-                    truth: bool = False) -> Iterator[dict[str, np.ndarray]]:
+    def iter_chunks(
+        self, names: Sequence[str] | None = None, rows: int = 65536, truth: bool = False
+    ) -> Iterator[dict[str, np.ndarray]]:
         """Successive blocks of at most ``rows`` rows as {name: values}, for logs too large to load."""
         group, infos = (fmt.TRUTH_GROUP, self.truth_info) if truth else (fmt.CONTROL_GROUP, self.channel_info)
         if truth and not infos:
@@ -212,7 +229,7 @@ class Log:
         cols = [index[n] for n in wanted]
         for lo in range(0, self.rows, max(1, rows)):
             try:
-                block = ds[lo: min(self.rows, lo + rows)]
+                block = ds[lo : min(self.rows, lo + rows)]
             except OSError as exc:
                 raise LogFormatError(f"{self.path}: cannot read rows {lo}.. of /{group}/{fmt.DATA}: {exc}") from exc
             yield {n: block[:, c] for n, c in zip(wanted, cols, strict=True)}
@@ -225,7 +242,7 @@ class Log:
         except OSError as exc:
             raise LogFormatError(f"{self.path}: cannot read /{fmt.EVENTS}: {exc}") from exc
         n = len(table)
-        while n and not table[n - 1]["kind"]:   # rows an interrupted write left as fill (empty kind)
+        while n and not table[n - 1]["kind"]:  # rows an interrupted write left as fill (empty kind)
             n -= 1
         return [fmt.decode_event(r) for r in table[:n]]
 
@@ -250,11 +267,15 @@ class Log:
         """The caller's description of the run, exactly as given to the writer."""
         g = self.file[fmt.PROVENANCE]
         a = g.attrs
-        return RunInfo(**{k: fmt.attr_text(a[k]) for k in RunInfo.text_fields()},
-                       procedure_text=self._text(g, "procedure_text"), config_text=self._text(g, "config_text"),
-                       config_parsed=json.loads(self._text(g, "config_parsed")),
-                       parameters=json.loads(self._text(g, "parameters")),
-                       seed=int(a["seed"]) if bool(a["seed_set"]) else None, rate_Hz=float(a["rate_Hz"]))
+        return RunInfo(
+            **{k: fmt.attr_text(a[k]) for k in RunInfo.text_fields()},
+            procedure_text=self._text(g, "procedure_text"),
+            config_text=self._text(g, "config_text"),
+            config_parsed=json.loads(self._text(g, "config_parsed")),
+            parameters=json.loads(self._text(g, "parameters")),
+            seed=int(a["seed"]) if bool(a["seed_set"]) else None,
+            rate_Hz=float(a["rate_Hz"]),
+        )
 
     @staticmethod
     def _text(group: h5py.Group, name: str) -> str:
@@ -268,8 +289,13 @@ class Log:
         g = self.file[fmt.PROVENANCE]
         out.update({k: _plain(v) for k, v in g.attrs.items() if k not in ("seed", "seed_set")})
         info = self.run_info
-        out.update(seed=info.seed, procedure_text=info.procedure_text, config_text=info.config_text,
-                   config_parsed=info.config_parsed, parameters=info.parameters)
+        out.update(
+            seed=info.seed,
+            procedure_text=info.procedure_text,
+            config_text=info.config_text,
+            config_parsed=info.config_parsed,
+            parameters=info.parameters,
+        )
         out["libraries"] = {k: _plain(v) for k, v in g[fmt.LIBRARIES].attrs.items()}
         out["complete"] = self.complete
         return out

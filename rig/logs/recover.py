@@ -36,15 +36,22 @@ def default_output(path: Path) -> Path:
 
 def _copy_rows(src: h5py.Dataset, dst_group: h5py.Group, rows: int, batch_chunks: int = 64) -> None:
     chunks = src.chunks or (4096, src.shape[1])
-    dst = dst_group.create_dataset(src.name.rsplit("/", 1)[-1], shape=(rows, src.shape[1]),
-                                   maxshape=(None, src.shape[1]), dtype=src.dtype, chunks=chunks,
-                                   compression=src.compression, compression_opts=src.compression_opts,
-                                   shuffle=src.shuffle, fillvalue=src.fillvalue)
+    dst = dst_group.create_dataset(
+        src.name.rsplit("/", 1)[-1],
+        shape=(rows, src.shape[1]),
+        maxshape=(None, src.shape[1]),
+        dtype=src.dtype,
+        chunks=chunks,
+        compression=src.compression,
+        compression_opts=src.compression_opts,
+        shuffle=src.shuffle,
+        fillvalue=src.fillvalue,
+    )
     for key, value in src.attrs.items():
         dst.attrs[key] = value
     step = chunks[0] * batch_chunks
     for lo in range(0, rows, step):
-        dst[lo: min(rows, lo + step)] = src[lo: min(rows, lo + step)]
+        dst[lo : min(rows, lo + step)] = src[lo : min(rows, lo + step)]
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool = False) -> Recovery:
@@ -85,19 +92,36 @@ def _write_copy(log: Log, tmp: Path, final: Path) -> Recovery:
                 src.copy(src[name][fmt.CHANNEL_TABLE], g, fmt.CHANNEL_TABLE)
                 _copy_rows(src[name][fmt.DATA], g, rows)
             ev = src[fmt.EVENTS]
-            dst.create_dataset(fmt.EVENTS, data=ev[: len(events)], maxshape=(None,), chunks=(fmt.EVENT_CHUNK,),
-                               compression="gzip", compression_opts=4, shuffle=True)
+            dst.create_dataset(
+                fmt.EVENTS,
+                data=ev[: len(events)],
+                maxshape=(None,),
+                chunks=(fmt.EVENT_CHUNK,),
+                compression="gzip",
+                compression_opts=4,
+                shuffle=True,
+            )
             src.copy(src[fmt.PROVENANCE], dst, fmt.PROVENANCE)
             original = log.status
-            reason = (f"recovered from {log.path.name}: its writer never closed it (status was {original!r}); "
-                      f"{rows} rows and {len(events)} events up to the last flush kept")
+            reason = (
+                f"recovered from {log.path.name}: its writer never closed it (status was {original!r}); "
+                f"{rows} rows and {len(events)} events up to the last flush kept"
+            )
             st = log.metadata
-            dst.create_dataset(fmt.STATUS, data=fmt.status_record(
-                status=fmt.STATUS_RECOVERED, reason=reason, rows=rows, events=len(events),
-                duration_s=log.duration_s, **{k: st[k] for k in ("dropped_blocks", "dropped_rows",
-                                                                  "rejected_blocks", "flushes")}))
-            dst.attrs.update({"original_status": original, "recovered_from": str(log.path),
-                              "recovered_at_utc": utc_now()})
+            dst.create_dataset(
+                fmt.STATUS,
+                data=fmt.status_record(
+                    status=fmt.STATUS_RECOVERED,
+                    reason=reason,
+                    rows=rows,
+                    events=len(events),
+                    duration_s=log.duration_s,
+                    **{k: st[k] for k in ("dropped_blocks", "dropped_rows", "rejected_blocks", "flushes")},
+                ),
+            )
+            dst.attrs.update(
+                {"original_status": original, "recovered_from": str(log.path), "recovered_at_utc": utc_now()}
+            )
     except OSError as exc:
         raise LogFormatError(f"{log.path}: recovery failed while copying to {final}: {exc}") from exc
     return Recovery(log.path, final, rows, len(events), original)

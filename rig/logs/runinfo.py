@@ -24,7 +24,7 @@ def to_json(value: Any) -> str:
 
 
 def _json_default(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):          # numpy arrays and scalars
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
         return obj.tolist()
     if isinstance(obj, (set, frozenset, tuple)):
         return list(obj)
@@ -43,14 +43,14 @@ class RunInfo:
     test_name: str = ""
     campaign: str = ""
     procedure_name: str = ""
-    procedure_text: str = ""                 # the procedure file as run (TOML or Python source)
-    config_text: str = ""                    # the rig configuration file as loaded
+    procedure_text: str = ""  # the procedure file as run (TOML or Python source)
+    config_text: str = ""  # the rig configuration file as loaded
     config_parsed: dict[str, Any] = field(default_factory=dict)
     operator: str = ""
-    backend: str = ""                        # name in rig.backend.BACKENDS, e.g. "sim", "can"
-    seed: int | None = None                  # noise seed (simulator), None when not applicable
-    rate_Hz: float = 1000.0                  # nominal control rate
-    parameters: dict[str, Any] = field(default_factory=dict)   # procedure or campaign parameters
+    backend: str = ""  # name in rig.backend.BACKENDS, e.g. "sim", "can"
+    seed: int | None = None  # noise seed (simulator), None when not applicable
+    rate_Hz: float = 1000.0  # nominal control rate
+    parameters: dict[str, Any] = field(default_factory=dict)  # procedure or campaign parameters
     notes: str = ""
 
     def __post_init__(self) -> None:

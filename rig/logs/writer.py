@@ -49,7 +49,7 @@ class _Inbox:
                     self.dropped_rows += item.rows.shape[0]
                     return False
                 self._blocks += 1
-            self._items.append(item)   # events are never dropped: they are few and they matter
+            self._items.append(item)  # events are never dropped: they are few and they matter
             return True
 
     def take(self) -> list[Item]:
@@ -70,9 +70,17 @@ class LogWriter:
     then on disk (for progress displays and tests); keep it quick.
     """
 
-    def __init__(self, path: str | Path, info: RunInfo, *, channels: Sequence[Channel] = CONTROL_CHANNELS,
-                 truth_channels: Sequence[Channel] | None = None, settings: LoggingSettings | None = None,
-                 overwrite: bool = False, on_flush: Callable[[int], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        info: RunInfo,
+        *,
+        channels: Sequence[Channel] = CONTROL_CHANNELS,
+        truth_channels: Sequence[Channel] | None = None,
+        settings: LoggingSettings | None = None,
+        overwrite: bool = False,
+        on_flush: Callable[[int], None] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.info = info
         self.settings = settings or LoggingSettings()
@@ -81,12 +89,25 @@ class LogWriter:
         self._on_flush = on_flush
         self._file = create_log_file(self.path, info, self.channels, self.truth_channels, self.settings, overwrite)
         s = self.settings
-        self._pool = ThreadPoolExecutor(s.compress_threads, thread_name_prefix="log-compress") \
-            if s.compress_threads > 0 else None
-        self._control = ChunkAppender(self._file[fmt.CONTROL_GROUP][fmt.DATA], s.compression,
-                                      s.compression_level, self._pool, s.deflate_strategy)
-        self._truth = ChunkAppender(self._file[fmt.TRUTH_GROUP][fmt.DATA], s.compression, s.compression_level,
-                                    self._pool, s.deflate_strategy) if self.truth_channels else None
+        self._pool = (
+            ThreadPoolExecutor(s.compress_threads, thread_name_prefix="log-compress")
+            if s.compress_threads > 0
+            else None
+        )
+        self._control = ChunkAppender(
+            self._file[fmt.CONTROL_GROUP][fmt.DATA], s.compression, s.compression_level, self._pool, s.deflate_strategy
+        )
+        self._truth = (
+            ChunkAppender(
+                self._file[fmt.TRUTH_GROUP][fmt.DATA],
+                s.compression,
+                s.compression_level,
+                self._pool,
+                s.deflate_strategy,
+            )
+            if self.truth_channels
+            else None
+        )
         self._events_ds = self._file[fmt.EVENTS]
         self._status_ds = self._file[fmt.STATUS]
         self._pending_events: list[tuple] = []
@@ -168,7 +189,7 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        if self._thread is None:            # never started: drain what was submitted in this thread
+        if self._thread is None:  # never started: drain what was submitted in this thread
             self._thread = threading.Thread(target=self._run, name=f"log-writer {self.path.name}", daemon=True)
             self._stop.set()
             self._thread.start()
@@ -177,14 +198,20 @@ class LogWriter:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
         try:
-            self._write_status(status=status, reason=reason, end_time_utc=utc_now(),
-                               writer_error=repr(self._error) if self._error else "")
+            self._write_status(
+                status=status,
+                reason=reason,
+                end_time_utc=utc_now(),
+                writer_error=repr(self._error) if self._error else "",
+            )
             self._file.close()
         except Exception as exc:  # noqa: BLE001 - reported below with the file name
             self._error = self._error or exc
         if self._error is not None:
-            raise LogError(f"{self.path}: log writer failed: {self._error!r}; rows up to the last flush are "
-                           f"kept ({self.rows_flushed})") from self._error
+            raise LogError(
+                f"{self.path}: log writer failed: {self._error!r}; rows up to the last flush are "
+                f"kept ({self.rows_flushed})"
+            ) from self._error
 
     def __enter__(self) -> LogWriter:
         return self
@@ -205,7 +232,7 @@ class LogWriter:
                 self._consume(self._inbox.take())
                 if self._subscription is not None:
                     self._consume(self._subscription.get_all(timeout=0))
-                busy = self._control.rows - rows_before >= self._control.chunk_rows   # backlog: no nap
+                busy = self._control.rows - rows_before >= self._control.chunk_rows  # backlog: no nap
                 self._note_drops()
                 self._control.store(partial=False)
                 if self._truth:
@@ -244,9 +271,15 @@ class LogWriter:
         """Rewrite the one-row status table in place: counters now, final status at close."""
         duration = self._last_time if math.isfinite(self._last_time) else 0.0
         self._status_ds[0] = fmt.status_record(
-            rows=self._control.stored_rows, events=self._events_ds.shape[0], duration_s=duration,
-            dropped_blocks=self.dropped_blocks, dropped_rows=self.dropped_rows,
-            rejected_blocks=self.rejected_blocks, flushes=self.flushes, **values)[0]
+            rows=self._control.stored_rows,
+            events=self._events_ds.shape[0],
+            duration_s=duration,
+            dropped_blocks=self.dropped_blocks,
+            dropped_rows=self.dropped_rows,
+            rejected_blocks=self.rejected_blocks,
+            flushes=self.flushes,
+            **values,
+        )[0]
 
     def _consume(self, items: list[Item]) -> None:
         for item in items:
@@ -264,8 +297,12 @@ class LogWriter:
         rows = np.asarray(block.rows, dtype=np.float64)
         if rows.ndim != 2 or rows.shape[1] != len(self.channels):
             self.rejected_blocks += 1
-            self._log_event("log", f"sample block of shape {rows.shape} rejected: expected (n, "
-                            f"{len(self.channels)}) for the channels of this log", shape=list(rows.shape))
+            self._log_event(
+                "log",
+                f"sample block of shape {rows.shape} rejected: expected (n, "
+                f"{len(self.channels)}) for the channels of this log",
+                shape=list(rows.shape),
+            )
             return
         n = rows.shape[0]
         if n == 0:
@@ -275,8 +312,12 @@ class LogWriter:
             backwards = (t[0] < self._last_time) or (n > 1 and bool(np.any(np.diff(t) < 0)))
             if backwards and not self._nonmonotonic_reported:
                 self._nonmonotonic_reported = True
-                self._log_event("log", "time went backwards in the sample stream (reported once)",
-                                previous_time_s=self._last_time, block_first_time_s=float(t[0]))
+                self._log_event(
+                    "log",
+                    "time went backwards in the sample stream (reported once)",
+                    previous_time_s=self._last_time,
+                    block_first_time_s=float(t[0]),
+                )
             self._last_time = float(t[-1])
         self._control.append(rows)
         if self._truth is not None:
@@ -291,14 +332,18 @@ class LogWriter:
         if inbox.dropped_blocks != self._reported_drops:
             new = inbox.dropped_blocks - self._reported_drops
             self._reported_drops = inbox.dropped_blocks
-            self._log_event("overflow", f"log writer queue full: {new} sample block(s) dropped "
-                            f"({inbox.dropped_rows} rows dropped in all); the log has a gap here",
-                            source="log writer queue", new_dropped_blocks=new,
-                            dropped_blocks=inbox.dropped_blocks, dropped_rows=inbox.dropped_rows)
+            self._log_event(
+                "overflow",
+                f"log writer queue full: {new} sample block(s) dropped "
+                f"({inbox.dropped_rows} rows dropped in all); the log has a gap here",
+                source="log writer queue",
+                new_dropped_blocks=new,
+                dropped_blocks=inbox.dropped_blocks,
+                dropped_rows=inbox.dropped_rows,
+            )
 
     def _log_event(self, kind: str, message: str, **data: Any) -> None:
-        self._pending_events.append(fmt.event_record(Event(self._last_time, kind, self._last_state, message,
-                                                           data)))
+        self._pending_events.append(fmt.event_record(Event(self._last_time, kind, self._last_state, message, data)))
 
     def _column(self, name: str) -> int | None:
         for i, c in enumerate(self.channels):

@@ -21,19 +21,24 @@ class Criterion:
     """One ``[[acceptance]]`` entry."""
 
     segment: str | None = spec("", "Name of the segment it applies to (absent: every segment)", default=None)
-    max_residual_force_N: float | None = spec("N", "Largest allowed |force - force command|", 0.0,
-                                              lo_open=True, default=None)
-    max_rms_force_error_N: float | None = spec("N", "Largest allowed RMS of force - force command", 0.0,
-                                               lo_open=True, default=None)
-    settle_s: float = spec("s", "Time left out at the start of each segment it applies to", 0.0,
-                           default=0.0)
+    max_residual_force_N: float | None = spec(
+        "N", "Largest allowed |force - force command|", 0.0, lo_open=True, default=None
+    )
+    max_rms_force_error_N: float | None = spec(
+        "N", "Largest allowed RMS of force - force command", 0.0, lo_open=True, default=None
+    )
+    settle_s: float = spec("s", "Time left out at the start of each segment it applies to", 0.0, default=0.0)
 
     def __post_init__(self) -> None:
         source, prefix = schema.current_location("acceptance")
         schema.validate_fields(self, source, prefix)
         if self.max_residual_force_N is None and self.max_rms_force_error_N is None:
-            raise schema.fail(source, prefix, {"segment": self.segment} if self.segment else {},
-                              "needs max_residual_force_N or max_rms_force_error_N")
+            raise schema.fail(
+                source,
+                prefix,
+                {"segment": self.segment} if self.segment else {},
+                "needs max_residual_force_N or max_rms_force_error_N",
+            )
 
     def describe(self) -> str:
         limits = []
@@ -69,7 +74,7 @@ class AcceptanceTracker:
         self.criteria = criteria
         self.segment_names: list[str] = []
         self._starts: list[float] = []
-        self._acc: dict[tuple[int, int], list[float]] = {}   # (criterion, segment) -> [max, sumsq, n]
+        self._acc: dict[tuple[int, int], list[float]] = {}  # (criterion, segment) -> [max, sumsq, n]
 
     def start_segment(self, name: str, time_s: float) -> int:
         """A segment began at ``time_s``; returns its index."""
@@ -102,8 +107,16 @@ class AcceptanceTracker:
         for ci, crit in enumerate(self.criteria):
             targets = [i for i, n in enumerate(self.segment_names) if crit.segment is None or n == crit.segment]
             if not targets:
-                out.append(Verdict(crit, crit.segment or "", math.nan, math.nan, False,
-                                   f"segment {crit.segment!r} did not run" if crit.segment else "no segment ran"))
+                out.append(
+                    Verdict(
+                        crit,
+                        crit.segment or "",
+                        math.nan,
+                        math.nan,
+                        False,
+                        f"segment {crit.segment!r} did not run" if crit.segment else "no segment ran",
+                    )
+                )
                 continue
             for i in targets:
                 name = self.segment_names[i]
@@ -122,8 +135,14 @@ class AcceptanceTracker:
         return out
 
 
-def evaluate(criteria: tuple[Criterion, ...], segment_names: list[str], segment_index: np.ndarray,
-             time_s: np.ndarray, force_command_N: np.ndarray, force_N: np.ndarray) -> list[Verdict]:
+def evaluate(
+    criteria: tuple[Criterion, ...],
+    segment_names: list[str],
+    segment_index: np.ndarray,
+    time_s: np.ndarray,
+    force_command_N: np.ndarray,
+    force_N: np.ndarray,
+) -> list[Verdict]:
     """Judge recorded rows against the criteria (all rows at once, e.g. from a log).
 
     ``segment_index[k]`` is the index into ``segment_names`` of the segment row k belongs to

@@ -38,9 +38,9 @@ from rig.procedure.plan import M3_S_TO_L_MIN, CampaignPlan, Plan, SegmentPlan
 from rig.procedure.schema import fail
 from rig.segment import Segment, SegmentResult, Setpoint
 
-MAX_TEST_DURATION_S = 24 * 3600.0     # a longer test is a mistake in a file, not a plan
-SAMPLES_PER_CYCLE_MIN = 10            # highest command frequency = control rate / this
-CHUNK = 1 << 17                       # setpoints are evaluated this many samples at a time
+MAX_TEST_DURATION_S = 24 * 3600.0  # a longer test is a mistake in a file, not a plan
+SAMPLES_PER_CYCLE_MIN = 10  # highest command frequency = control rate / this
+CHUNK = 1 << 17  # setpoints are evaluated this many samples at a time
 POSITION_STEP_TOL_M = 1e-9
 FORCE_STEP_WARN_N = 1.0
 
@@ -57,7 +57,7 @@ class Envelope:
     control_rate_Hz: float
     max_frequency_Hz: float
     area_m2: float
-    pressure_margin_Pa: float             # p_s - p_r
+    pressure_margin_Pa: float  # p_s - p_r
     rated_flow_m3_s: float
     rated_pressure_drop_Pa: float
     drive_area_m2: float
@@ -105,8 +105,12 @@ class Envelope:
         return self.drive_rated_flow_m3_s * np.sqrt(np.clip(drop, 0.0, None) / self.drive_rated_pressure_drop_Pa)
 
 
-_DETECTOR_QUANTITY = {"force": "force", "force_command": "force", "position": "position",
-                      "position_command": "position"}
+_DETECTOR_QUANTITY = {
+    "force": "force",
+    "force_command": "force",
+    "position": "position",
+    "position_command": "position",
+}
 
 
 def _level_detectors(cfg: RigConfig) -> tuple[tuple[str, str, str, float, float, float], ...]:
@@ -143,8 +147,13 @@ def _culprit(source: str, path: str, seg: object, quantity: str, shown: object, 
 def _check_identity(seg: object, source: str, path: str) -> None:
     """A Python procedure may yield anything: insist on the Segment protocol's attributes."""
     if not isinstance(seg, Segment):
-        raise fail(source, path, seg, "expected a segment (Ramp, Hold, SineDisturbance, SineForce, Sweep, "
-                   "Curve or an object with name, kind, duration_s, speed_compensation and setpoints())")
+        raise fail(
+            source,
+            path,
+            seg,
+            "expected a segment (Ramp, Hold, SineDisturbance, SineForce, Sweep, "
+            "Curve or an object with name, kind, duration_s, speed_compensation and setpoints())",
+        )
     for attr, types_ in (("name", str), ("kind", str)):
         if not isinstance(getattr(seg, attr), types_):
             raise fail(source, f"{path}.{attr}", getattr(seg, attr), "expected a string")
@@ -155,31 +164,50 @@ def _check_identity(seg: object, source: str, path: str) -> None:
         raise fail(source, f"{path}.duration_s", d, "allowed > 0 s (a finite number)")
 
 
-def check_segment(seg: Segment, start: Setpoint, env: Envelope, source: str, path: str, index: int,
-                  start_s: float = 0.0) -> tuple[SegmentPlan, list[str]]:
+def check_segment(
+    seg: Segment, start: Setpoint, env: Envelope, source: str, path: str, index: int, start_s: float = 0.0
+) -> tuple[SegmentPlan, list[str]]:
     """Check one segment starting from ``start``; its plan row and any warnings."""
     _check_identity(seg, source, path)
     warnings: list[str] = []
     dt = 1.0 / env.control_rate_Hz
     d = float(seg.duration_s)
     if d < dt * (1 - 1e-9):
-        raise fail(source, f"{path}.duration_s", seg.duration_s,
-                   f"allowed >= {dt:g} s (one control period at control.rate_Hz = {env.control_rate_Hz:g})")
+        raise fail(
+            source,
+            f"{path}.duration_s",
+            seg.duration_s,
+            f"allowed >= {dt:g} s (one control period at control.rate_Hz = {env.control_rate_Hz:g})",
+        )
     if start_s + d > env.max_test_duration_s:
-        raise fail(source, f"{path}.duration_s", seg.duration_s,
-                   f"the test would last {start_s + d:.0f} s: allowed <= {env.max_test_duration_s:g} s per test")
+        raise fail(
+            source,
+            f"{path}.duration_s",
+            seg.duration_s,
+            f"the test would last {start_s + d:.0f} s: allowed <= {env.max_test_duration_s:g} s per test",
+        )
     rate = getattr(seg, "acquisition_rate_Hz", None)
     if rate is not None:
         ratio = env.control_rate_Hz / rate
         if rate > env.control_rate_Hz or abs(ratio - round(ratio)) > 1e-9 * ratio:
-            raise fail(source, f"{path}.acquisition_rate_Hz", rate,
-                       f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
-                       "whole number of periods")
+            raise fail(
+                source,
+                f"{path}.acquisition_rate_Hz",
+                rate,
+                f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
+                "whole number of periods",
+            )
     f_max = float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0)
     if f_max > env.max_frequency_Hz * (1 + 1e-12):
-        raise _culprit(source, path, seg, "frequency", f_max,
-                       f"allowed <= {env.max_frequency_Hz:g} Hz (control.rate_Hz / {SAMPLES_PER_CYCLE_MIN}: "
-                       f"at least {SAMPLES_PER_CYCLE_MIN} control periods per cycle)")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "frequency",
+            f_max,
+            f"allowed <= {env.max_frequency_Hz:g} Hz (control.rate_Hz / {SAMPLES_PER_CYCLE_MIN}: "
+            f"at least {SAMPLES_PER_CYCLE_MIN} control periods per cycle)",
+        )
 
     ev = _Evaluation()
     for t, force, pos in _chunks(seg, start, d, env.control_rate_Hz, source, path):
@@ -187,41 +215,80 @@ def check_segment(seg: Segment, start: Setpoint, env: Envelope, source: str, pat
     assert ev.first is not None and ev.last is not None
 
     if abs(ev.first[1] - start.position_m) > POSITION_STEP_TOL_M:
-        raise fail(source, path, seg.name, f"position setpoint steps from {start.position_m * 1e3:g} mm to "
-                   f"{ev.first[1] * 1e3:g} mm at the start: the driving actuator cannot jump")
+        raise fail(
+            source,
+            path,
+            seg.name,
+            f"position setpoint steps from {start.position_m * 1e3:g} mm to "
+            f"{ev.first[1] * 1e3:g} mm at the start: the driving actuator cannot jump",
+        )
     if abs(ev.first[0] - start.force_N) > FORCE_STEP_WARN_N:
-        warnings.append(f"{source}: {path} ({seg.name}): force command steps from {start.force_N:.0f} N to "
-                        f"{ev.first[0]:.0f} N at the start")
+        warnings.append(
+            f"{source}: {path} ({seg.name}): force command steps from {start.force_N:.0f} N to "
+            f"{ev.first[0]:.0f} N at the start"
+        )
     if abs(ev.peak_force) > env.max_force_N:
-        raise _culprit(source, path, seg, "force", ev.peak_force,
-                       f"force command reaches {ev.peak_force:.0f} N: allowed |force| <= {env.max_force_N:g} N "
-                       "(actuator.max_force_N)")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "force",
+            ev.peak_force,
+            f"force command reaches {ev.peak_force:.0f} N: allowed |force| <= {env.max_force_N:g} N "
+            "(actuator.max_force_N)",
+        )
     if abs(ev.peak_position) >= env.position_limit_m:
-        raise _culprit(source, path, seg, "position", ev.peak_position,
-                       f"position setpoint reaches {ev.peak_position * 1e3:.1f} mm: allowed |position| < "
-                       f"{env.position_limit_m * 1e3:g} mm ({env.position_limit_reason})")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "position",
+            ev.peak_position,
+            f"position setpoint reaches {ev.peak_position * 1e3:.1f} mm: allowed |position| < "
+            f"{env.position_limit_m * 1e3:g} mm ({env.position_limit_reason})",
+        )
     if abs(ev.peak_position) > env.nominal_half_travel_m * (1 + 1e-9):
-        warnings.append(f"{source}: {path} ({seg.name}): position reaches {ev.peak_position * 1e3:.1f} mm, "
-                        f"beyond the nominal travel ±{env.nominal_half_travel_m * 1e3:g} mm "
-                        "(actuator.stroke_nominal_m / 2)")
+        warnings.append(
+            f"{source}: {path} ({seg.name}): position reaches {ev.peak_position * 1e3:.1f} mm, "
+            f"beyond the nominal travel ±{env.nominal_half_travel_m * 1e3:g} mm "
+            "(actuator.stroke_nominal_m / 2)"
+        )
     if ev.peak_velocity > env.max_velocity_m_s:
-        raise _culprit(source, path, seg, "velocity", ev.peak_velocity,
-                       f"setpoint velocity reaches {ev.peak_velocity:.3f} m/s: allowed <= "
-                       f"{env.max_velocity_m_s:g} m/s (sensors.velocity_max_m_s, the velocity transducer's range)")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "velocity",
+            ev.peak_velocity,
+            f"setpoint velocity reaches {ev.peak_velocity:.3f} m/s: allowed <= "
+            f"{env.max_velocity_m_s:g} m/s (sensors.velocity_max_m_s, the velocity transducer's range)",
+        )
     if ev.flow.ratio > 1.0:
         need, avail, force = ev.flow.worst
-        raise _culprit(source, path, seg, "flow", need,
-                       f"needs {need * M3_S_TO_L_MIN:.1f} l/min (A |v|) while the force is {force:.0f} N, but "
-                       f"the servovalve passes {avail * M3_S_TO_L_MIN:.1f} l/min at that load pressure "
-                       f"(servovalve.rated_flow_m3_s {env.rated_flow_m3_s * M3_S_TO_L_MIN:.0f} l/min at "
-                       f"{env.rated_pressure_drop_Pa / 1e6:g} MPa drop; "
-                       f"{(env.pressure_margin_Pa - abs(force) / env.area_m2) / 1e6:.2f} MPa left)")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "flow",
+            need,
+            f"needs {need * M3_S_TO_L_MIN:.1f} l/min (A |v|) while the force is {force:.0f} N, but "
+            f"the servovalve passes {avail * M3_S_TO_L_MIN:.1f} l/min at that load pressure "
+            f"(servovalve.rated_flow_m3_s {env.rated_flow_m3_s * M3_S_TO_L_MIN:.0f} l/min at "
+            f"{env.rated_pressure_drop_Pa / 1e6:g} MPa drop; "
+            f"{(env.pressure_margin_Pa - abs(force) / env.area_m2) / 1e6:.2f} MPa left)",
+        )
     if ev.drive.ratio > 1.0:
         need, avail, force = ev.drive.worst
-        raise _culprit(source, path, seg, "flow", need,
-                       f"the driving actuator needs {need * M3_S_TO_L_MIN:.1f} l/min against {force:.0f} N, but "
-                       f"its valve passes {avail * M3_S_TO_L_MIN:.1f} l/min there "
-                       f"(driving_actuator.valve_rated_flow_m3_s)")
+        raise _culprit(
+            source,
+            path,
+            seg,
+            "flow",
+            need,
+            f"the driving actuator needs {need * M3_S_TO_L_MIN:.1f} l/min against {force:.0f} N, but "
+            f"its valve passes {avail * M3_S_TO_L_MIN:.1f} l/min there "
+            f"(driving_actuator.valve_rated_flow_m3_s)",
+        )
     for name, action, quantity, low, high, abs_max in env.detectors:
         lo, hi = (ev.min_force, ev.max_force) if quantity == "force" else (ev.min_position, ev.max_position)
         unit, scale = ("N", 1.0) if quantity == "force" else ("mm", 1e3)
@@ -233,26 +300,38 @@ def check_segment(seg: Segment, start: Setpoint, env: Envelope, source: str, pat
         if lo < low:
             hit.append(f"{quantity} < {low * scale:g} {unit}")
         if hit:
-            warnings.append(f"{source}: {path} ({seg.name}): the {quantity} command reaches "
-                            f"{(hi if hi > -lo else lo) * scale:.0f} {unit}; limit detector {name!r} "
-                            f"({action}) fires at {hit[0]} if the rig follows it")
+            warnings.append(
+                f"{source}: {path} ({seg.name}): the {quantity} command reaches "
+                f"{(hi if hi > -lo else lo) * scale:.0f} {unit}; limit detector {name!r} "
+                f"({action}) fires at {hit[0]} if the rig follows it"
+            )
     need, avail, _ = ev.flow.worst
     dneed, davail, _ = ev.drive.worst
     row = SegmentPlan(
-        index=index, name=seg.name, kind=seg.kind,
+        index=index,
+        name=seg.name,
+        kind=seg.kind,
         parameters=seg.describe() if hasattr(seg, "describe") else "",
-        start_s=start_s, duration_s=d, speed_compensation=seg.speed_compensation,
+        start_s=start_s,
+        duration_s=d,
+        speed_compensation=seg.speed_compensation,
         acquisition_rate_Hz=float(rate) if rate is not None else env.control_rate_Hz,
-        peak_force_N=ev.peak_force, peak_position_m=ev.peak_position, peak_velocity_m_s=ev.peak_velocity,
-        flow_needed_m3_s=need, flow_available_m3_s=avail, mean_flow_m3_s=ev.flow_integral / d,
-        drive_flow_needed_m3_s=dneed, drive_flow_available_m3_s=davail,
+        peak_force_N=ev.peak_force,
+        peak_position_m=ev.peak_position,
+        peak_velocity_m_s=ev.peak_velocity,
+        flow_needed_m3_s=need,
+        flow_available_m3_s=avail,
+        mean_flow_m3_s=ev.flow_integral / d,
+        drive_flow_needed_m3_s=dneed,
+        drive_flow_available_m3_s=davail,
         end=Setpoint(float(ev.last[0]), float(ev.last[1])),
     )
     return row, warnings
 
 
-def _chunks(seg: Segment, start: Setpoint, duration_s: float, rate_Hz: float, source: str,
-            path: str) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _chunks(
+    seg: Segment, start: Setpoint, duration_s: float, rate_Hz: float, source: str, path: str
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Setpoints at k / rate for k = 0 .. n, the last sample at exactly ``duration_s``."""
     n = max(1, math.ceil(duration_s * rate_Hz - 1e-9))
     for k0 in range(0, n + 1, CHUNK):
@@ -267,8 +346,9 @@ def _chunks(seg: Segment, start: Setpoint, duration_s: float, rate_Hz: float, so
         except Exception as exc:  # noqa: BLE001 - a user segment's bug is a bad procedure
             raise fail(source, path, seg.name, f"setpoints() raised {type(exc).__name__}: {exc}") from exc
         if force.shape != t.shape or pos.shape != t.shape:
-            raise fail(source, path, seg.name, f"setpoints() returned shapes {force.shape}, {pos.shape} "
-                       f"for {t.shape} times")
+            raise fail(
+                source, path, seg.name, f"setpoints() returned shapes {force.shape}, {pos.shape} for {t.shape} times"
+            )
         bad = ~(np.isfinite(force) & np.isfinite(pos))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -280,9 +360,9 @@ class _Flow:
     """The instant one valve comes closest to its capacity, over a segment."""
 
     def __init__(self) -> None:
-        self.ratio = 0.0                              # need / available at the worst instant
-        self._worst = (0.0, 0.0, 0.0)                 # need, available, force there
-        self._at_peak_force = (0.0, math.inf, -1.0)   # need 0, available, |force| (when nothing moves)
+        self.ratio = 0.0  # need / available at the worst instant
+        self._worst = (0.0, 0.0, 0.0)  # need, available, force there
+        self._at_peak_force = (0.0, math.inf, -1.0)  # need 0, available, |force| (when nothing moves)
 
     def add(self, need: np.ndarray, avail: np.ndarray, force: np.ndarray) -> None:
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -315,7 +395,7 @@ class _Evaluation:
         self.max_position = self.min_position = 0.0
         self.flow = _Flow()
         self.drive = _Flow()
-        self.flow_integral = 0.0                # of A |v| dt
+        self.flow_integral = 0.0  # of A |v| dt
 
     def add(self, t: np.ndarray, force: np.ndarray, pos: np.ndarray, env: Envelope) -> None:
         if self.first is None:
@@ -358,9 +438,13 @@ def check_procedure(proc: Procedure, config: RigConfig, envelope: Envelope | Non
     if proc.acquisition_rate_Hz is not None:
         ratio = env.control_rate_Hz / proc.acquisition_rate_Hz
         if proc.acquisition_rate_Hz > env.control_rate_Hz or abs(ratio - round(ratio)) > 1e-9 * ratio:
-            raise fail(source, "procedure.acquisition_rate_Hz", proc.acquisition_rate_Hz,
-                       f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
-                       "whole number of periods")
+            raise fail(
+                source,
+                "procedure.acquisition_rate_Hz",
+                proc.acquisition_rate_Hz,
+                f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
+                "whole number of periods",
+            )
     rows: list[SegmentPlan] = []
     objects: list[Segment] = []
     warnings: list[str] = []
@@ -376,10 +460,17 @@ def check_procedure(proc: Procedure, config: RigConfig, envelope: Envelope | Non
         if len(rows) > 100_000:
             raise fail(source, "procedure", proc.name, "more than 100000 segments (a generator that never ends?)")
     if abs(start.force_N) > FORCE_STEP_WARN_N or abs(start.position_m) > POSITION_STEP_TOL_M:
-        warnings.append(f"{source}: ends at {start.force_N:.0f} N, {start.position_m * 1e3:g} mm: the safe stop "
-                        "ramps the force to zero")
-    return Plan(procedure=proc, segments=tuple(rows), warnings=tuple(warnings), dry_run=proc.is_python,
-                segment_objects=tuple(objects))
+        warnings.append(
+            f"{source}: ends at {start.force_N:.0f} N, {start.position_m * 1e3:g} mm: the safe stop "
+            "ramps the force to zero"
+        )
+    return Plan(
+        procedure=proc,
+        segments=tuple(rows),
+        warnings=tuple(warnings),
+        dry_run=proc.is_python,
+        segment_objects=tuple(objects),
+    )
 
 
 def _dry_run(proc: Procedure, config: RigConfig) -> Iterator[Segment]:
@@ -407,8 +498,9 @@ def _dry_run(proc: Procedure, config: RigConfig) -> Iterator[Segment]:
 _END = object()
 
 
-def _pull(gen: Generator[Segment, SegmentResult | None, None], result: SegmentResult | None, proc: Procedure,
-          i: int) -> Any:
+def _pull(
+    gen: Generator[Segment, SegmentResult | None, None], result: SegmentResult | None, proc: Procedure, i: int
+) -> Any:
     """The procedure's next segment (``_END`` when it is done), its errors located at segment[i]. A bug in
     a Python procedure is a bad procedure: it stops a check with a clear error, and a run safely."""
     try:
@@ -445,8 +537,13 @@ def check(target: Procedure | Campaign, config: RigConfig, envelope: Envelope | 
     return CampaignPlan(campaign=target, tests=tuple(plans))
 
 
-def guarded(proc: Procedure, config: RigConfig, plan: Plan, envelope: Envelope | None = None,
-            yielded: list[Segment] | None = None) -> Generator[Segment, SegmentResult | None, None]:
+def guarded(
+    proc: Procedure,
+    config: RigConfig,
+    plan: Plan,
+    envelope: Envelope | None = None,
+    yielded: list[Segment] | None = None,
+) -> Generator[Segment, SegmentResult | None, None]:
     """The procedure's segments for the supervisor, each checked before it starts.
 
     A segment that differs from the one ``rig check`` saw at that place (a Python procedure

@@ -35,8 +35,8 @@ from rig.procedure.schema import MISSING_VALUE, fail
 from rig.procedure.segments import KINDS, Curve
 from rig.segment import Segment, SegmentResult
 
-MAX_TESTS = 10_000          # a campaign (after grid expansion) beyond this is a mistake
-MAX_SEGMENTS = 100_000      # a procedure, TOML or a Python dry run
+MAX_TESTS = 10_000  # a campaign (after grid expansion) beyond this is a mistake
+MAX_SEGMENTS = 100_000  # a procedure, TOML or a Python dry run
 PROCEDURE_KEYS = ("name", "description", "acquisition_rate_Hz", "speed_compensation", "parameters")
 SEGMENT_DEFAULT_KEYS = ("acquisition_rate_Hz", "speed_compensation")
 _PARAM_RE = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
@@ -52,9 +52,9 @@ class Procedure:
     description: str
     segments: tuple[Segment, ...]
     acceptance: tuple[Criterion, ...]
-    source: str                        # file it came from ("<string>" for text)
-    text: str = field(repr=False)      # the file's text, stored in the log
-    sha256: str = ""                   # of text (and parameters): the identity of this test
+    source: str  # file it came from ("<string>" for text)
+    text: str = field(repr=False)  # the file's text, stored in the log
+    sha256: str = ""  # of text (and parameters): the identity of this test
     parameters: Mapping[str, Any] = field(default_factory=dict)
     acquisition_rate_Hz: float | None = None
     speed_compensation: bool | None = None
@@ -84,8 +84,8 @@ class Test:
 
     name: str
     procedure: Procedure
-    origin: str                        # procedure file, or "inline"
-    key_path: str                      # "test[3]" in the campaign file
+    origin: str  # procedure file, or "inline"
+    key_path: str  # "test[3]" in the campaign file
     parameters: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -113,6 +113,7 @@ def sha256_text(text: str, parameters: Mapping[str, Any] | None = None) -> str:
 
 # --- entry points ----------------------------------------------------------------------------
 
+
 def load(path: str | Path, config: RigConfig | None = None) -> Procedure | Campaign:
     """Load a procedure or campaign file (``.toml`` or ``.py``)."""
     config = config if config is not None else load_config()
@@ -123,8 +124,9 @@ def load(path: str | Path, config: RigConfig | None = None) -> Procedure | Campa
     return loads(text, source=str(p), config=config, base_dir=p.parent)
 
 
-def load_procedure(path: str | Path, config: RigConfig | None = None,
-                   parameters: Mapping[str, Any] | None = None) -> Procedure:
+def load_procedure(
+    path: str | Path, config: RigConfig | None = None, parameters: Mapping[str, Any] | None = None
+) -> Procedure:
     """Load a file that must be a procedure (not a campaign)."""
     config = config if config is not None else load_config()
     p = Path(path)
@@ -138,8 +140,9 @@ def load_procedure(path: str | Path, config: RigConfig | None = None,
     return procedure_from_data(data, str(p), text, config, parameters=parameters)
 
 
-def loads(text: str, source: str = "<string>", config: RigConfig | None = None,
-          base_dir: str | Path = ".") -> Procedure | Campaign:
+def loads(
+    text: str, source: str = "<string>", config: RigConfig | None = None, base_dir: str | Path = "."
+) -> Procedure | Campaign:
     """Parse procedure or campaign text; ``source`` names it in every error."""
     config = config if config is not None else load_config()
     data = _parse_toml(text, source)
@@ -176,6 +179,7 @@ def _parse_toml(text: str, source: str) -> dict[str, Any]:
 
 
 # --- procedures ------------------------------------------------------------------------------
+
 
 def _array_of_tables(source: str, key: str, value: Any, hint: str) -> list[dict[str, Any]]:
     if isinstance(value, dict):
@@ -218,17 +222,27 @@ def _substitute(source: str, path: str, value: Any, params: Mapping[str, Any], u
     return value
 
 
-def procedure_from_data(data: Mapping[str, Any], source: str, text: str, config: RigConfig,
-                        parameters: Mapping[str, Any] | None = None, prefix: str = "",
-                        default_name: str | None = None, params_path: str = "",
-                        sha256: str | None = None) -> Procedure:
+def procedure_from_data(
+    data: Mapping[str, Any],
+    source: str,
+    text: str,
+    config: RigConfig,
+    parameters: Mapping[str, Any] | None = None,
+    prefix: str = "",
+    default_name: str | None = None,
+    params_path: str = "",
+    sha256: str | None = None,
+) -> Procedure:
     """Validate a parsed procedure (a whole file, or a campaign's inline test at ``prefix``).
 
     ``parameters`` override the ``[procedure.parameters]`` defaults (a campaign grid); each must
     be declared there, unless the procedure is inline (then the grid declares them).
     """
-    top_keys = ("procedure", "segment", "acceptance") if not prefix else (
-        "segment", "acceptance", "description", "acquisition_rate_Hz", "speed_compensation")
+    top_keys = (
+        ("procedure", "segment", "acceptance")
+        if not prefix
+        else ("segment", "acceptance", "description", "acquisition_rate_Hz", "speed_compensation")
+    )
     if not prefix:
         schema.check_keys(source, "", {k: v for k, v in data.items()}, top_keys, "a procedure file")
         head = data.get("procedure", {})
@@ -249,20 +263,22 @@ def procedure_from_data(data: Mapping[str, Any], source: str, text: str, config:
         for k, v in parameters.items():
             if not prefix and k not in declared:
                 known = ", ".join(sorted(declared)) or "none declared in [procedure.parameters]"
-                raise fail(source, f"parameters.{k}", v,
-                           f"not a parameter of {source} (parameters: {known})")
+                raise fail(source, f"parameters.{k}", v, f"not a parameter of {source} (parameters: {known})")
             params[k] = v
 
     used: set[str] = set()
-    head = {k: _substitute(source, hp(k), v, params, used) if k in SEGMENT_DEFAULT_KEYS + ("description",) else v
-            for k, v in head.items()}
+    head = {
+        k: _substitute(source, hp(k), v, params, used) if k in SEGMENT_DEFAULT_KEYS + ("description",) else v
+        for k, v in head.items()
+    }
     name = head.get("name", default_name or Path(source).stem)
     description = head.get("description", "")
     schema.check_value(source, hp("name"), name, str, {})
     schema.check_value(source, hp("description"), description, str, {})
     rate = head.get("acquisition_rate_Hz")
-    schema.check_value(source, hp("acquisition_rate_Hz"), rate, float | None, {"unit": "Hz", "lo": 0.0,
-                                                                               "lo_open": True})
+    schema.check_value(
+        source, hp("acquisition_rate_Hz"), rate, float | None, {"unit": "Hz", "lo": 0.0, "lo_open": True}
+    )
     comp = head.get("speed_compensation")
     schema.check_value(source, hp("speed_compensation"), comp, bool | None, {})
 
@@ -288,24 +304,41 @@ def procedure_from_data(data: Mapping[str, Any], source: str, text: str, config:
         crit = schema.build(Criterion, source, path, table, "[[acceptance]]")
         names = [s.name for s in segments]
         if crit.segment is not None and crit.segment not in names:
-            raise fail(source, f"{path}.segment", crit.segment,
-                       f"no segment of that name (segments: {', '.join(repr(n) for n in names)})")
+            raise fail(
+                source,
+                f"{path}.segment",
+                crit.segment,
+                f"no segment of that name (segments: {', '.join(repr(n) for n in names)})",
+            )
         criteria.append(crit)
 
     if prefix and parameters:
         unused = [k for k in parameters if k not in used]
         if unused:
             k = unused[0]
-            raise fail(source, f"{params_path or prefix + 'grid'}.{k}", parameters[k],
-                       f"grid parameter used nowhere in the test: write \"${k}\" where its value goes")
-    return Procedure(name=name, description=description, segments=tuple(segments),
-                     acceptance=tuple(criteria), source=source, text=text,
-                     sha256=sha256 or sha256_text(text, params if parameters else None),
-                     parameters=params, acquisition_rate_Hz=rate, speed_compensation=comp)
+            raise fail(
+                source,
+                f"{params_path or prefix + 'grid'}.{k}",
+                parameters[k],
+                f'grid parameter used nowhere in the test: write "${k}" where its value goes',
+            )
+    return Procedure(
+        name=name,
+        description=description,
+        segments=tuple(segments),
+        acceptance=tuple(criteria),
+        source=source,
+        text=text,
+        sha256=sha256 or sha256_text(text, params if parameters else None),
+        parameters=params,
+        acquisition_rate_Hz=rate,
+        speed_compensation=comp,
+    )
 
 
-def _segment_from_table(source: str, path: str, table: Any, config: RigConfig,
-                        rate: float | None, comp: bool | None) -> Segment:
+def _segment_from_table(
+    source: str, path: str, table: Any, config: RigConfig, rate: float | None, comp: bool | None
+) -> Segment:
     if not isinstance(table, dict):
         raise fail(source, path, table, "expected a table")
     kind = table.get("kind", MISSING_VALUE)
@@ -326,6 +359,7 @@ def _segment_from_table(source: str, path: str, table: Any, config: RigConfig,
 
 
 # --- Python procedures -----------------------------------------------------------------------
+
 
 def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | None = None) -> Procedure:
     """Import a ``.py`` procedure file: it defines ``procedure(config, **parameters)``.
@@ -354,26 +388,45 @@ def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | N
         raise _python_error(source, text, exc, "cannot load the procedure") from exc
     fn = getattr(module, "procedure", None)
     if fn is None or not callable(fn):
-        raise fail(source, "procedure", MISSING_VALUE if fn is None else fn,
-                   "define procedure(config) returning or yielding segments (docs/procedures.md)")
+        raise fail(
+            source,
+            "procedure",
+            MISSING_VALUE if fn is None else fn,
+            "define procedure(config) returning or yielding segments (docs/procedures.md)",
+        )
     if parameters:
         sig = inspect.signature(fn)
         takes_any = any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
         names = [n for n in list(sig.parameters)[1:]]
         for k, v in parameters.items():
             if not takes_any and k not in names:
-                raise fail(source, f"parameters.{k}", v,
-                           f"not a parameter of procedure() (parameters: {', '.join(names) or 'none'})")
+                raise fail(
+                    source,
+                    f"parameters.{k}",
+                    v,
+                    f"not a parameter of procedure() (parameters: {', '.join(names) or 'none'})",
+                )
     name = getattr(module, "NAME", path.stem)
     doc_line = (module.__doc__ or "").strip().split("\n\n")[0]
     description = getattr(module, "DESCRIPTION", " ".join(doc_line.split()))
     schema.check_value(source, "NAME", name, str, {})
     schema.check_value(source, "DESCRIPTION", description, str, {})
     raw_acc = getattr(module, "ACCEPTANCE", [])
-    criteria = tuple(schema.build(Criterion, source, f"ACCEPTANCE[{i}]", t, "ACCEPTANCE entries")
-                     for i, t in enumerate(_array_of_tables(source, "ACCEPTANCE", raw_acc, "acceptance")))
-    return Procedure(name=name, description=description, segments=(), acceptance=criteria, source=source,
-                     text=text, sha256=sha, parameters=dict(parameters or {}), function=fn)
+    criteria = tuple(
+        schema.build(Criterion, source, f"ACCEPTANCE[{i}]", t, "ACCEPTANCE entries")
+        for i, t in enumerate(_array_of_tables(source, "ACCEPTANCE", raw_acc, "acceptance"))
+    )
+    return Procedure(
+        name=name,
+        description=description,
+        segments=(),
+        acceptance=criteria,
+        source=source,
+        text=text,
+        sha256=sha,
+        parameters=dict(parameters or {}),
+        function=fn,
+    )
 
 
 def _python_error(source: str, text: str, exc: BaseException, what: str) -> ProcedureError:
@@ -393,12 +446,20 @@ def _python_error(source: str, text: str, exc: BaseException, what: str) -> Proc
 # --- campaigns -------------------------------------------------------------------------------
 
 CAMPAIGN_KEYS = ("name", "operator", "description")
-TEST_KEYS = ("name", "procedure", "description", "acquisition_rate_Hz", "speed_compensation", "segment",
-             "acceptance", "grid", "exclude")
+TEST_KEYS = (
+    "name",
+    "procedure",
+    "description",
+    "acquisition_rate_Hz",
+    "speed_compensation",
+    "segment",
+    "acceptance",
+    "grid",
+    "exclude",
+)
 
 
-def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: RigConfig,
-                       base_dir: Path) -> Campaign:
+def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: RigConfig, base_dir: Path) -> Campaign:
     schema.check_keys(source, "", dict(data), ("campaign", "test"), "a campaign file")
     head = data.get("campaign", {})
     if not isinstance(head, dict):
@@ -421,14 +482,25 @@ def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: 
     for i, table in enumerate(raw_tests):
         for test in _tests_from_table(source, f"test[{i}]", table, config, base_dir, cache):
             if test.name in seen:
-                raise fail(source, f"{test.key_path}.name", test.name,
-                           f"duplicate test name (also {seen[test.name]}): a campaign resumes by name")
+                raise fail(
+                    source,
+                    f"{test.key_path}.name",
+                    test.name,
+                    f"duplicate test name (also {seen[test.name]}): a campaign resumes by name",
+                )
             seen[test.name] = test.key_path
             tests.append(test)
             if len(tests) > MAX_TESTS:
                 raise fail(source, "test", f"{len(tests)} tests", f"allowed <= {MAX_TESTS} tests after grids")
-    return Campaign(name=name, operator=operator, description=description, tests=tuple(tests),
-                    source=source, text=text, sha256=sha256_text(text))
+    return Campaign(
+        name=name,
+        operator=operator,
+        description=description,
+        tests=tuple(tests),
+        source=source,
+        text=text,
+        sha256=sha256_text(text),
+    )
 
 
 def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -460,8 +532,12 @@ def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, An
     for j, ex in enumerate(excludes):
         for k, v in ex.items():
             if k not in axes:
-                raise fail(source, f"{path}.exclude[{j}].{schema.key_part(k)}", v,
-                           f"not a grid parameter (grid: {', '.join(axes)})")
+                raise fail(
+                    source,
+                    f"{path}.exclude[{j}].{schema.key_part(k)}",
+                    v,
+                    f"not a grid parameter (grid: {', '.join(axes)})",
+                )
             if not any(_same(v, a) for a in axes[k]):
                 raise fail(source, f"{path}.exclude[{j}].{k}", v, f"not among the grid's values {axes[k]!r}")
     combos = []
@@ -477,8 +553,9 @@ def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, An
 
 def _same(a: Any, b: Any) -> bool:
     """Grid value equality that keeps true apart from 1."""
-    return type(a) is type(b) and a == b or (
-        not isinstance(a, (bool, str)) and not isinstance(b, (bool, str)) and a == b)
+    return (
+        type(a) is type(b) and a == b or (not isinstance(a, (bool, str)) and not isinstance(b, (bool, str)) and a == b)
+    )
 
 
 def _test_name(source: str, path: str, template: str, combo: Mapping[str, Any]) -> str:
@@ -490,20 +567,34 @@ def _test_name(source: str, path: str, template: str, combo: Mapping[str, Any]) 
     try:
         return template.format(**shown)
     except (KeyError, IndexError, ValueError, AttributeError, TypeError) as exc:
-        raise fail(source, f"{path}.name", template,
-                   f"cannot fill in the grid values {dict(shown)!r}: {type(exc).__name__}: {exc}") from exc
+        raise fail(
+            source,
+            f"{path}.name",
+            template,
+            f"cannot fill in the grid values {dict(shown)!r}: {type(exc).__name__}: {exc}",
+        ) from exc
 
 
-def _tests_from_table(source: str, path: str, table: dict[str, Any], config: RigConfig, base_dir: Path,
-                      cache: dict[Path, tuple[str, dict[str, Any]]]) -> list[Test]:
+def _tests_from_table(
+    source: str,
+    path: str,
+    table: dict[str, Any],
+    config: RigConfig,
+    base_dir: Path,
+    cache: dict[Path, tuple[str, dict[str, Any]]],
+) -> list[Test]:
     schema.check_keys(source, path, table, TEST_KEYS, "[[test]]")
     ref = table.get("procedure")
     inline = "segment" in table
     if ref is not None and inline:
         raise fail(source, f"{path}.segment", "...", "a test names a procedure file or has segments, not both")
     if ref is None and not inline:
-        raise fail(source, f"{path}.procedure", MISSING_VALUE,
-                   "a test names a procedure file (procedure = \"file.toml\") or has [[test.segment]]s")
+        raise fail(
+            source,
+            f"{path}.procedure",
+            MISSING_VALUE,
+            'a test names a procedure file (procedure = "file.toml") or has [[test.segment]]s',
+        )
     if ref is not None:
         schema.check_value(source, f"{path}.procedure", ref, str, {})
         for key in ("description", "acquisition_rate_Hz", "speed_compensation", "acceptance"):
@@ -524,10 +615,17 @@ def _tests_from_table(source: str, path: str, table: dict[str, Any], config: Rig
                 inline_data = {k: v for k, v in table.items() if k not in ("name", "grid", "exclude")}
                 blob = json.dumps(inline_data, sort_keys=True, default=repr)
                 default = name_template or f"test-{path[5:-1]}"
-                proc = procedure_from_data(inline_data, source, blob, config, parameters=combo,
-                                           prefix=f"{path}.", default_name=default,
-                                           params_path=f"{path}.grid",
-                                           sha256=sha256_text(blob, combo))
+                proc = procedure_from_data(
+                    inline_data,
+                    source,
+                    blob,
+                    config,
+                    parameters=combo,
+                    prefix=f"{path}.",
+                    default_name=default,
+                    params_path=f"{path}.grid",
+                    sha256=sha256_text(blob, combo),
+                )
                 origin = "inline"
         except ProcedureError as exc:
             if not combo or str(exc).startswith(f"{source}: {path}"):
@@ -546,13 +644,24 @@ def _renamed(proc: Procedure, name: str) -> Procedure:
     return dataclasses.replace(proc, name=name)
 
 
-def _referenced(base_dir: Path, ref: str, config: RigConfig, combo: Mapping[str, Any],
-                cache: dict[Path, tuple[str, dict[str, Any]]], source: str, path: str) -> Procedure:
+def _referenced(
+    base_dir: Path,
+    ref: str,
+    config: RigConfig,
+    combo: Mapping[str, Any],
+    cache: dict[Path, tuple[str, dict[str, Any]]],
+    source: str,
+    path: str,
+) -> Procedure:
     """The procedure file a test names (relative to the campaign file), with grid values."""
     file = base_dir / ref
     if not file.is_file():
-        raise fail(source, f"{path}.procedure", ref,
-                   f"procedure file {file} not found" if not file.exists() else f"{file} is not a file")
+        raise fail(
+            source,
+            f"{path}.procedure",
+            ref,
+            f"procedure file {file} not found" if not file.exists() else f"{file} is not a file",
+        )
     if file.suffix == ".py":
         return load_python(file, config, combo or None)
     key = file.resolve()
@@ -568,7 +677,5 @@ def _referenced(base_dir: Path, ref: str, config: RigConfig, combo: Mapping[str,
     for k, v in combo.items():
         if k not in declared:
             known = ", ".join(sorted(declared)) or "none"
-            raise fail(source, f"{path}.grid.{k}", v,
-                       f"not a parameter of {ref} (its [procedure.parameters]: {known})")
-    return procedure_from_data(data, str(file), text, config, parameters=combo or None,
-                               params_path=f"{path}.grid")
+            raise fail(source, f"{path}.grid.{k}", v, f"not a parameter of {ref} (its [procedure.parameters]: {known})")
+    return procedure_from_data(data, str(file), text, config, parameters=combo or None, params_path=f"{path}.grid")

@@ -29,12 +29,12 @@ class SegmentPlan:
     duration_s: float
     speed_compensation: bool | None
     acquisition_rate_Hz: float
-    peak_force_N: float            # signed value of the largest |force command|
-    peak_position_m: float         # signed value of the largest |position setpoint|
-    peak_velocity_m_s: float       # largest |position setpoint rate|
-    flow_needed_m3_s: float        # force-actuator servovalve, at the worst instant
+    peak_force_N: float  # signed value of the largest |force command|
+    peak_position_m: float  # signed value of the largest |position setpoint|
+    peak_velocity_m_s: float  # largest |position setpoint rate|
+    flow_needed_m3_s: float  # force-actuator servovalve, at the worst instant
     flow_available_m3_s: float
-    mean_flow_m3_s: float          # A |v| averaged over the segment (paper: 6.7 l/min at +/-20 mm 0.5 Hz)
+    mean_flow_m3_s: float  # A |v| averaged over the segment (paper: 6.7 l/min at +/-20 mm 0.5 Hz)
     drive_flow_needed_m3_s: float  # driving-actuator servovalve, at its worst instant
     drive_flow_available_m3_s: float
     end: Setpoint
@@ -47,8 +47,8 @@ class Plan:
     procedure: Procedure
     segments: tuple[SegmentPlan, ...]
     warnings: tuple[str, ...]
-    dry_run: bool = False          # a Python procedure, planned with empty measured results
-    segment_objects: tuple[Segment, ...] = field(default=(), repr=False)   # what was checked, in order
+    dry_run: bool = False  # a Python procedure, planned with empty measured results
+    segment_objects: tuple[Segment, ...] = field(default=(), repr=False)  # what was checked, in order
 
     @property
     def duration_s(self) -> float:
@@ -75,17 +75,43 @@ class Plan:
     def table(self) -> str:
         p = self.procedure
         head = f"{p.source}: {p.name}" + (f" - {p.description}" if p.description else "")
-        rows = [("#", "segment", "kind", "parameters", "time s", "force N", "pos mm", "vel mm/s",
-                 "flow l/min", "comp", "log Hz")]
+        rows = [
+            (
+                "#",
+                "segment",
+                "kind",
+                "parameters",
+                "time s",
+                "force N",
+                "pos mm",
+                "vel mm/s",
+                "flow l/min",
+                "comp",
+                "log Hz",
+            )
+        ]
         for s in self.segments:
-            rows.append((str(s.index), s.name, s.kind, s.parameters, f"{s.duration_s:.2f}",
-                         f"{s.peak_force_N:.0f}", f"{s.peak_position_m * 1e3:.1f}",
-                         f"{s.peak_velocity_m_s * 1e3:.1f}", _flow(s), _comp(s.speed_compensation),
-                         f"{s.acquisition_rate_Hz:g}"))
+            rows.append(
+                (
+                    str(s.index),
+                    s.name,
+                    s.kind,
+                    s.parameters,
+                    f"{s.duration_s:.2f}",
+                    f"{s.peak_force_N:.0f}",
+                    f"{s.peak_position_m * 1e3:.1f}",
+                    f"{s.peak_velocity_m_s * 1e3:.1f}",
+                    _flow(s),
+                    _comp(s.speed_compensation),
+                    f"{s.acquisition_rate_Hz:g}",
+                )
+            )
         lines = [head, *_columns(rows, right={0, 4, 5, 6, 7, 10})]
         note = " (dry run of a Python procedure: measured results taken as empty)" if self.dry_run else ""
-        lines.append(f"estimated duration: {_duration(self.duration_s)} in {len(self.segments)} segment(s), "
-                     f"plus arming and the safe stop{note}")
+        lines.append(
+            f"estimated duration: {_duration(self.duration_s)} in {len(self.segments)} segment(s), "
+            f"plus arming and the safe stop{note}"
+        )
         lines.extend(f"warning: {w}" for w in self.warnings)
         return "\n".join(lines)
 
@@ -111,12 +137,24 @@ class CampaignPlan:
         rows = [("#", "test", "procedure", "segs", "time s", "force N", "pos mm", "vel mm/s", "flow l/min")]
         for i, (test, plan) in enumerate(self.tests):
             worst = plan.worst_flow
-            rows.append((str(i + 1), test.name, test.origin, str(len(plan.segments)), f"{plan.duration_s:.1f}",
-                         f"{plan.peak_force_N:.0f}", f"{plan.peak_position_m * 1e3:.1f}",
-                         f"{plan.peak_velocity_m_s * 1e3:.1f}", _flow(worst) if worst else "-"))
+            rows.append(
+                (
+                    str(i + 1),
+                    test.name,
+                    test.origin,
+                    str(len(plan.segments)),
+                    f"{plan.duration_s:.1f}",
+                    f"{plan.peak_force_N:.0f}",
+                    f"{plan.peak_position_m * 1e3:.1f}",
+                    f"{plan.peak_velocity_m_s * 1e3:.1f}",
+                    _flow(worst) if worst else "-",
+                )
+            )
         lines = [head, *_columns(rows, right={0, 3, 4, 5, 6, 7})]
-        lines.append(f"estimated duration: {_duration(self.duration_s)} in {len(self.tests)} test(s), "
-                     "plus arming and the safe stop of each")
+        lines.append(
+            f"estimated duration: {_duration(self.duration_s)} in {len(self.tests)} test(s), "
+            "plus arming and the safe stop of each"
+        )
         if segments:
             for i, (test, plan) in enumerate(self.tests):
                 lines.append("")

@@ -29,12 +29,13 @@ def _clock(seconds: float) -> str:
 class Progress:
     """Fed by the run's stream reader (rig time) and the campaign loop (tests)."""
 
-    def __init__(self, total_tests: int, remaining_after_s: list[float], out: TextIO | None = None,
-                 tty: bool | None = None) -> None:
+    def __init__(
+        self, total_tests: int, remaining_after_s: list[float], out: TextIO | None = None, tty: bool | None = None
+    ) -> None:
         self.out = out if out is not None else sys.stderr
         self.tty = self.out.isatty() if tty is None else tty
         self.total = total_tests
-        self._after = remaining_after_s     # planned rig time of the tests after test n (index n-1)
+        self._after = remaining_after_s  # planned rig time of the tests after test n (index n-1)
         self._lock = threading.Lock()
         self._n = 0
         self._name = ""
@@ -42,9 +43,9 @@ class Progress:
         self._segments = 0
         self._seg = ""
         self._seg_index = -1
-        self._t0: float | None = None       # rig time the test's first segment started
+        self._t0: float | None = None  # rig time the test's first segment started
         self._t = 0.0
-        self._rig_done = 0.0                # rig seconds of earlier tests this session
+        self._rig_done = 0.0  # rig seconds of earlier tests this session
         self._wall0 = time.monotonic()
         self._last_draw = 0.0
         self._drawn = False
@@ -60,8 +61,10 @@ class Progress:
                 self._t0 = time_s
             self._seg_index, self._seg, self._t = index, name, time_s
             if not self.tty:
-                self.out.write(f"[test {self._n}/{self.total}] {self._name}: segment {index + 1}/{self._segments} "
-                               f"{name}; about {_clock(self._left())} left\n")
+                self.out.write(
+                    f"[test {self._n}/{self.total}] {self._name}: segment {index + 1}/{self._segments} "
+                    f"{name}; about {_clock(self._left())} left\n"
+                )
                 self.out.flush()
             else:
                 self._draw(force=True)
@@ -113,8 +116,10 @@ class Progress:
         full = int(frac * BAR_WIDTH)
         bar = "#" * full + "-" * (BAR_WIDTH - full)
         seg = f"segment {self._seg_index + 1}/{self._segments} {self._seg}" if self._seg_index >= 0 else "arming"
-        line = (f"\r[test {self._n}/{self.total}] {self._name} | {seg} | [{bar}] {frac * 100:3.0f}% | "
-                f"{_clock(self._left())} left")
+        line = (
+            f"\r[test {self._n}/{self.total}] {self._name} | {seg} | [{bar}] {frac * 100:3.0f}% | "
+            f"{_clock(self._left())} left"
+        )
         self.out.write(line[:160] + "\x1b[K")
         self.out.flush()
         self._drawn = True

@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 
 I_TIME, I_FC, I_F, I_STATE = (CONTROL_INDEX[n] for n in ("time", "force_command", "force", "state"))
 IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
-SUBSCRIPTION_BLOCKS = 1_000_000      # the reader keeps up; this only bounds memory if it cannot
+SUBSCRIPTION_BLOCKS = 1_000_000  # the reader keeps up; this only bounds memory if it cannot
 
 
 class Interrupts(Protocol):
@@ -56,30 +56,49 @@ class Interrupts(Protocol):
 
 # --- the log's name and provenance -----------------------------------------------------------------
 
+
 def run_log_path(out_dir: Path, name: str, number: int | None = None) -> Path:
     """A new log for test ``name``: ``name.h5`` alone, ``NN-name.h5`` as test ``number`` of a campaign;
     never over an earlier log (``...-attempt2.h5``, ...)."""
     return log_path(out_dir, number, name)
 
 
-def run_info(proc: Procedure, config: RigConfig, *, test_name: str, campaign: str, operator: str, backend: str,
-             parameters: dict[str, Any]) -> RunInfo:
+def run_info(
+    proc: Procedure,
+    config: RigConfig,
+    *,
+    test_name: str,
+    campaign: str,
+    operator: str,
+    backend: str,
+    parameters: dict[str, Any],
+) -> RunInfo:
     """The provenance a log stores for one test of ``proc`` on ``backend`` (a name in rig.backend.BACKENDS)."""
     from rig.logs import RunInfo, config_as_dict
 
-    return RunInfo(test_name=test_name, campaign=campaign, procedure_name=proc.name, procedure_text=proc.text,
-                   config_text=config.text, config_parsed=config_as_dict(config), operator=operator,
-                   backend=backend, seed=config.simulation.seed if backend == "sim" else None,
-                   rate_Hz=config.control.rate_Hz, parameters=dict(parameters),
-                   notes=f"{proc.source}; sha256 {proc.sha256}")
+    return RunInfo(
+        test_name=test_name,
+        campaign=campaign,
+        procedure_name=proc.name,
+        procedure_text=proc.text,
+        config_text=config.text,
+        config_parsed=config_as_dict(config),
+        operator=operator,
+        backend=backend,
+        seed=config.simulation.seed if backend == "sim" else None,
+        rate_Hz=config.control.rate_Hz,
+        parameters=dict(parameters),
+        notes=f"{proc.source}; sha256 {proc.sha256}",
+    )
 
 
 # --- how a test ended ------------------------------------------------------------------------------
 
+
 @dataclass
 class Outcome:
-    status: str            # completed | stopped | tripped | aborted | error
-    verdict: str           # PASS | FAIL | OK | STOPPED | TRIPPED | ABORTED | ERROR
+    status: str  # completed | stopped | tripped | aborted | error
+    verdict: str  # PASS | FAIL | OK | STOPPED | TRIPPED | ABORTED | ERROR
     reason: str
     duration_s: float
     verdicts: list[Verdict] = field(default_factory=list)
@@ -106,11 +125,12 @@ def log_status(run_status: str, interrupted: bool) -> str:
         return "tripped"
     if run_status == "stopped":
         return "stopped"
-    return "aborted"   # a procedure error ended it: the supervisor stopped safely
+    return "aborted"  # a procedure error ended it: the supervisor stopped safely
 
 
-def outcome(run_status: str, reason: str, duration_s: float, verdicts: list[Verdict], interrupted: bool,
-            backend_failed: bool) -> Outcome:
+def outcome(
+    run_status: str, reason: str, duration_s: float, verdicts: list[Verdict], interrupted: bool, backend_failed: bool
+) -> Outcome:
     status = log_status(run_status, interrupted)
     if backend_failed:
         return Outcome("tripped", "TRIPPED", reason, duration_s, verdicts, EXIT_BACKEND)
@@ -151,6 +171,7 @@ def verdict_text(v: Verdict) -> str:
 
 # --- the stream reader: log, acceptance, progress ----------------------------------------------------
 
+
 class StreamReader(threading.Thread):
     """Drains the supervisor's stream for one test: to the log writer (decimated per segment's
     acquisition rate), the acceptance tracker and the progress line.
@@ -159,10 +180,20 @@ class StreamReader(threading.Thread):
     then call ``on_run_end`` in this thread; otherwise it reads until :meth:`finish`.
     """
 
-    def __init__(self, sub: Subscription, writer: Any, tracker: AcceptanceTracker, progress: Progress | None,
-                 segments: list[Segment], rate_Hz: float, interrupts: Interrupts | None = None, *,
-                 source: str = "rig run", stop_at_run_end: bool = False,
-                 on_run_end: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        sub: Subscription,
+        writer: Any,
+        tracker: AcceptanceTracker,
+        progress: Progress | None,
+        segments: list[Segment],
+        rate_Hz: float,
+        interrupts: Interrupts | None = None,
+        *,
+        source: str = "rig run",
+        stop_at_run_end: bool = False,
+        on_run_end: Callable[[], None] | None = None,
+    ) -> None:
         super().__init__(name=f"{source.replace(' ', '-')}-reader", daemon=True)
         self.sub, self.writer, self.tracker, self.progress = sub, writer, tracker, progress
         self.segments = segments
@@ -194,7 +225,7 @@ class StreamReader(threading.Thread):
                 for item in items:
                     self._handle(item)
                     if self.stop_at_run_end and isinstance(item, Event) and item.kind == "run_end":
-                        self.run_end = item       # what follows belongs to no test
+                        self.run_end = item  # what follows belongs to no test
                         break
                 self._note_interrupts()
                 if stopping and not items:
@@ -209,9 +240,15 @@ class StreamReader(threading.Thread):
         if ints is not None and ints.count != self._noted:
             self._noted = ints.count
             what = "safe stop" if self._noted == 1 else "emergency stop"
-            self.writer.submit(Event(self.last_time, "operator", "", f"{ints.signal_name} received: "
-                                     f"{what} requested by {self.source}", {"signal": ints.signal_name,
-                                                                             "count": self._noted}))
+            self.writer.submit(
+                Event(
+                    self.last_time,
+                    "operator",
+                    "",
+                    f"{ints.signal_name} received: {what} requested by {self.source}",
+                    {"signal": ints.signal_name, "count": self._noted},
+                )
+            )
 
     def _handle(self, item: Any) -> None:
         if isinstance(item, SampleBlock):
@@ -222,8 +259,7 @@ class StreamReader(threading.Thread):
             self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s)
             self._seg_start = item.time_s
             index = int(data.get("index", self.segment))
-            rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) \
-                else None
+            rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) else None
             self._ratio = max(1, int(round(self.rate_Hz / rate))) if rate else 1
             if self.progress is not None:
                 self.progress.segment_started(index, str(data.get("name", "")), item.time_s)
@@ -249,6 +285,7 @@ class StreamReader(threading.Thread):
 
 # --- one test's log ----------------------------------------------------------------------------------
 
+
 class RunRecording:
     """One test's HDF5 log, fed from the supervisor's stream from now until it is closed.
 
@@ -258,30 +295,54 @@ class RunRecording:
     with its final status and a ``result`` event with the acceptance verdicts.
     """
 
-    def __init__(self, stream: Stream, path: Path, info: RunInfo, config: RigConfig,
-                 acceptance: Sequence[Criterion], segments: list[Segment], *, has_truth: bool,
-                 progress: Progress | None = None, interrupts: Interrupts | None = None, source: str = "rig run",
-                 close_at_run_end: bool = False) -> None:
+    def __init__(
+        self,
+        stream: Stream,
+        path: Path,
+        info: RunInfo,
+        config: RigConfig,
+        acceptance: Sequence[Criterion],
+        segments: list[Segment],
+        *,
+        has_truth: bool,
+        progress: Progress | None = None,
+        interrupts: Interrupts | None = None,
+        source: str = "rig run",
+        close_at_run_end: bool = False,
+    ) -> None:
         from rig.logs import LogWriter
 
         self.path = path
         self.info = info
         self.source = source
         self.stream = stream
-        self.interrupted = ""        # set (to why) when the operator's program ends the test early
+        self.interrupted = ""  # set (to why) when the operator's program ends the test early
         self.outcome: Outcome | None = None
         self.error: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = threading.Event()
-        self.writer = LogWriter(path, info, channels=CONTROL_CHANNELS,
-                                truth_channels=TRUTH_CHANNELS if has_truth else None,
-                                settings=config.extra.get("logging"))
+        self.writer = LogWriter(
+            path,
+            info,
+            channels=CONTROL_CHANNELS,
+            truth_channels=TRUTH_CHANNELS if has_truth else None,
+            settings=config.extra.get("logging"),
+        )
         self.writer.start()
         self.tracker = AcceptanceTracker(tuple(acceptance))
         self.sub = stream.subscribe(f"{source} {info.test_name}", maxsize=SUBSCRIPTION_BLOCKS)
-        self.reader = StreamReader(self.sub, self.writer, self.tracker, progress, segments, config.control.rate_Hz,
-                                   interrupts, source=source, stop_at_run_end=close_at_run_end,
-                                   on_run_end=self._close_at_run_end if close_at_run_end else None)
+        self.reader = StreamReader(
+            self.sub,
+            self.writer,
+            self.tracker,
+            progress,
+            segments,
+            config.control.rate_Hz,
+            interrupts,
+            source=source,
+            stop_at_run_end=close_at_run_end,
+            on_run_end=self._close_at_run_end if close_at_run_end else None,
+        )
         self.reader.start()
 
     @property
@@ -296,8 +357,15 @@ class RunRecording:
         self.reader.finish()
         self.stream.unsubscribe(self.sub)
 
-    def close(self, run_status: str, reason: str, duration_s: float, *, interrupted: bool = False,
-              backend_failed: bool = False) -> Outcome:
+    def close(
+        self,
+        run_status: str,
+        reason: str,
+        duration_s: float,
+        *,
+        interrupted: bool = False,
+        backend_failed: bool = False,
+    ) -> Outcome:
         """Stop reading, write the result event and close the log with the run's final status.
 
         ``run_status`` is the supervisor's (RunResult.status, or 'error'). Closing twice returns
@@ -311,18 +379,35 @@ class RunRecording:
                 verdicts = self.tracker.verdicts() if run_status == "completed" else []
                 out = outcome(run_status, reason, duration_s, verdicts, interrupted, backend_failed)
                 self.outcome = out
-                self.writer.submit(Event(self.reader.last_time, "result", "", f"{self.source}: {out.verdict}: {reason}",
-                                         {"verdict": out.verdict, "status": out.status,
-                                          "acceptance": [{"segment": v.segment, "passed": v.passed,
-                                                          "message": v.message, "residual_force_N": v.residual_force_N,
-                                                          "rms_force_error_N": v.rms_force_error_N}
-                                                         for v in verdicts]}))
+                self.writer.submit(
+                    Event(
+                        self.reader.last_time,
+                        "result",
+                        "",
+                        f"{self.source}: {out.verdict}: {reason}",
+                        {
+                            "verdict": out.verdict,
+                            "status": out.status,
+                            "acceptance": [
+                                {
+                                    "segment": v.segment,
+                                    "passed": v.passed,
+                                    "message": v.message,
+                                    "residual_force_N": v.residual_force_N,
+                                    "rms_force_error_N": v.rms_force_error_N,
+                                }
+                                for v in verdicts
+                            ],
+                        },
+                    )
+                )
                 try:
                     self.writer.close(out.log_status, reason)
                 finally:
                     if self.reader.error is not None:
-                        raise LogError(f"{self.path}: reading the stream failed: {self.reader.error!r}") \
-                            from self.reader.error
+                        raise LogError(
+                            f"{self.path}: reading the stream failed: {self.reader.error!r}"
+                        ) from self.reader.error
                 return out
             except BaseException as exc:
                 self.error = exc

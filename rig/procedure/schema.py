@@ -33,8 +33,16 @@ class _Missing:
 MISSING_VALUE = _Missing()
 
 
-def spec(unit: str, doc: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-         choices: tuple[str, ...] | None = None, default: Any = MISSING) -> Any:
+def spec(
+    unit: str,
+    doc: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+    default: Any = MISSING,
+) -> Any:
     """Declare a procedure field: unit, meaning and allowed range [lo, hi] (lo excluded if lo_open)."""
     md = {"unit": unit, "doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
     if default is MISSING:
@@ -74,6 +82,7 @@ def current_location(default_prefix: str) -> tuple[str, str]:
 
 
 # --- value checks ------------------------------------------------------------------------------
+
 
 def _unwrap_optional(ftype: Any) -> tuple[Any, bool]:
     origin = get_origin(ftype)
@@ -168,8 +177,14 @@ def key_part(key: str) -> str:
     return '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def check_keys(source: str, path: str, table: Mapping[str, Any], known: list[str] | tuple[str, ...],
-               what: str, derived_keys: Mapping[str, str] | None = None) -> None:
+def check_keys(
+    source: str,
+    path: str,
+    table: Mapping[str, Any],
+    known: list[str] | tuple[str, ...],
+    what: str,
+    derived_keys: Mapping[str, str] | None = None,
+) -> None:
     """Refuse keys a table may not hold, naming the ones it may."""
     for key, value in table.items():
         if key in known:
@@ -180,8 +195,15 @@ def check_keys(source: str, path: str, table: Mapping[str, Any], known: list[str
         raise fail(source, key_path, value, f"unknown key for {what} (known: {', '.join(sorted(known))})")
 
 
-def build(cls: type, source: str, path: str, table: Any, what: str, extra: Mapping[str, Any] | None = None,
-          ignore: tuple[str, ...] = ()) -> Any:
+def build(
+    cls: type,
+    source: str,
+    path: str,
+    table: Any,
+    what: str,
+    extra: Mapping[str, Any] | None = None,
+    ignore: tuple[str, ...] = (),
+) -> Any:
     """Build a dataclass from a TOML table: unknown keys and missing required keys refused.
 
     ``extra`` supplies values the table may leave out (config-derived defaults); ``ignore``
@@ -214,8 +236,11 @@ def schema_rows(cls: type) -> list[tuple[str, str, str, str]]:
     for f in input_fields(cls):
         md = f.metadata
         inner, optional = _unwrap_optional(hints[f.name])
-        rng = "true or false" if inner is bool else ("text" if inner is str and not md.get("choices")
-                                                    else describe_range(md))
+        rng = (
+            "true or false"
+            if inner is bool
+            else ("text" if inner is str and not md.get("choices") else describe_range(md))
+        )
         if inner is int:
             rng = "integer " + rng
         default = "" if required(f) else f" (default {f.default!r})"

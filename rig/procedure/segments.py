@@ -44,8 +44,7 @@ def raised_cosine_taper(t_s: np.ndarray, duration_s: float, taper_s: float) -> n
     rise = t_s < taper_s
     w[rise] = 0.5 * (1.0 - np.cos(np.pi * t_s[rise] / taper_s))
     fall = t_s > duration_s - taper_s
-    w[fall] = np.minimum(w[fall], 0.5 * (1.0 - np.cos(np.pi * np.clip(duration_s - t_s[fall], 0.0, None)
-                                                      / taper_s)))
+    w[fall] = np.minimum(w[fall], 0.5 * (1.0 - np.cos(np.pi * np.clip(duration_s - t_s[fall], 0.0, None) / taper_s)))
     return w
 
 
@@ -57,14 +56,17 @@ class SegmentBase(ABC):
     # envelope quantity -> the key a refusal names (force, position, velocity, flow, frequency)
     envelope_keys: ClassVar[dict[str, str]] = {}
 
-    name: str = spec("", "Name shown in the plan, the UI and the log (default: made from the values)",
-                     default="")
+    name: str = spec("", "Name shown in the plan, the UI and the log (default: made from the values)", default="")
     speed_compensation: bool | None = spec(
-        "", "Speed compensation on (true) or off (false) during this segment; absent: left as it is",
-        default=None)
+        "", "Speed compensation on (true) or off (false) during this segment; absent: left as it is", default=None
+    )
     acquisition_rate_Hz: float | None = spec(
-        "Hz", "Log sample rate during this segment; must divide the control rate (absent: control rate)",
-        0.0, lo_open=True, default=None)
+        "Hz",
+        "Log sample rate during this segment; must divide the control rate (absent: control rate)",
+        0.0,
+        lo_open=True,
+        default=None,
+    )
 
     def __post_init__(self) -> None:
         source, prefix = schema.current_location(self.kind)
@@ -121,15 +123,24 @@ class Ramp(SegmentBase):
     """Take the force command (and optionally the driving-actuator position) to a value over a time."""
 
     kind: ClassVar[str] = "ramp"
-    envelope_keys: ClassVar[dict[str, str]] = {"force": "force_N", "position": "position_m",
-                                               "velocity": "duration_s", "flow": "duration_s"}
+    envelope_keys: ClassVar[dict[str, str]] = {
+        "force": "force_N",
+        "position": "position_m",
+        "velocity": "duration_s",
+        "flow": "duration_s",
+    }
 
     force_N: float = spec("N", "Force command at the end of the ramp (sign: direction)")
     duration_s: float = spec("s", "Time the ramp takes", 0.0, lo_open=True)
-    position_m: float | None = spec("m", "Driving-actuator position at the end (absent: stays where it is)",
-                                    default=None)
-    shape: str = spec("", "linear: constant rate; cosine: smooth start and end (half cosine)",
-                      choices=("linear", "cosine"), default="linear")
+    position_m: float | None = spec(
+        "m", "Driving-actuator position at the end (absent: stays where it is)", default=None
+    )
+    shape: str = spec(
+        "",
+        "linear: constant rate; cosine: smooth start and end (half cosine)",
+        choices=("linear", "cosine"),
+        default="linear",
+    )
 
     def default_name(self) -> str:
         return f"ramp to {_fmt_N(self.force_N)}"
@@ -137,7 +148,8 @@ class Ramp(SegmentBase):
     def describe(self) -> str:
         pos = "" if self.position_m is None else f", to {self.position_m * 1e3:g} mm"
         return f"to {_fmt_N(self.force_N)} in {self.duration_s:g} s{pos}" + (
-            ", cosine" if self.shape == "cosine" else "")
+            ", cosine" if self.shape == "cosine" else ""
+        )
 
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
         s = np.clip(np.asarray(t_s, dtype=float) / self.duration_s, 0.0, 1.0)
@@ -169,8 +181,11 @@ class Hold(SegmentBase):
 
 def _check_taper(failure: Fail, taper_cycles: float, cycles: float) -> None:
     if 2.0 * taper_cycles > cycles:
-        raise failure("taper_cycles", taper_cycles, f"allowed <= cycles / 2 = {cycles / 2:g} "
-                      "(the taper in and the taper out are part of the cycles)")
+        raise failure(
+            "taper_cycles",
+            taper_cycles,
+            f"allowed <= cycles / 2 = {cycles / 2:g} (the taper in and the taper out are part of the cycles)",
+        )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -182,8 +197,12 @@ class SineDisturbance(SegmentBase):
     """
 
     kind: ClassVar[str] = "sine_disturbance"
-    envelope_keys: ClassVar[dict[str, str]] = {"position": "amplitude_m", "velocity": "frequency_Hz",
-                                               "flow": "frequency_Hz", "frequency": "frequency_Hz"}
+    envelope_keys: ClassVar[dict[str, str]] = {
+        "position": "amplitude_m",
+        "velocity": "frequency_Hz",
+        "flow": "frequency_Hz",
+        "frequency": "frequency_Hz",
+    }
 
     amplitude_m: float = spec("m", "Amplitude of the driving-actuator sine (peak)", 0.0, lo_open=True)
     frequency_Hz: float = spec("Hz", "Frequency of the sine", 0.0, lo_open=True)
@@ -199,8 +218,10 @@ class SineDisturbance(SegmentBase):
         return f"disturbance ±{self.amplitude_m * 1e3:g} mm {self.frequency_Hz:g} Hz"
 
     def describe(self) -> str:
-        return (f"±{self.amplitude_m * 1e3:g} mm, {self.frequency_Hz:g} Hz, {self.cycles:g} cycles"
-                f" (taper {self.taper_cycles:g})")
+        return (
+            f"±{self.amplitude_m * 1e3:g} mm, {self.frequency_Hz:g} Hz, {self.cycles:g} cycles"
+            f" (taper {self.taper_cycles:g})"
+        )
 
     @property
     def max_frequency_Hz(self) -> float:
@@ -224,8 +245,7 @@ class SineForce(SegmentBase):
     frequency_Hz: float = spec("Hz", "Frequency of the sine", 0.0, lo_open=True)
     cycles: float = spec("", "Number of cycles, tapers included", 0.0, lo_open=True)
     taper_cycles: float = spec("", "Cycles of raised-cosine taper in, and again out", 0.0, default=1.0)
-    mean_N: float | None = spec("N", "Mean force (absent: the force command in force at the start)",
-                                default=None)
+    mean_N: float | None = spec("N", "Mean force (absent: the force command in force at the start)", default=None)
     duration_s: float = derived("set by cycles / frequency_Hz")
 
     def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
@@ -266,23 +286,25 @@ class Sweep(SegmentBase):
     start_frequency_Hz: float = spec("Hz", "First frequency", 0.0, lo_open=True)
     stop_frequency_Hz: float = spec("Hz", "Last frequency", 0.0, lo_open=True)
     amplitude_N: float = spec("N", "Amplitude of the force sine (peak)", 0.0, lo_open=True)
-    mean_N: float | None = spec("N", "Mean force (absent: the force command in force at the start)",
-                                default=None)
+    mean_N: float | None = spec("N", "Mean force (absent: the force command in force at the start)", default=None)
     spacing: str = spec("", "Frequency spacing", choices=("log", "linear"), default="log")
-    mode: str = spec("", "stepped: dwell at each frequency; swept: continuous chirp",
-                     choices=("stepped", "swept"), default="stepped")
+    mode: str = spec(
+        "", "stepped: dwell at each frequency; swept: continuous chirp", choices=("stepped", "swept"), default="stepped"
+    )
     steps: int | None = spec("", "stepped: number of frequencies (default 10)", 2, 10000, default=None)
-    dwell_cycles: int | None = spec("", "stepped: whole cycles at each frequency (default 5)", 1, 1e6,
-                                    default=None)
-    min_dwell_s: float | None = spec("s", "stepped: least time at each frequency (default 0)", 0.0,
-                                     default=None)
-    duration_s: float | None = spec("s", "swept: time of the chirp (stepped: set by the steps)", 0.0,
-                                    lo_open=True, default=None)
+    dwell_cycles: int | None = spec("", "stepped: whole cycles at each frequency (default 5)", 1, 1e6, default=None)
+    min_dwell_s: float | None = spec("s", "stepped: least time at each frequency (default 0)", 0.0, default=None)
+    duration_s: float | None = spec(
+        "s", "swept: time of the chirp (stepped: set by the steps)", 0.0, lo_open=True, default=None
+    )
 
     def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         if self.start_frequency_Hz == self.stop_frequency_Hz:
-            raise failure("stop_frequency_Hz", self.stop_frequency_Hz,
-                          "must differ from start_frequency_Hz (use sine_force for one frequency)")
+            raise failure(
+                "stop_frequency_Hz",
+                self.stop_frequency_Hz,
+                "must differ from start_frequency_Hz (use sine_force for one frequency)",
+            )
         if self.mode == "swept":
             for key in ("steps", "dwell_cycles", "min_dwell_s"):
                 if getattr(self, key) is not None:
@@ -291,8 +313,11 @@ class Sweep(SegmentBase):
                 raise failure("duration_s", schema.MISSING_VALUE, "required for mode = 'swept' (s, > 0)")
             return
         if self.duration_s is not None:
-            raise failure("duration_s", self.duration_s,
-                          "only for mode = 'swept' (stepped: set by steps, dwell_cycles, min_dwell_s)")
+            raise failure(
+                "duration_s",
+                self.duration_s,
+                "only for mode = 'swept' (stepped: set by steps, dwell_cycles, min_dwell_s)",
+            )
         object.__setattr__(self, "duration_s", float(self.step_bounds_s()[-1]))
 
     def to_table(self) -> dict[str, Any]:
@@ -323,16 +348,19 @@ class Sweep(SegmentBase):
         return np.concatenate([[0.0], np.cumsum(self.step_cycles() / self.frequencies_Hz())])
 
     def default_name(self) -> str:
-        return (f"sweep {self.start_frequency_Hz:g}-{self.stop_frequency_Hz:g} Hz "
-                f"±{_fmt_N(self.amplitude_N)}")
+        return f"sweep {self.start_frequency_Hz:g}-{self.stop_frequency_Hz:g} Hz ±{_fmt_N(self.amplitude_N)}"
 
     def describe(self) -> str:
         mean = "" if self.mean_N is None else f" about {_fmt_N(self.mean_N)}"
         if self.mode == "swept":
-            return (f"±{_fmt_N(self.amplitude_N)}{mean}, {self.start_frequency_Hz:g}-"
-                    f"{self.stop_frequency_Hz:g} Hz {self.spacing} chirp")
-        return (f"±{_fmt_N(self.amplitude_N)}{mean}, {len(self.frequencies_Hz())} {self.spacing} steps "
-                f"{self.start_frequency_Hz:g}-{self.stop_frequency_Hz:g} Hz")
+            return (
+                f"±{_fmt_N(self.amplitude_N)}{mean}, {self.start_frequency_Hz:g}-"
+                f"{self.stop_frequency_Hz:g} Hz {self.spacing} chirp"
+            )
+        return (
+            f"±{_fmt_N(self.amplitude_N)}{mean}, {len(self.frequencies_Hz())} {self.spacing} steps "
+            f"{self.start_frequency_Hz:g}-{self.stop_frequency_Hz:g} Hz"
+        )
 
     @property
     def max_frequency_Hz(self) -> float:
@@ -376,21 +404,24 @@ class Curve(SegmentBase):
 
     speed_km_h: float = spec("km/h", "Train speed (constant through the curve)", 0.0, 600.0, lo_open=True)
     radius_m: float = spec("m", "Radius of the full curve", 0.0, lo_open=True)
-    transition_m: float = spec("m", "Length of the entry transition (straight to full curve)", 0.0,
-                               lo_open=True)
+    transition_m: float = spec("m", "Length of the entry transition (straight to full curve)", 0.0, lo_open=True)
     curve_length_m: float = spec("m", "Length of the full curve between the transitions", 0.0)
-    exit_transition_m: float | None = spec("m", "Length of the exit transition (absent: as the entry)", 0.0,
-                                           lo_open=True, default=None)
+    exit_transition_m: float | None = spec(
+        "m", "Length of the exit transition (absent: as the entry)", 0.0, lo_open=True, default=None
+    )
     straight_before_m: float = spec("m", "Straight track before the entry transition", 0.0, default=0.0)
     straight_after_m: float = spec("m", "Straight track after the exit transition", 0.0, default=0.0)
     cant_m: float = spec("m", "Applied cant (superelevation) on the full curve", 0.0, 0.25, default=0.0)
-    track_gauge_m: float = spec("m", "Distance between the rail centres (cant angle = cant / gauge)", 0.5, 2.5,
-                                default=1.5)
-    car_body_mass_kg: float = spec("kg", "Car body mass (absent: vehicle.car_body_mass_kg of the config)",
-                                   0.0, lo_open=True)
+    track_gauge_m: float = spec(
+        "m", "Distance between the rail centres (cant angle = cant / gauge)", 0.5, 2.5, default=1.5
+    )
+    car_body_mass_kg: float = spec(
+        "kg", "Car body mass (absent: vehicle.car_body_mass_kg of the config)", 0.0, lo_open=True
+    )
     bogies_per_car: int = spec("", "Bogies sharing it (absent: vehicle.bogies_per_car of the config)", 1, 8)
-    direction: str = spec("", "Sign of the force command on the curve", choices=("positive", "negative"),
-                          default="positive")
+    direction: str = spec(
+        "", "Sign of the force command on the curve", choices=("positive", "negative"), default="positive"
+    )
     duration_s: float = derived("set by the lengths / speed_km_h")
 
     @classmethod
@@ -420,8 +451,7 @@ class Curve(SegmentBase):
         return sign * self.car_body_mass_kg / self.bogies_per_car * self.lateral_acceleration_m_s2
 
     def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
-        length = (self.straight_before_m + self.transition_m + self.curve_length_m + self.exit_m
-                  + self.straight_after_m)
+        length = self.straight_before_m + self.transition_m + self.curve_length_m + self.exit_m + self.straight_after_m
         object.__setattr__(self, "duration_s", length / self.speed_m_s)
 
     def default_name(self) -> str:
@@ -429,12 +459,14 @@ class Curve(SegmentBase):
 
     def describe(self) -> str:
         cant = f", cant {self.cant_m * 1e3:g} mm" if self.cant_m else ""
-        return (f"{self.speed_km_h:g} km/h, R {self.radius_m:g} m, transition {self.transition_m:g} m"
-                f"{cant}: {self.curve_force_N:.0f} N")
+        return (
+            f"{self.speed_km_h:g} km/h, R {self.radius_m:g} m, transition {self.transition_m:g} m"
+            f"{cant}: {self.curve_force_N:.0f} N"
+        )
 
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
-        s = t * self.speed_m_s                              # distance travelled
+        s = t * self.speed_m_s  # distance travelled
         a = self.straight_before_m
         b = a + self.transition_m
         c = b + self.curve_length_m
@@ -443,6 +475,4 @@ class Curve(SegmentBase):
         return self.curve_force_N * profile, np.full_like(t, start.position_m)
 
 
-KINDS: dict[str, type[SegmentBase]] = {
-    cls.kind: cls for cls in (Ramp, Hold, SineDisturbance, SineForce, Sweep, Curve)
-}
+KINDS: dict[str, type[SegmentBase]] = {cls.kind: cls for cls in (Ramp, Hold, SineDisturbance, SineForce, Sweep, Curve)}

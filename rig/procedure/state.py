@@ -20,7 +20,7 @@ from rig.errors import ProcedureError
 
 STATE_FORMAT = "rig-campaign-state"
 STATE_VERSION = 1
-DONE = "completed"                 # the run ran to its end: not run again
+DONE = "completed"  # the run ran to its end: not run again
 
 
 def safe_name(name: str) -> str:
@@ -35,8 +35,8 @@ class TestRecord:
 
     name: str
     sha256: str
-    status: str = "running"        # running | completed | stopped | tripped | aborted | error
-    verdict: str = ""              # pass | fail | "" (no limits, or did not complete)
+    status: str = "running"  # running | completed | stopped | tripped | aborted | error
+    verdict: str = ""  # pass | fail | "" (no limits, or did not complete)
     reason: str = ""
     log: str = ""
     attempts: int = 0
@@ -63,13 +63,19 @@ class CampaignState:
                 raise ValueError(f"belongs to campaign {data.get('campaign')!r}, not {campaign!r}")
             tests = {name: TestRecord(**rec) for name, rec in data["tests"].items()}
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ProcedureError(f"{path}: campaign state = '...': cannot be used to resume ({exc}); "
-                                 "move it away or run with --restart") from exc
+            raise ProcedureError(
+                f"{path}: campaign state = '...': cannot be used to resume ({exc}); move it away or run with --restart"
+            ) from exc
         return cls(path, campaign, source, tests)
 
     def save(self) -> None:
-        data: dict[str, Any] = {"format": STATE_FORMAT, "version": STATE_VERSION, "campaign": self.campaign,
-                                "source": self.source, "tests": {n: asdict(r) for n, r in self.tests.items()}}
+        data: dict[str, Any] = {
+            "format": STATE_FORMAT,
+            "version": STATE_VERSION,
+            "campaign": self.campaign,
+            "source": self.source,
+            "tests": {n: asdict(r) for n, r in self.tests.items()},
+        }
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
         os.replace(tmp, self.path)
@@ -88,9 +94,14 @@ class CampaignState:
 
     def start(self, name: str, sha256: str, log: Path) -> TestRecord:
         prev = self.tests.get(name)
-        rec = TestRecord(name=name, sha256=sha256, status="running", log=str(log),
-                         attempts=(prev.attempts if prev else 0) + 1,
-                         logs=[*(prev.logs if prev else []), str(log)])
+        rec = TestRecord(
+            name=name,
+            sha256=sha256,
+            status="running",
+            log=str(log),
+            attempts=(prev.attempts if prev else 0) + 1,
+            logs=[*(prev.logs if prev else []), str(log)],
+        )
         self.tests[name] = rec
         self.save()
         return rec

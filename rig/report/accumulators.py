@@ -16,8 +16,8 @@ import numpy as np
 from rig.analysis import AnalysisError
 from rig.analysis.cycles import waveform_amplitude
 
-ENVELOPE_COLUMNS = 1200     # about one per pixel column of a time-history figure
-CYCLE_BINS = 200            # as rig.analysis.cycles.cycle_average
+ENVELOPE_COLUMNS = 1200  # about one per pixel column of a time-history figure
+CYCLE_BINS = 200  # as rig.analysis.cycles.cycle_average
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ class Moments:
     """Count, mean, rms, min, max and max |x| of a signal (non-finite samples counted apart)."""
 
     def __init__(self, track_abs: bool = False) -> None:
-        self.track_abs = track_abs            # mean |x| costs a pass: only when asked for
+        self.track_abs = track_abs  # mean |x| costs a pass: only when asked for
         self.n = 0
         self.bad = 0
         self._sum = 0.0
@@ -137,7 +137,7 @@ class Moments:
 
     def push(self, x: np.ndarray) -> None:
         total = float(x.sum())
-        if not math.isfinite(total):          # a NaN or inf somewhere (a finite sum means none)
+        if not math.isfinite(total):  # a NaN or inf somewhere (a finite sum means none)
             ok = np.isfinite(x)
             self.bad += int(x.size - np.count_nonzero(ok))
             x = x[ok]

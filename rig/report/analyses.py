@@ -32,14 +32,32 @@ Chunk = Mapping[str, np.ndarray]
 Sink = Callable[[Chunk], None]
 
 # channel -> unit suffix of its figure names
-UNITS = {"force_command": "N", "force": "N", "force_error": "N", "dp": "Pa", "p1": "Pa", "p2": "Pa",
-         "position": "m", "velocity": "m_s", "flow": "m3_s"}
+UNITS = {
+    "force_command": "N",
+    "force": "N",
+    "force_error": "N",
+    "dp": "Pa",
+    "p1": "Pa",
+    "p2": "Pa",
+    "position": "m",
+    "velocity": "m_s",
+    "flow": "m3_s",
+}
 SINE_CHANNELS = ("force_command", "force", "force_error", "dp", "p1", "p2", "position", "velocity")
-STAT_CHANNELS = ("force_command", "force", "force_error", "dp", "p1", "p2", "position", "velocity",
-                 "speed_compensation")
-MAX_BUFFER_S = 900.0          # ramps and sweeps are analysed on arrays: at most this long
-RAMP_BEFORE_S = 0.25          # rows before the ramp start kept for Figure 8
-RAMP_AFTER_DEFAULT_S = 1.0    # settling window when the ramp is not followed by a hold
+STAT_CHANNELS = (
+    "force_command",
+    "force",
+    "force_error",
+    "dp",
+    "p1",
+    "p2",
+    "position",
+    "velocity",
+    "speed_compensation",
+)
+MAX_BUFFER_S = 900.0  # ramps and sweeps are analysed on arrays: at most this long
+RAMP_BEFORE_S = 0.25  # rows before the ramp start kept for Figure 8
+RAMP_AFTER_DEFAULT_S = 1.0  # settling window when the ramp is not followed by a hold
 RAMP_AFTER_MAX_S = 30.0
 WAVEFORM_CHANNELS = ("force_command", "force", "force_error", "dp", "position")
 
@@ -103,19 +121,21 @@ class SpanStats(Analysis):
     def outcome(self) -> Outcome:
         m = self.m
         o = Outcome()
-        o.figures.update({
-            "rows": float(self.rows),
-            "mean_force_command_N": _f(m["force_command"].mean),
-            "max_abs_force_command_N": _f(m["force_command"].max_abs),
-            "mean_force_N": _f(m["force"].mean),
-            "max_abs_force_error_N": _f(m["force_error"].max_abs),
-            "rms_force_error_N": _f(m["force_error"].rms),
-            "max_abs_dp_Pa": _f(m["dp"].max_abs),
-            "position_min_m": _f(m["position"].min if m["position"].n else None),
-            "position_max_m": _f(m["position"].max if m["position"].n else None),
-            "max_abs_velocity_m_s": _f(m["velocity"].max_abs),
-            "compensation_fraction": _f(m["speed_compensation"].mean),
-        })
+        o.figures.update(
+            {
+                "rows": float(self.rows),
+                "mean_force_command_N": _f(m["force_command"].mean),
+                "max_abs_force_command_N": _f(m["force_command"].max_abs),
+                "mean_force_N": _f(m["force"].mean),
+                "max_abs_force_error_N": _f(m["force_error"].max_abs),
+                "rms_force_error_N": _f(m["force_error"].rms),
+                "max_abs_dp_Pa": _f(m["dp"].max_abs),
+                "position_min_m": _f(m["position"].min if m["position"].n else None),
+                "position_max_m": _f(m["position"].max if m["position"].n else None),
+                "max_abs_velocity_m_s": _f(m["velocity"].max_abs),
+                "compensation_fraction": _f(m["speed_compensation"].mean),
+            }
+        )
         bad = {k: v.bad for k, v in m.items() if v.bad}
         if bad:
             o.notes.append("non-finite samples: " + ", ".join(f"{k} {v}" for k, v in sorted(bad.items())))
@@ -124,8 +144,9 @@ class SpanStats(Analysis):
         return o
 
 
-def steady_window(span: Span, frequency_Hz: float, cycles: float | None, taper_cycles: float,
-                  log_end_s: float) -> tuple[float, float, int] | None:
+def steady_window(
+    span: Span, frequency_Hz: float, cycles: float | None, taper_cycles: float, log_end_s: float
+) -> tuple[float, float, int] | None:
     """(t_a, t_b, k): whole cycles of a sine segment at full amplitude, after the taper in and one
     more cycle of settling, before the taper out (Figures 11-14 are read there)."""
     f = frequency_Hz
@@ -146,8 +167,9 @@ class SineAnalysis(Analysis):
     """Steady-state amplitudes at a known frequency: cycle-averaged half peak-to-peak (the paper's
     "+/-") and the sine fit (rig.analysis.sine_fit_chunks) of each channel; mean |flow|."""
 
-    def __init__(self, span: Span, frequency_Hz: float, window: tuple[float, float, int], area_m2: float,
-                 truth_flow: bool) -> None:
+    def __init__(
+        self, span: Span, frequency_Hz: float, window: tuple[float, float, int], area_m2: float, truth_flow: bool
+    ) -> None:
         self.span = span
         self.f = frequency_Hz
         self.t_a, self.t_b, self.k = window
@@ -196,8 +218,14 @@ class SineAnalysis(Analysis):
 
     def outcome(self) -> Outcome:
         o = Outcome()
-        o.figures.update({"frequency_Hz": self.f, "window_start_s": self.t_a, "window_end_s": self.t_b,
-                          "window_cycles": float(self.k)})
+        o.figures.update(
+            {
+                "frequency_Hz": self.f,
+                "window_start_s": self.t_a,
+                "window_end_s": self.t_b,
+                "window_cycles": float(self.k),
+            }
+        )
         fits = self.fits or {}
         errors: dict[str, str] = {}
         for name in SINE_CHANNELS:
@@ -281,9 +309,19 @@ class RampAnalysis(Analysis):
 
     def outcome(self) -> Outcome:
         o = Outcome()
-        names = ("ramp_max_error_N", "ramp_rms_error_N", "ramp_overshoot_pct", "ramp_settling_time_s", "ramp_lag_s",
-                 "ramp_step_height_N", "ramp_initial_N", "ramp_final_N", "ramp_start_s", "ramp_end_s",
-                 "ramp_settle_window_s")
+        names = (
+            "ramp_max_error_N",
+            "ramp_rms_error_N",
+            "ramp_overshoot_pct",
+            "ramp_settling_time_s",
+            "ramp_lag_s",
+            "ramp_step_height_N",
+            "ramp_initial_N",
+            "ramp_final_N",
+            "ramp_start_s",
+            "ramp_end_s",
+            "ramp_settle_window_s",
+        )
         o.figures.update({k: None for k in names})
         if self.buf.overflowed:
             o.notes.append(f"ramp window longer than {MAX_BUFFER_S:g} s: not analysed")
@@ -299,18 +337,27 @@ class RampAnalysis(Analysis):
         final = self.final_N if self.final_N is not None else float(c[-1])
         settle = float(t[-1]) - t1
         before = np.flatnonzero(t < t0 - 0.5 * self.dt)
-        initial = float(c[before[-1]]) if before.size else None   # the command in force before the ramp
+        initial = float(c[before[-1]]) if before.size else None  # the command in force before the ramp
         try:
             rm = ramp_metrics(t, c, y, t0, t1, final, settle_window_s=settle, initial_value=initial)
         except AnalysisError as exc:
             o.notes.append(f"ramp metrics: {exc}")
             return o
-        o.figures.update({"ramp_max_error_N": rm.max_error, "ramp_rms_error_N": rm.rms_error,
-                          "ramp_overshoot_pct": rm.overshoot_pct, "ramp_settling_time_s":
-                              None if rm.settling_time_s is None else round(rm.settling_time_s, 9),
-                          "ramp_lag_s": rm.lag_s, "ramp_step_height_N": rm.step_height, "ramp_final_N": final,
-                          "ramp_initial_N": final - rm.step_height,
-                          "ramp_start_s": t0, "ramp_end_s": t1, "ramp_settle_window_s": settle})
+        o.figures.update(
+            {
+                "ramp_max_error_N": rm.max_error,
+                "ramp_rms_error_N": rm.rms_error,
+                "ramp_overshoot_pct": rm.overshoot_pct,
+                "ramp_settling_time_s": None if rm.settling_time_s is None else round(rm.settling_time_s, 9),
+                "ramp_lag_s": rm.lag_s,
+                "ramp_step_height_N": rm.step_height,
+                "ramp_final_N": final,
+                "ramp_initial_N": final - rm.step_height,
+                "ramp_start_s": t0,
+                "ramp_end_s": t1,
+                "ramp_settle_window_s": settle,
+            }
+        )
         o.series["ramp"] = {"t_s": t, "command_N": c, "force_N": y}
         return o
 
@@ -338,15 +385,18 @@ class SweepAnalysis(Analysis):
             raise AnalysisError("sweep parameters unknown (no procedure in the log): no frequency response")
         if seg.mode == "swept":
             f0, f1 = sorted((seg.start_frequency_Hz, seg.stop_frequency_Hz))
-            freqs = np.geomspace(f0, f1, self.SWEPT_POINTS) if seg.spacing == "log" else \
-                np.linspace(f0, f1, self.SWEPT_POINTS)
+            freqs = (
+                np.geomspace(f0, f1, self.SWEPT_POINTS)
+                if seg.spacing == "log"
+                else np.linspace(f0, f1, self.SWEPT_POINTS)
+            )
             return swept_sine_response(t, u, y, freqs)
-        origin = self.span.t_start_s - self.dt          # the segment's first row carries its time dt
+        origin = self.span.t_start_s - self.dt  # the segment's first row carries its time dt
         bounds = origin + seg.step_bounds_s()
         parts = []
         for f, a, b, cyc in zip(seg.frequencies_Hz(), bounds[:-1], bounds[1:], seg.step_cycles(), strict=True):
             if b > t[-1] + self.dt:
-                break                                    # a step the run did not finish
+                break  # a step the run did not finish
             settle = 1.0 / f if cyc >= 3 else 0.0
             parts.append(stepped_sine_response(t, u, y, [(a, b, f)], settle_s=settle))
         if not parts:
@@ -354,14 +404,23 @@ class SweepAnalysis(Analysis):
         order = np.argsort([p.frequency_Hz[0] for p in parts])
         from rig.analysis import FrequencyResponse
 
-        return FrequencyResponse(np.array([parts[i].frequency_Hz[0] for i in order]),
-                                 np.array([parts[i].gain[0] for i in order]),
-                                 np.array([parts[i].phase_deg[0] for i in order]))
+        return FrequencyResponse(
+            np.array([parts[i].frequency_Hz[0] for i in order]),
+            np.array([parts[i].gain[0] for i in order]),
+            np.array([parts[i].phase_deg[0] for i in order]),
+        )
 
     def outcome(self) -> Outcome:
         o = Outcome()
-        o.figures.update({"bandwidth_3dB_Hz": None, "phase_10Hz_deg": None, "steps": None,
-                          "min_frequency_Hz": None, "max_frequency_Hz": None})
+        o.figures.update(
+            {
+                "bandwidth_3dB_Hz": None,
+                "phase_10Hz_deg": None,
+                "steps": None,
+                "min_frequency_Hz": None,
+                "max_frequency_Hz": None,
+            }
+        )
         if self.buf.overflowed:
             o.notes.append(f"sweep longer than {MAX_BUFFER_S:g} s: not analysed")
             return o
@@ -375,8 +434,13 @@ class SweepAnalysis(Analysis):
             o.notes.append(f"frequency response: {exc}")
             return o
         o.series["bode"] = {"frequency_Hz": fr.frequency_Hz, "gain": fr.gain, "phase_deg": fr.phase_deg}
-        o.figures.update({"steps": float(fr.frequency_Hz.size), "min_frequency_Hz": float(fr.frequency_Hz[0]),
-                          "max_frequency_Hz": float(fr.frequency_Hz[-1])})
+        o.figures.update(
+            {
+                "steps": float(fr.frequency_Hz.size),
+                "min_frequency_Hz": float(fr.frequency_Hz[0]),
+                "max_frequency_Hz": float(fr.frequency_Hz[-1]),
+            }
+        )
         if fr.frequency_Hz.size >= 2:
             try:
                 bw = bandwidth_3dB(fr.frequency_Hz, fr.gain)
@@ -426,8 +490,15 @@ class CriterionCheck(Analysis):
             if self.err.n:
                 problems.append(f"rms = {rms:.0f} N > {crit.max_rms_force_error_N:g} N")
         msg = "; ".join(problems) if problems else f"|F - Fc| = {peak:.0f} N, rms {rms:.0f} N"
-        return {"criterion": crit.describe(), "segment": self.span.name, "segment_index": self.span.index,
-                "max_residual_force_N": crit.max_residual_force_N,
-                "max_rms_force_error_N": crit.max_rms_force_error_N, "settle_s": crit.settle_s,
-                "residual_force_N": _f(peak), "rms_force_error_N": _f(rms), "passed": not problems,
-                "message": f"{self.span.name}: {msg}"}
+        return {
+            "criterion": crit.describe(),
+            "segment": self.span.name,
+            "segment_index": self.span.index,
+            "max_residual_force_N": crit.max_residual_force_N,
+            "max_rms_force_error_N": crit.max_rms_force_error_N,
+            "settle_s": crit.settle_s,
+            "residual_force_N": _f(peak),
+            "rms_force_error_N": _f(rms),
+            "passed": not problems,
+            "message": f"{self.span.name}: {msg}",
+        }

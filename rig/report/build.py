@@ -56,8 +56,13 @@ def slug_for(path: Path, taken: set[str]) -> str:
     return slug
 
 
-def build_report(inputs: Sequence[str | Path], out_dir: str | Path, *, title: str = "Test report",
-                 progress: Callable[[str], None] | None = None) -> ReportOutcome:
+def build_report(
+    inputs: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    title: str = "Test report",
+    progress: Callable[[str], None] | None = None,
+) -> ReportOutcome:
     """Report every log named or found under ``inputs`` into ``out_dir``."""
     say = progress or (lambda _m: None)
     out = Path(out_dir)
@@ -73,6 +78,7 @@ def build_report(inputs: Sequence[str | Path], out_dir: str | Path, *, title: st
         say(f"reading {path}")
         try:
             with log:
+
                 def rows_done(done: int, total: int, name: str = path.name) -> None:
                     say(f"reading {name}: {100.0 * done / max(total, 1):3.0f} %")
 
@@ -101,8 +107,11 @@ def build_report(inputs: Sequence[str | Path], out_dir: str | Path, *, title: st
             p = out / FIGURE_DIR / ff.name
             p.write_bytes(ff.png)
             written.append(p)
-        for name, text in [("summary.json", summary.to_json(data))] + \
-                [(n, fn(data)) for n, fn in summary.CSV_FILES.items()] + [("report.html", page)]:
+        for name, text in (
+            [("summary.json", summary.to_json(data))]
+            + [(n, fn(data)) for n, fn in summary.CSV_FILES.items()]
+            + [("report.html", page)]
+        ):
             p = out / name
             p.write_text(text, encoding="utf-8", newline="\n")
             written.append(p)

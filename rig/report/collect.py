@@ -14,7 +14,7 @@ from pathlib import Path
 
 from rig.errors import LogError
 
-LOG_SUFFIXES = (".h5", ".hdf5", ".he5")   # what a directory search picks up (named files are always tried)
+LOG_SUFFIXES = (".h5", ".hdf5", ".he5")  # what a directory search picks up (named files are always tried)
 HASH_BLOCK = 1 << 20
 
 
@@ -37,8 +37,11 @@ def expand_inputs(inputs: Sequence[str | Path]) -> tuple[list[Path], list[InputF
         if p.is_dir():
             found = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in LOG_SUFFIXES)
             if not found:
-                failures.append(InputFailure(str(p), f"{p}: directory holds no log files "
-                                             f"({', '.join('*' + s for s in LOG_SUFFIXES)})"))
+                failures.append(
+                    InputFailure(
+                        str(p), f"{p}: directory holds no log files ({', '.join('*' + s for s in LOG_SUFFIXES)})"
+                    )
+                )
             candidates = found
         elif p.exists():
             candidates = [p]

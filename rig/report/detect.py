@@ -18,10 +18,10 @@ from rig.report.survey import Survey
 MIN_POSITION_AMPLITUDE_M = 0.5e-3
 MIN_FORCE_AMPLITUDE_N = 200.0
 MIN_RAMP_STEP_N = 1000.0
-MIN_RATE_N_S = 50.0         # slower than this the force command counts as holding
+MIN_RATE_N_S = 50.0  # slower than this the force command counts as holding
 MERGE_GAP_S = 0.05
-REGULARITY = 0.05           # crossing intervals within 5 % of their mean: one frequency
-STEADY_FRACTION = 0.97      # cycles with at least this share of the largest amplitude are steady
+REGULARITY = 0.05  # crossing intervals within 5 % of their mean: one frequency
+STEADY_FRACTION = 0.97  # cycles with at least this share of the largest amplitude are steady
 
 
 def _regions(s: Survey) -> list[tuple[int, int]]:
@@ -52,12 +52,18 @@ def _oscillation(t: np.ndarray, x: np.ndarray, min_amplitude: float) -> dict | N
     intervals = np.diff(tc)
     if intervals.std() > REGULARITY * intervals.mean():
         return {"regular": False}
-    amps = np.array([0.5 * (x[a:b + 1].max() - x[a:b + 1].min()) for a, b in zip(up[:-1], up[1:], strict=True)])
+    amps = np.array([0.5 * (x[a : b + 1].max() - x[a : b + 1].min()) for a, b in zip(up[:-1], up[1:], strict=True)])
     steady = np.flatnonzero(amps >= STEADY_FRACTION * amps.max())
     i0, i1 = int(steady[0]), int(steady[-1]) + 1
     f = (i1 - i0) / (tc[i1] - tc[i0]) if tc[i1] > tc[i0] else 1.0 / intervals.mean()
-    return {"regular": True, "t0": float(tc[i0]), "t1": float(tc[i1]), "frequency_Hz": float(f),
-            "amplitude": float(np.median(amps[i0:i1])), "cycles": float(i1 - i0)}
+    return {
+        "regular": True,
+        "t0": float(tc[i0]),
+        "t1": float(tc[i1]),
+        "frequency_Hz": float(f),
+        "amplitude": float(np.median(amps[i0:i1])),
+        "cycles": float(i1 - i0),
+    }
 
 
 def _force_stretches(t: np.ndarray, fc: np.ndarray) -> list[tuple[str, int, int]]:
@@ -98,27 +104,61 @@ def detect_spans(s: Survey, log_end_s: float) -> list[Span]:
         comp = bool(np.mean(s.compensation[a:b]) > 0.5)
         dist = _oscillation(t, s.position_command_m[a:b], MIN_POSITION_AMPLITUDE_M)
         if dist and dist["regular"]:
-            add(f"disturbance {dist['frequency_Hz']:.3g} Hz (detected)", "sine_disturbance", dist["t0"], dist["t1"],
-                {"amplitude_m": dist["amplitude"], "frequency_Hz": dist["frequency_Hz"], "cycles": dist["cycles"],
-                 "taper_cycles": 0.0}, comp)
+            add(
+                f"disturbance {dist['frequency_Hz']:.3g} Hz (detected)",
+                "sine_disturbance",
+                dist["t0"],
+                dist["t1"],
+                {
+                    "amplitude_m": dist["amplitude"],
+                    "frequency_Hz": dist["frequency_Hz"],
+                    "cycles": dist["cycles"],
+                    "taper_cycles": 0.0,
+                },
+                comp,
+            )
         fc = s.force_command_N[a:b]
         for what, i, j in _force_stretches(t, fc):
             t0, t1 = float(t[i]), float(t[min(j, t.size - 1)])
             if what == "ramp":
                 final = float(fc[j])
-                add(f"ramp to {final:.0f} N (detected)", "ramp", t0, min(t1, log_end_s),
-                    {"force_N": final, "duration_s": t1 - t0}, comp)
+                add(
+                    f"ramp to {final:.0f} N (detected)",
+                    "ramp",
+                    t0,
+                    min(t1, log_end_s),
+                    {"force_N": final, "duration_s": t1 - t0},
+                    comp,
+                )
                 continue
-            osc = _oscillation(t[i:j + 1], fc[i:j + 1], MIN_FORCE_AMPLITUDE_N)
+            osc = _oscillation(t[i : j + 1], fc[i : j + 1], MIN_FORCE_AMPLITUDE_N)
             if osc and osc["regular"]:
-                add(f"force sine {osc['frequency_Hz']:.3g} Hz (detected)", "sine_force", osc["t0"], osc["t1"],
-                    {"amplitude_N": osc["amplitude"], "frequency_Hz": osc["frequency_Hz"], "cycles": osc["cycles"],
-                     "taper_cycles": 0.0}, comp)
+                add(
+                    f"force sine {osc['frequency_Hz']:.3g} Hz (detected)",
+                    "sine_force",
+                    osc["t0"],
+                    osc["t1"],
+                    {
+                        "amplitude_N": osc["amplitude"],
+                        "frequency_Hz": osc["frequency_Hz"],
+                        "cycles": osc["cycles"],
+                        "taper_cycles": 0.0,
+                    },
+                    comp,
+                )
             elif osc is not None:
                 add("force sweep (detected)", "sweep", t0, t1, {}, comp)
     if not spans and s.t_s.size:
-        add("whole run (nothing recognised)", "unknown", float(s.t_s[0]), log_end_s, {},
-            bool(np.mean(s.compensation) > 0.5) if s.compensation.size else False)
+        add(
+            "whole run (nothing recognised)",
+            "unknown",
+            float(s.t_s[0]),
+            log_end_s,
+            {},
+            bool(np.mean(s.compensation) > 0.5) if s.compensation.size else False,
+        )
     spans.sort(key=lambda sp: sp.t_start_s)
-    return [Span(i, sp.name, sp.kind, sp.t_start_s, sp.t_end_s, sp.parameters, sp.speed_compensation, None,
-                 sp.source) for i, sp in enumerate(spans)]
+    return [
+        Span(i, sp.name, sp.kind, sp.t_start_s, sp.t_end_s, sp.parameters, sp.speed_compensation, None, sp.source)
+        for i, sp in enumerate(spans)
+    ]

@@ -45,7 +45,7 @@ class PullFeed:
         except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
             self._error = exc
             self._failed.set()
-        for _ in items:   # drain what the function left unread, so push() never blocks on a dead reader
+        for _ in items:  # drain what the function left unread, so push() never blocks on a dead reader
             pass
 
     def push(self, item: Any) -> None:

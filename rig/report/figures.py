@@ -25,7 +25,7 @@ from rig.report.pairing import Pair  # noqa: E402
 
 DPI = 100
 WIDTH_IN = 12.0
-MAX_SPAN_FIGURES = 12          # ramp and Bode figures per test
+MAX_SPAN_FIGURES = 12  # ramp and Bode figures per test
 COLORS = {"command": "#1f77b4", "response": "#d62728", "off": "#7f7f7f", "on": "#2ca02c", "third": "#9467bd"}
 
 
@@ -72,12 +72,22 @@ def _marks(ax: Any, test: TestResult) -> None:
 def time_histories(test: TestResult) -> FigureFile:
     """Force command and feedback, p1 and p2, dp, position and velocity (and flow) against time."""
     panels = [
-        ("force (kN)", [("force_command", 1e-3, "command F_c", COLORS["command"]),
-                        ("force", 1e-3, "feedback F", COLORS["response"])]),
+        (
+            "force (kN)",
+            [
+                ("force_command", 1e-3, "command F_c", COLORS["command"]),
+                ("force", 1e-3, "feedback F", COLORS["response"]),
+            ],
+        ),
         ("line pressure (MPa)", [("p1", 1e-6, "p1", COLORS["command"]), ("p2", 1e-6, "p2", COLORS["response"])]),
         ("pressure differential dp (MPa)", [("dp", 1e-6, "dp = p1 - p2", COLORS["third"])]),
-        ("position (mm)", [("position_command", 1e3, "command", COLORS["command"]),
-                           ("position", 1e3, "measured", COLORS["response"])]),
+        (
+            "position (mm)",
+            [
+                ("position_command", 1e3, "command", COLORS["command"]),
+                ("position", 1e3, "measured", COLORS["response"]),
+            ],
+        ),
         ("velocity (mm/s)", [("velocity", 1e3, "relative velocity", COLORS["third"])]),
     ]
     if "flow" in test.traces:
@@ -92,8 +102,7 @@ def time_histories(test: TestResult) -> FigureFile:
         if not any(drawn):
             ax.text(0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center", va="center", color="0.5")
     axes[-1].set_xlabel("time since run start (s)")
-    fig.suptitle(f"{test.name}: time histories (grey lines: segment starts; red dashed: trips and limits)",
-                 fontsize=11)
+    fig.suptitle(f"{test.name}: time histories (grey lines: segment starts; red dashed: trips and limits)", fontsize=11)
     fig.tight_layout()
     return FigureFile(f"{test.slug}-time.png", f"{test.name}: time histories", render(fig))
 
@@ -115,8 +124,9 @@ def ramp_figure(test: TestResult, sr: SpanResult) -> FigureFile | None:
         return None
     t, c, y = s["t_s"], s["command_N"], s["force_N"]
     tt, cc, yy, ee = _decimate(t, c, y, c - y)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(WIDTH_IN * 0.75, 6.0), sharex=True,
-                                 gridspec_kw={"height_ratios": [2, 1]})
+    fig, (a1, a2) = plt.subplots(
+        2, 1, figsize=(WIDTH_IN * 0.75, 6.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]}
+    )
     a1.plot(tt, cc * 1e-3, color=COLORS["command"], lw=1.0, label="command F_c")
     a1.plot(tt, yy * 1e-3, color=COLORS["response"], lw=1.0, label="response F")
     f = sr.figures
@@ -128,13 +138,16 @@ def ramp_figure(test: TestResult, sr: SpanResult) -> FigureFile | None:
     a1.legend(loc="lower right", fontsize=8)
     a2.plot(tt, ee * 1e-3, color=COLORS["third"], lw=0.9)
     _style(a2, "time since run start (s)", "tracking error F_c - F (kN)")
-    txt = (f"max error {_num(f.get('ramp_max_error_N'), 1e-3, 'kN')}, overshoot "
-           f"{_num(f.get('ramp_overshoot_pct'), 1.0, '%')}, lag {_num(f.get('ramp_lag_s'), 1e3, 'ms')}, "
-           f"2 % settling {_num(f.get('ramp_settling_time_s'), 1.0, 's')}")
+    txt = (
+        f"max error {_num(f.get('ramp_max_error_N'), 1e-3, 'kN')}, overshoot "
+        f"{_num(f.get('ramp_overshoot_pct'), 1.0, '%')}, lag {_num(f.get('ramp_lag_s'), 1e3, 'ms')}, "
+        f"2 % settling {_num(f.get('ramp_settling_time_s'), 1.0, 's')}"
+    )
     a1.set_title(f"{test.name}: {sr.span.name} (Figure 8 style)\n{txt}", fontsize=10)
     fig.tight_layout()
-    return FigureFile(f"{test.slug}-ramp-{sr.span.index}.png", f"{test.name}: {sr.span.name}: ramp response",
-                      render(fig))
+    return FigureFile(
+        f"{test.slug}-ramp-{sr.span.index}.png", f"{test.name}: {sr.span.name}: ramp response", render(fig)
+    )
 
 
 def _num(x: float | None, scale: float, unit: str) -> str:
@@ -155,18 +168,28 @@ def bode_figure(test: TestResult, sr: SpanResult) -> FigureFile | None:
     if bw is not None:
         for ax in (a1, a2):
             ax.axvline(bw, color=COLORS["response"], lw=0.9, ls=":")
-        a1.annotate(f"-3 dB at {bw:.3g} Hz", (bw, ref - 3.0), textcoords="offset points", xytext=(6, 6),
-                    fontsize=9, color=COLORS["response"])
+        a1.annotate(
+            f"-3 dB at {bw:.3g} Hz",
+            (bw, ref - 3.0),
+            textcoords="offset points",
+            xytext=(6, 6),
+            fontsize=9,
+            color=COLORS["response"],
+        )
     _style(a1, None, "gain |F / F_c| (dB)")
     a1.legend(loc="lower left", fontsize=8)
     a2.semilogx(f, np.unwrap(ph, period=360.0), "o-", color=COLORS["third"], ms=4)
     _style(a2, "frequency (Hz)", "phase of F relative to F_c (deg)")
     p10 = sr.figures.get("phase_10Hz_deg")
-    a1.set_title(f"{test.name}: {sr.span.name} (Figure 9 style): bandwidth {_num(bw, 1.0, 'Hz')}, "
-                 f"phase at 10 Hz {_num(p10, 1.0, 'deg')}", fontsize=10)
+    a1.set_title(
+        f"{test.name}: {sr.span.name} (Figure 9 style): bandwidth {_num(bw, 1.0, 'Hz')}, "
+        f"phase at 10 Hz {_num(p10, 1.0, 'deg')}",
+        fontsize=10,
+    )
     fig.tight_layout()
-    return FigureFile(f"{test.slug}-bode-{sr.span.index}.png", f"{test.name}: {sr.span.name}: frequency response",
-                      render(fig))
+    return FigureFile(
+        f"{test.slug}-bode-{sr.span.index}.png", f"{test.name}: {sr.span.name}: frequency response", render(fig)
+    )
 
 
 def pair_figure(pair: Pair, number: int) -> FigureFile | None:
@@ -176,8 +199,11 @@ def pair_figure(pair: Pair, number: int) -> FigureFile | None:
     if "dp" not in wo or "dp" not in wn:
         return None
     fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 3.8))
-    panels = [("dp", 1e-6, "pressure differential dp (MPa)"), ("force_error", 1e-3, "residual force F - F_c (kN)"),
-              ("position", 1e3, "position (mm)")]
+    panels = [
+        ("dp", 1e-6, "pressure differential dp (MPa)"),
+        ("force_error", 1e-3, "residual force F - F_c (kN)"),
+        ("position", 1e3, "position (mm)"),
+    ]
     for ax, (name, scale, ylabel) in zip(axes, panels, strict=True):
         for w, label, color in ((wo, "compensation off", COLORS["off"]), (wn, "compensation on", COLORS["on"])):
             if name in w:
@@ -193,8 +219,12 @@ def pair_figure(pair: Pair, number: int) -> FigureFile | None:
 
 def flow_figure(tests: Sequence[TestResult]) -> FigureFile | None:
     """Mean |flow| of every disturbance segment (the paper sizes the supply from it: 6.7 l/min)."""
-    rows = [(f"{t.slug}: {sr.span.name}", sr.figures["mean_abs_flow_l_min"]) for t in tests for sr in t.spans
-            if sr.span.kind == "sine_disturbance" and sr.figures.get("mean_abs_flow_l_min") is not None]
+    rows = [
+        (f"{t.slug}: {sr.span.name}", sr.figures["mean_abs_flow_l_min"])
+        for t in tests
+        for sr in t.spans
+        if sr.span.kind == "sine_disturbance" and sr.figures.get("mean_abs_flow_l_min") is not None
+    ]
     if not rows:
         return None
     fig, ax = plt.subplots(figsize=(WIDTH_IN * 0.75, 0.35 * len(rows) + 1.6))

@@ -45,7 +45,7 @@ def fmt(x: Any, digits: int = 4) -> str:
         return "yes" if x else "no"
     if isinstance(x, float):
         if 1e4 <= abs(x) < 1e15:
-            return f"{x:,.0f}"                # 232,000 as the paper writes it, not 2.32e+05
+            return f"{x:,.0f}"  # 232,000 as the paper writes it, not 2.32e+05
         return f"{x:.{digits}g}"
     if isinstance(x, int) and abs(x) >= 10_000:
         return f"{x:,}"
@@ -78,13 +78,16 @@ def verdict_cell(passed: bool | None) -> tuple[str, str]:
 
 def figure(ff: FigureFile) -> str:
     data = base64.b64encode(ff.png).decode("ascii")
-    return (f'<figure><img src="data:image/png;base64,{data}" alt="{esc(ff.caption)}">'
-            f"<figcaption>{esc(ff.caption)} (figures/{esc(ff.name)})</figcaption></figure>")
+    return (
+        f'<figure><img src="data:image/png;base64,{data}" alt="{esc(ff.caption)}">'
+        f"<figcaption>{esc(ff.caption)} (figures/{esc(ff.name)})</figcaption></figure>"
+    )
 
 
 def definition_table(items: Mapping[str, Any]) -> str:
-    return table(["item", "value"], [[k, v if not isinstance(v, (dict, list)) else _compact(v)]
-                                     for k, v in items.items()])
+    return table(
+        ["item", "value"], [[k, v if not isinstance(v, (dict, list)) else _compact(v)] for k, v in items.items()]
+    )
 
 
 def _compact(v: Any) -> str:
@@ -95,19 +98,33 @@ def _compact(v: Any) -> str:
 
 KEY_FIGURES: dict[str, list[tuple[str, str, float, str]]] = {
     # kind -> (figure, label, scale, unit)
-    "sine_disturbance": [("dp_amplitude_Pa", "dp ±", 1e-6, "MPa"), ("residual_force_N", "residual ±", 1.0, "N"),
-                         ("displacement_amplitude_m", "displacement ±", 1e3, "mm"),
-                         ("artificial_stiffness_N_m", "artificial stiffness", 1.0, "N/m"),
-                         ("stiffness_ratio", "/ passive k", 1.0, ""),
-                         ("mean_abs_flow_l_min", "mean |Q|", 1.0, "l/min")],
-    "sine_force": [("force_command_amplitude_N", "F_c ±", 1.0, "N"), ("gain", "gain", 1.0, ""),
-                   ("phase_deg", "phase", 1.0, "deg"), ("force_error_amplitude_N", "error ±", 1.0, "N")],
-    "ramp": [("ramp_max_error_N", "max error", 1.0, "N"), ("ramp_overshoot_pct", "overshoot", 1.0, "%"),
-             ("ramp_lag_s", "lag", 1e3, "ms"), ("ramp_settling_time_s", "2 % settling", 1.0, "s")],
+    "sine_disturbance": [
+        ("dp_amplitude_Pa", "dp ±", 1e-6, "MPa"),
+        ("residual_force_N", "residual ±", 1.0, "N"),
+        ("displacement_amplitude_m", "displacement ±", 1e3, "mm"),
+        ("artificial_stiffness_N_m", "artificial stiffness", 1.0, "N/m"),
+        ("stiffness_ratio", "/ passive k", 1.0, ""),
+        ("mean_abs_flow_l_min", "mean |Q|", 1.0, "l/min"),
+    ],
+    "sine_force": [
+        ("force_command_amplitude_N", "F_c ±", 1.0, "N"),
+        ("gain", "gain", 1.0, ""),
+        ("phase_deg", "phase", 1.0, "deg"),
+        ("force_error_amplitude_N", "error ±", 1.0, "N"),
+    ],
+    "ramp": [
+        ("ramp_max_error_N", "max error", 1.0, "N"),
+        ("ramp_overshoot_pct", "overshoot", 1.0, "%"),
+        ("ramp_lag_s", "lag", 1e3, "ms"),
+        ("ramp_settling_time_s", "2 % settling", 1.0, "s"),
+    ],
     "sweep": [("bandwidth_3dB_Hz", "-3 dB bandwidth", 1.0, "Hz"), ("phase_10Hz_deg", "phase at 10 Hz", 1.0, "deg")],
 }
-DEFAULT_FIGURES = [("mean_force_command_N", "mean F_c", 1.0, "N"), ("rms_force_error_N", "rms error", 1.0, "N"),
-                   ("max_abs_force_error_N", "max |error|", 1.0, "N")]
+DEFAULT_FIGURES = [
+    ("mean_force_command_N", "mean F_c", 1.0, "N"),
+    ("rms_force_error_N", "rms error", 1.0, "N"),
+    ("max_abs_force_error_N", "max |error|", 1.0, "N"),
+]
 
 
 def key_figures(seg: Mapping[str, Any]) -> str:
@@ -123,18 +140,40 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     run = t["run"]
     out = [f'<section id="test-{esc(t["slug"])}">', f"<h2>Test: {esc(run.get('test_name') or t['slug'])}</h2>"]
     status_cls = "pass" if run.get("status") == "completed" else "fail"
-    out.append(f'<p>File <code>{esc(t["file"])}</code> (sha256 <code>{esc(t["sha256"][:16])}…</code>), ended '
-               f'<span class="{status_cls}">{esc(run.get("status"))}</span>'
-               f'{": " + esc(run.get("reason")) if run.get("reason") else ""}.</p>')
+    out.append(
+        f"<p>File <code>{esc(t['file'])}</code> (sha256 <code>{esc(t['sha256'][:16])}…</code>), ended "
+        f'<span class="{status_cls}">{esc(run.get("status"))}</span>'
+        f"{': ' + esc(run.get('reason')) if run.get('reason') else ''}.</p>"
+    )
     if not run.get("complete"):
-        out.append(f'<p class="warn">Incomplete log: {esc(run.get("incomplete_note"))}. '
-                   "Reported with what it holds.</p>")
+        out.append(
+            f'<p class="warn">Incomplete log: {esc(run.get("incomplete_note"))}. Reported with what it holds.</p>'
+        )
     for n in t["notes"]:
         out.append(f'<p class="muted">{esc(n)}</p>')
-    what = {k: run.get(k) for k in ("procedure_name", "campaign", "operator", "backend", "seed", "software_version",
-                                    "git_commit", "git_dirty", "start_time_utc", "end_time_utc", "rate_Hz", "rows",
-                                    "duration_s", "procedure_sha256", "config_sha256", "passive_stiffness_N_m",
-                                    "actuator_area_m2", "dropped_rows")}
+    what = {
+        k: run.get(k)
+        for k in (
+            "procedure_name",
+            "campaign",
+            "operator",
+            "backend",
+            "seed",
+            "software_version",
+            "git_commit",
+            "git_dirty",
+            "start_time_utc",
+            "end_time_utc",
+            "rate_Hz",
+            "rows",
+            "duration_s",
+            "procedure_sha256",
+            "config_sha256",
+            "passive_stiffness_N_m",
+            "actuator_area_m2",
+            "dropped_rows",
+        )
+    }
     what["parameters"] = run.get("parameters") or {}
     what["segments from"] = t["segment_source"]
     out.append("<h3>What was run</h3>")
@@ -142,11 +181,22 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     out.append("<h3>Segments</h3>")
     rows, cls = [], []
     for s in t["segments"]:
-        rows.append([s["index"], s["name"], s["kind"], s["t_start_s"], s["duration_s"],
-                     fmt(s["compensation_on"]), key_figures(s), "; ".join(s["notes"])])
+        rows.append(
+            [
+                s["index"],
+                s["name"],
+                s["kind"],
+                s["t_start_s"],
+                s["duration_s"],
+                fmt(s["compensation_on"]),
+                key_figures(s),
+                "; ".join(s["notes"]),
+            ]
+        )
         cls.append(["", "", "", "", "", "", "", "warn" if s["notes"] else ""])
-    out.append(table(["#", "segment", "kind", "start (s)", "duration (s)", "speed comp.", "key figures", "notes"],
-                     rows, cls))
+    out.append(
+        table(["#", "segment", "kind", "start (s)", "duration (s)", "speed comp.", "key figures", "notes"], rows, cls)
+    )
     for s in t["segments"]:
         figs = sorted(s["figures"].items())
         out.append(f"<details><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
@@ -156,20 +206,41 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
         out.append("</details>")
     if t["acceptance"]:
         out.append("<h3>Acceptance</h3>")
-        out.append(table(["criterion", "segment", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"],
-                         [[v["criterion"], v["segment"], v["residual_force_N"], v["rms_force_error_N"],
-                           verdict_cell(v["passed"]), v["message"]] for v in t["acceptance"]]))
+        out.append(
+            table(
+                ["criterion", "segment", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"],
+                [
+                    [
+                        v["criterion"],
+                        v["segment"],
+                        v["residual_force_N"],
+                        v["rms_force_error_N"],
+                        verdict_cell(v["passed"]),
+                        v["message"],
+                    ]
+                    for v in t["acceptance"]
+                ],
+            )
+        )
     out.append("<h3>Figures</h3>")
     out.extend(figure(ff) for ff in figures)
     out.append("<h3>Events and trips</h3>")
     if t["trips"]:
         out.append('<p class="error">' + esc(f"{len(t['trips'])} trip, limit or fault event(s):") + "</p>")
-        out.append(table(["time (s)", "kind", "state", "message"],
-                         [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["trips"]],
-                         [["", "fail", "", ""] for _ in t["trips"]]))
+        out.append(
+            table(
+                ["time (s)", "kind", "state", "message"],
+                [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["trips"]],
+                [["", "fail", "", ""] for _ in t["trips"]],
+            )
+        )
     out.append(f"<details><summary>All {t['events_total']} events</summary>")
-    out.append(table(["time (s)", "kind", "state", "message"],
-                     [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["events"]]))
+    out.append(
+        table(
+            ["time (s)", "kind", "state", "message"],
+            [[e["time_s"], e["kind"], e["state"], e["message"]] for e in t["events"]],
+        )
+    )
     if t["events_total"] > len(t["events"]):
         out.append(f'<p class="muted">first {len(t["events"])} shown; summary.json holds the same.</p>')
     out.append("</details>")
@@ -177,55 +248,140 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     return "\n".join(out)
 
 
-def page(data: Mapping[str, Any], test_figures: Mapping[str, Sequence[FigureFile]],
-         pair_figures: Sequence[FigureFile], flow: FigureFile | None, title: str = "Test report") -> str:
+def page(
+    data: Mapping[str, Any],
+    test_figures: Mapping[str, Sequence[FigureFile]],
+    pair_figures: Sequence[FigureFile],
+    flow: FigureFile | None,
+    title: str = "Test report",
+) -> str:
     """The whole report as HTML text."""
     tests, failures = data["tests"], data["failures"]
-    out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">', f"<title>{esc(title)}</title>",
-           f"<style>{CSS}</style>", "</head>", "<body>", f"<h1>{esc(title)}</h1>"]
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        "<head>",
+        '<meta charset="utf-8">',
+        f"<title>{esc(title)}</title>",
+        f"<style>{CSS}</style>",
+        "</head>",
+        "<body>",
+        f"<h1>{esc(title)}</h1>",
+    ]
     acc = data["acceptance"]
-    out.append(f"<p>{len(tests)} log(s) reported, {len(failures)} input(s) failed; acceptance: {acc['passed']} of "
-               f"{acc['criteria']} criteria passed. Made by {esc(data['report']['generator'])} from the logs alone: "
-               "regenerating it from the same logs gives the same report.</p>")
-    out.append("<nav><ul>" + "".join(f'<li><a href="#{a}">{esc(b)}</a></li>' for a, b in (
-        ("inputs", "Inputs"), ("campaign", "Campaign beside the paper"), ("pairs", "Speed compensation pairs"),
-        ("acceptance", "Acceptance"), ("flow", "Flow consumption"))) +
-        "".join(f'<li><a href="#test-{esc(t["slug"])}">Test: {esc(t["run"].get("test_name") or t["slug"])}</a></li>'
-                for t in tests) + "</ul></nav>")
+    out.append(
+        f"<p>{len(tests)} log(s) reported, {len(failures)} input(s) failed; acceptance: {acc['passed']} of "
+        f"{acc['criteria']} criteria passed. Made by {esc(data['report']['generator'])} from the logs alone: "
+        "regenerating it from the same logs gives the same report.</p>"
+    )
+    out.append(
+        "<nav><ul>"
+        + "".join(
+            f'<li><a href="#{a}">{esc(b)}</a></li>'
+            for a, b in (
+                ("inputs", "Inputs"),
+                ("campaign", "Campaign beside the paper"),
+                ("pairs", "Speed compensation pairs"),
+                ("acceptance", "Acceptance"),
+                ("flow", "Flow consumption"),
+            )
+        )
+        + "".join(
+            f'<li><a href="#test-{esc(t["slug"])}">Test: {esc(t["run"].get("test_name") or t["slug"])}</a></li>'
+            for t in tests
+        )
+        + "</ul></nav>"
+    )
     out.append('<section id="inputs"><h2>Inputs</h2>')
     for f in failures:
         out.append(f'<p class="error">{esc(f["message"])}</p>')
-    out.append(table(["input", "status"], [[i["path"], i["status"]] for i in data["inputs"]],
-                     [["", "pass" if i["status"] == "reported" else "fail"] for i in data["inputs"]]))
+    out.append(
+        table(
+            ["input", "status"],
+            [[i["path"], i["status"]] for i in data["inputs"]],
+            [["", "pass" if i["status"] == "reported" else "fail"] for i in data["inputs"]],
+        )
+    )
     out.append("</section>")
     out.append('<section id="campaign"><h2>Campaign beside the paper (section 6)</h2>')
-    out.append(table(["figure", "paper", "source", "measured", "measured / paper", "test", "segment"],
-                     [[r["key"], r["paper"], r["paper_source"], r["measured"], r["ratio"], r["test"],
-                       r["segment"] if r["segment"] is not None else r["note"]] for r in data["paper"]]))
+    out.append(
+        table(
+            ["figure", "paper", "source", "measured", "measured / paper", "test", "segment"],
+            [
+                [
+                    r["key"],
+                    r["paper"],
+                    r["paper_source"],
+                    r["measured"],
+                    r["ratio"],
+                    r["test"],
+                    r["segment"] if r["segment"] is not None else r["note"],
+                ]
+                for r in data["paper"]
+            ],
+        )
+    )
     out.append("</section>")
     out.append('<section id="pairs"><h2>Speed compensation: pairs</h2>')
     if data["pairs"]:
-        out.append("<p>Reduction factor = dp amplitude without / with compensation; artificial stiffness = residual "
-                   "force amplitude / displacement amplitude, beside the passive lateral stiffness k.</p>")
-        out.append(table(["case", "without (test: segment)", "with (test: segment)", "reduction factor",
-                          "residual off (N)", "residual on (N)", "k_art off (N/m)", "k_art on (N/m)", "k (N/m)",
-                          "k_art on / k"],
-                         [[p["case"], f"{p['off']['test']}: {p['off']['segment']}",
-                           f"{p['on']['test']}: {p['on']['segment']}", p["figures"]["reduction_factor"],
-                           p["figures"]["residual_force_off_N"], p["figures"]["residual_force_on_N"],
-                           p["figures"]["artificial_stiffness_off_N_m"], p["figures"]["artificial_stiffness_on_N_m"],
-                           p["figures"]["passive_stiffness_N_m"], p["figures"]["stiffness_ratio_on"]]
-                          for p in data["pairs"]]))
+        out.append(
+            "<p>Reduction factor = dp amplitude without / with compensation; artificial stiffness = residual "
+            "force amplitude / displacement amplitude, beside the passive lateral stiffness k.</p>"
+        )
+        out.append(
+            table(
+                [
+                    "case",
+                    "without (test: segment)",
+                    "with (test: segment)",
+                    "reduction factor",
+                    "residual off (N)",
+                    "residual on (N)",
+                    "k_art off (N/m)",
+                    "k_art on (N/m)",
+                    "k (N/m)",
+                    "k_art on / k",
+                ],
+                [
+                    [
+                        p["case"],
+                        f"{p['off']['test']}: {p['off']['segment']}",
+                        f"{p['on']['test']}: {p['on']['segment']}",
+                        p["figures"]["reduction_factor"],
+                        p["figures"]["residual_force_off_N"],
+                        p["figures"]["residual_force_on_N"],
+                        p["figures"]["artificial_stiffness_off_N_m"],
+                        p["figures"]["artificial_stiffness_on_N_m"],
+                        p["figures"]["passive_stiffness_N_m"],
+                        p["figures"]["stiffness_ratio_on"],
+                    ]
+                    for p in data["pairs"]
+                ],
+            )
+        )
         out.extend(figure(ff) for ff in pair_figures)
     else:
         out.append('<p class="muted">No disturbance was run both with and without speed compensation.</p>')
     if data["unpaired"]:
-        out.append("<p class=\"muted\">Unpaired disturbances: " + esc(", ".join(
-            f"{u['test']}: {u['segment']}" for u in data["unpaired"])) + "</p>")
+        out.append(
+            '<p class="muted">Unpaired disturbances: '
+            + esc(", ".join(f"{u['test']}: {u['segment']}" for u in data["unpaired"]))
+            + "</p>"
+        )
     out.append("</section>")
     out.append('<section id="acceptance"><h2>Acceptance</h2>')
-    rows = [[t["slug"], v["criterion"], v["residual_force_N"], v["rms_force_error_N"], verdict_cell(v["passed"]),
-             v["message"]] for t in tests for v in t["acceptance"]]
+    rows = [
+        [
+            t["slug"],
+            v["criterion"],
+            v["residual_force_N"],
+            v["rms_force_error_N"],
+            verdict_cell(v["passed"]),
+            v["message"],
+        ]
+        for t in tests
+        for v in t["acceptance"]
+    ]
     if rows:
         out.append(table(["test", "criterion", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"], rows))
     else:

@@ -30,10 +30,33 @@ from rig.report.spans import (
 from rig.report.survey import Survey, survey
 
 CHUNK_ROWS = 65536
-READ_CHANNELS = ("time", "force_command", "force", "p1", "p2", "dp", "velocity", "position_command", "position",
-                 "speed_compensation", "state", "supply_pressure", "valve_command")
-PLOT_CHANNELS = ("force_command", "force", "p1", "p2", "dp", "position_command", "position", "velocity",
-                 "speed_compensation", "flow")
+READ_CHANNELS = (
+    "time",
+    "force_command",
+    "force",
+    "p1",
+    "p2",
+    "dp",
+    "velocity",
+    "position_command",
+    "position",
+    "speed_compensation",
+    "state",
+    "supply_pressure",
+    "valve_command",
+)
+PLOT_CHANNELS = (
+    "force_command",
+    "force",
+    "p1",
+    "p2",
+    "dp",
+    "position_command",
+    "position",
+    "velocity",
+    "speed_compensation",
+    "flow",
+)
 TRIP_KINDS = ("limit", "trip", "fault", "estop", "error", "overflow", "procedure")
 TRIP_STATES = ("tripped", "estopped")
 MAX_EVENTS = 5000
@@ -88,14 +111,40 @@ def run_description(log: Any) -> dict[str, Any]:
     """What was run, on what, by whom and how it ended: the log's provenance, without host details."""
     meta = log.metadata
     info = log.run_info
-    keys = ("software_version", "git_commit", "git_dirty", "start_time_utc", "end_time_utc", "procedure_sha256",
-            "config_sha256", "created_by", "format_version", "dropped_rows", "dropped_blocks", "rejected_blocks")
+    keys = (
+        "software_version",
+        "git_commit",
+        "git_dirty",
+        "start_time_utc",
+        "end_time_utc",
+        "procedure_sha256",
+        "config_sha256",
+        "created_by",
+        "format_version",
+        "dropped_rows",
+        "dropped_blocks",
+        "rejected_blocks",
+    )
     out: dict[str, Any] = {k: _text(meta.get(k)) for k in keys}
-    out.update({"test_name": info.test_name, "campaign": info.campaign, "procedure_name": info.procedure_name,
-                "operator": info.operator, "backend": info.backend, "seed": info.seed, "notes": info.notes,
-                "parameters": info.parameters, "rate_Hz": log.rate_Hz, "status": log.status, "reason": log.reason,
-                "complete": log.complete, "incomplete_note": log.incomplete_note, "rows": int(log.rows),
-                "duration_s": float(log.duration_s)})
+    out.update(
+        {
+            "test_name": info.test_name,
+            "campaign": info.campaign,
+            "procedure_name": info.procedure_name,
+            "operator": info.operator,
+            "backend": info.backend,
+            "seed": info.seed,
+            "notes": info.notes,
+            "parameters": info.parameters,
+            "rate_Hz": log.rate_Hz,
+            "status": log.status,
+            "reason": log.reason,
+            "complete": log.complete,
+            "incomplete_note": log.incomplete_note,
+            "rows": int(log.rows),
+            "duration_s": float(log.duration_s),
+        }
+    )
     libs = meta.get("libraries", {})
     out["libraries"] = {k: _text(v) for k, v in sorted(libs.items())} if isinstance(libs, dict) else {}
     return out
@@ -125,10 +174,25 @@ def _fill_from_signals(span: Span, s: Survey) -> Span:
     f = osc["frequency_Hz"]
     # the steady cycles as measured, in the segment's terms: taper before them, cycles up to their end
     taper = max(0.0, (osc["t0"] - span.t_start_s) * f)
-    params = {key: osc["amplitude"], "frequency_Hz": f, "cycles": (osc["t1"] - span.t_start_s) * f + taper,
-              "taper_cycles": taper, "measured_from_signals": True}
-    return Span(span.index, span.name, span.kind, span.t_start_s, span.t_end_s, params, span.speed_compensation,
-                span.planned_duration_s, span.source, span.segment)
+    params = {
+        key: osc["amplitude"],
+        "frequency_Hz": f,
+        "cycles": (osc["t1"] - span.t_start_s) * f + taper,
+        "taper_cycles": taper,
+        "measured_from_signals": True,
+    }
+    return Span(
+        span.index,
+        span.name,
+        span.kind,
+        span.t_start_s,
+        span.t_end_s,
+        params,
+        span.speed_compensation,
+        span.planned_duration_s,
+        span.source,
+        span.segment,
+    )
 
 
 def plan_spans(log: Any, events: list, proc: Any, log_start_s: float, log_end_s: float) -> tuple[list[Span], str]:
@@ -169,8 +233,9 @@ def _route(windows: list[an.Window], t: np.ndarray, chunk: dict[str, np.ndarray]
             w.sink({k: v[i:j] for k, v in chunk.items()})
 
 
-def analyse_log(log: Any, path: Path, sha256: str, slug: str,
-                progress: Callable[[int, int], None] | None = None) -> TestResult:
+def analyse_log(
+    log: Any, path: Path, sha256: str, slug: str, progress: Callable[[int, int], None] | None = None
+) -> TestResult:
     """Every figure of one open log (one pass over its rows)."""
     info = log.run_info
     desc = run_description(log)
@@ -213,20 +278,36 @@ def analyse_log(log: Any, path: Path, sha256: str, slug: str,
             if nxt is not None and nxt.kind == "hold" and abs(nxt.t_start_s - sp.t_end_s) < 2 * dt:
                 after = min(nxt.duration_s, an.RAMP_AFTER_MAX_S)
             final = p.get("force_N") if isinstance(p.get("force_N"), (int, float)) else None
-            analyses.append((k, "ramp", an.RampAnalysis(sp, None if final is None else float(final),
-                                                        min(sp.t_end_s + after, log_end), rate, t_first)))
+            analyses.append(
+                (
+                    k,
+                    "ramp",
+                    an.RampAnalysis(
+                        sp, None if final is None else float(final), min(sp.t_end_s + after, log_end), rate, t_first
+                    ),
+                )
+            )
         elif sp.kind == "sweep":
             analyses.append((k, "sweep", an.SweepAnalysis(sp, rate)))
     checks: list[an.CriterionCheck] = []
     not_run: list[dict[str, Any]] = []
-    for crit in (proc.acceptance if proc is not None else ()):
+    for crit in proc.acceptance if proc is not None else ():
         targets = [sp for sp in spans if crit.segment is None or sp.name == crit.segment]
         if not targets:
-            not_run.append({"criterion": crit.describe(), "segment": crit.segment or "", "segment_index": None,
-                            "max_residual_force_N": crit.max_residual_force_N,
-                            "max_rms_force_error_N": crit.max_rms_force_error_N, "settle_s": crit.settle_s,
-                            "residual_force_N": None, "rms_force_error_N": None, "passed": False,
-                            "message": f"segment {crit.segment!r} did not run"})
+            not_run.append(
+                {
+                    "criterion": crit.describe(),
+                    "segment": crit.segment or "",
+                    "segment_index": None,
+                    "max_residual_force_N": crit.max_residual_force_N,
+                    "max_rms_force_error_N": crit.max_rms_force_error_N,
+                    "settle_s": crit.settle_s,
+                    "residual_force_N": None,
+                    "rms_force_error_N": None,
+                    "passed": False,
+                    "message": f"segment {crit.segment!r} did not run",
+                }
+            )
         checks.extend(an.CriterionCheck(crit, sp) for sp in targets)
 
     windows = sorted((w for _, _, a in analyses for w in a.windows()), key=lambda w: w.t_a)
@@ -266,18 +347,30 @@ def analyse_log(log: Any, path: Path, sha256: str, slug: str,
         results.append(SpanResult(sp, merged.figures, merged.info, merged.notes, merged.series))
 
     acceptance = [c.verdict() for c in checks] + not_run
-    acceptance.sort(key=lambda v: (v["segment_index"] if v["segment_index"] is not None else 1 << 30,
-                                   v["criterion"]))
+    acceptance.sort(key=lambda v: (v["segment_index"] if v["segment_index"] is not None else 1 << 30, v["criterion"]))
     ev_rows = [event_row(e) for e in events]
-    trips = [r for r in ev_rows if r["kind"] in TRIP_KINDS or (r["kind"] == "state" and
-                                                               str(r["data"].get("to", "")) in TRIP_STATES)]
+    trips = [
+        r
+        for r in ev_rows
+        if r["kind"] in TRIP_KINDS or (r["kind"] == "state" and str(r["data"].get("to", "")) in TRIP_STATES)
+    ]
     traces = {n: env.trace(n) for n in PLOT_CHANNELS if env.has(n)}
-    return TestResult(path, slug, sha256, desc, results, acceptance, ev_rows[:MAX_EVENTS], len(ev_rows), trips,
-                      traces, notes, source)
+    return TestResult(
+        path, slug, sha256, desc, results, acceptance, ev_rows[:MAX_EVENTS], len(ev_rows), trips, traces, notes, source
+    )
 
 
-def _read_pass(log: Any, control: Any, truth: Any, windows: list[an.Window], env: EnvelopeSet, t_first: float,
-               dt: float, area: float, progress: Callable[[int, int], None] | None) -> None:
+def _read_pass(
+    log: Any,
+    control: Any,
+    truth: Any,
+    windows: list[an.Window],
+    env: EnvelopeSet,
+    t_first: float,
+    dt: float,
+    area: float,
+    progress: Callable[[int, int], None] | None,
+) -> None:
     """The one pass: blocks of rows, derived channels, envelopes, and each window's rows to its analysis."""
     row0 = 0
     for chunk in control:
@@ -295,8 +388,11 @@ def _read_pass(log: Any, control: Any, truth: Any, windows: list[an.Window], env
         if "force" in c and "force_command" in c:
             c["force_error"] = c["force"] - c["force_command"]
         flow = c.get("actuator_flow")
-        c["flow"] = flow if flow is not None and np.isfinite(flow).all() else (
-            c["velocity"] * area if "velocity" in c else np.full(n, np.nan))
+        c["flow"] = (
+            flow
+            if flow is not None and np.isfinite(flow).all()
+            else (c["velocity"] * area if "velocity" in c else np.full(n, np.nan))
+        )
         env.push(row0, c["time"], c)
         _route(windows, c["time"], c, 0.5 * dt)
         row0 += n
@@ -306,5 +402,10 @@ def _read_pass(log: Any, control: Any, truth: Any, windows: list[an.Window], env
 
 def event_row(e: Any) -> dict[str, Any]:
     t = e.time_s
-    return {"time_s": t if isinstance(t, float) and math.isfinite(t) else None, "kind": e.kind, "state": e.state,
-            "message": e.message, "data": e.data}
+    return {
+        "time_s": t if isinstance(t, float) and math.isfinite(t) else None,
+        "kind": e.kind,
+        "state": e.state,
+        "message": e.message,
+        "data": e.data,
+    }

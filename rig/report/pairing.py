@@ -23,9 +23,9 @@ from rig.report.metrics import SpanResult, TestResult
 class DisturbanceCase:
     """What makes two disturbance segments comparable."""
 
-    force_N: float         # mean force command, rounded to 100 N
-    amplitude_m: float     # disturbance amplitude, rounded to 0.1 mm
-    frequency_Hz: float    # rounded to 4 significant digits
+    force_N: float  # mean force command, rounded to 100 N
+    amplitude_m: float  # disturbance amplitude, rounded to 0.1 mm
+    frequency_Hz: float  # rounded to 4 significant digits
 
     @property
     def label(self) -> str:
@@ -54,8 +54,7 @@ def disturbance_case(sr: SpanResult) -> DisturbanceCase | None:
     f, force = fig.get("frequency_Hz"), fig.get("mean_force_command_N")
     if amp is None or f is None or force is None:
         return None
-    return DisturbanceCase(round(force / 100.0) * 100.0 + 0.0, round(float(amp) * 1e4) / 1e4,
-                           _round_sig(float(f)))
+    return DisturbanceCase(round(force / 100.0) * 100.0 + 0.0, round(float(amp) * 1e4) / 1e4, _round_sig(float(f)))
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
@@ -69,15 +68,18 @@ def pair_figures(off: SpanResult, on: SpanResult) -> dict[str, float | None]:
     fo, fn = off.figures, on.figures
     return {
         "reduction_factor": _ratio(fo.get("dp_amplitude_Pa"), fn.get("dp_amplitude_Pa")),
-        "dp_amplitude_off_Pa": fo.get("dp_amplitude_Pa"), "dp_amplitude_on_Pa": fn.get("dp_amplitude_Pa"),
-        "residual_force_off_N": fo.get("residual_force_N"), "residual_force_on_N": fn.get("residual_force_N"),
+        "dp_amplitude_off_Pa": fo.get("dp_amplitude_Pa"),
+        "dp_amplitude_on_Pa": fn.get("dp_amplitude_Pa"),
+        "residual_force_off_N": fo.get("residual_force_N"),
+        "residual_force_on_N": fn.get("residual_force_N"),
         "residual_reduction_factor": _ratio(fo.get("residual_force_N"), fn.get("residual_force_N")),
         "displacement_amplitude_off_m": fo.get("displacement_amplitude_m"),
         "displacement_amplitude_on_m": fn.get("displacement_amplitude_m"),
         "artificial_stiffness_off_N_m": fo.get("artificial_stiffness_N_m"),
         "artificial_stiffness_on_N_m": fn.get("artificial_stiffness_N_m"),
         "passive_stiffness_N_m": fn.get("passive_stiffness_N_m"),
-        "stiffness_ratio_off": fo.get("stiffness_ratio"), "stiffness_ratio_on": fn.get("stiffness_ratio"),
+        "stiffness_ratio_off": fo.get("stiffness_ratio"),
+        "stiffness_ratio_on": fn.get("stiffness_ratio"),
     }
 
 
@@ -90,11 +92,15 @@ class Pair:
 
     def as_dict(self) -> dict[str, Any]:
         (to, so), (tn, sn) = self.off, self.on
-        return {"case": self.case.label, "force_N": self.case.force_N, "amplitude_m": self.case.amplitude_m,
-                "frequency_Hz": self.case.frequency_Hz,
-                "off": {"test": to.slug, "segment": so.span.name, "segment_index": so.span.index},
-                "on": {"test": tn.slug, "segment": sn.span.name, "segment_index": sn.span.index},
-                "figures": dict(self.figures)}
+        return {
+            "case": self.case.label,
+            "force_N": self.case.force_N,
+            "amplitude_m": self.case.amplitude_m,
+            "frequency_Hz": self.case.frequency_Hz,
+            "off": {"test": to.slug, "segment": so.span.name, "segment_index": so.span.index},
+            "on": {"test": tn.slug, "segment": sn.span.name, "segment_index": sn.span.index},
+            "figures": dict(self.figures),
+        }
 
 
 def find_pairs(tests: Sequence[TestResult]) -> tuple[list[Pair], list[tuple[TestResult, SpanResult]]]:

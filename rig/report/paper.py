@@ -50,15 +50,23 @@ def span_measures(sr: SpanResult) -> list[tuple[str, float | None]]:
             if comp:
                 dp = fig.get("dp_amplitude_Pa")
                 out.append((f"dp_MPa_{fk}_{qk}_comp", None if dp is None else dp / 1e6))
-        if abs(case.amplitude_m - FLOW_AMPLITUDE_M) <= AMPLITUDE_TOL_M and \
-                abs(case.frequency_Hz - FLOW_FREQUENCY_HZ) < 1e-3:
+        if (
+            abs(case.amplitude_m - FLOW_AMPLITUDE_M) <= AMPLITUDE_TOL_M
+            and abs(case.frequency_Hz - FLOW_FREQUENCY_HZ) < 1e-3
+        ):
             out.append(("flow_lpm_20mm_0.5Hz", fig.get("mean_abs_flow_l_min")))
     elif kind == "ramp":
         final, height = fig.get("ramp_final_N"), fig.get("ramp_step_height_N")
-        if final is not None and height is not None and abs(final - RAMP_FINAL_N) <= RAMP_TOL_N and \
-                abs(height - RAMP_FINAL_N) <= 2 * RAMP_TOL_N:
-            out += [("ramp_55kN_max_error_N", fig.get("ramp_max_error_N")),
-                    ("ramp_55kN_overshoot_pct", fig.get("ramp_overshoot_pct"))]
+        if (
+            final is not None
+            and height is not None
+            and abs(final - RAMP_FINAL_N) <= RAMP_TOL_N
+            and abs(height - RAMP_FINAL_N) <= 2 * RAMP_TOL_N
+        ):
+            out += [
+                ("ramp_55kN_max_error_N", fig.get("ramp_max_error_N")),
+                ("ramp_55kN_overshoot_pct", fig.get("ramp_overshoot_pct")),
+            ]
     elif kind == "sweep":
         amp = p.get("amplitude_N")
         if isinstance(amp, (int, float)) and abs(amp - SWEEP_AMPLITUDE_N) <= SWEEP_TOL_N:
@@ -72,16 +80,23 @@ def comparison(tests: Sequence[TestResult], pairs: Sequence[Pair]) -> list[dict[
     for t in tests:
         for sr in t.spans:
             for key, value in span_measures(sr):
-                found.setdefault(key, []).append({"measured": value, "test": t.slug, "segment": sr.span.name,
-                                                  "segment_index": sr.span.index})
+                found.setdefault(key, []).append(
+                    {"measured": value, "test": t.slug, "segment": sr.span.name, "segment_index": sr.span.index}
+                )
     for pr in pairs:
         if abs(pr.case.amplitude_m - DISTURBANCE_M) > AMPLITUDE_TOL_M:
             continue
         key = f"reduction_factor_{force_key(pr.case.force_N)}_{frequency_key(pr.case.frequency_Hz)}"
         (to, so), (tn, sn) = pr.off, pr.on
         where = f"{so.span.name} / {sn.span.name}" if to is tn else f"{so.span.name} / {tn.slug}: {sn.span.name}"
-        found.setdefault(key, []).append({"measured": pr.figures.get("reduction_factor"), "test": to.slug,
-                                          "segment": where, "segment_index": so.span.index})
+        found.setdefault(key, []).append(
+            {
+                "measured": pr.figures.get("reduction_factor"),
+                "test": to.slug,
+                "segment": where,
+                "segment_index": so.span.index,
+            }
+        )
     rows: list[dict[str, Any]] = []
     keys = list(PAPER) + sorted(k for k in found if k not in PAPER)
     for key in keys:
@@ -91,8 +106,16 @@ def comparison(tests: Sequence[TestResult], pairs: Sequence[Pair]) -> list[dict[
         for m in found.get(key, [None]):
             measured = None if m is None else m["measured"]
             ratio = measured / paper_value if measured is not None and paper_value else None
-            rows.append({"key": key, "paper": paper_value, "paper_source": source, "measured": measured,
-                         "ratio": ratio, "test": None if m is None else m["test"],
-                         "segment": None if m is None else m["segment"],
-                         "note": "" if m is not None else "not measured by these logs"})
+            rows.append(
+                {
+                    "key": key,
+                    "paper": paper_value,
+                    "paper_source": source,
+                    "measured": measured,
+                    "ratio": ratio,
+                    "test": None if m is None else m["test"],
+                    "segment": None if m is None else m["segment"],
+                    "note": "" if m is not None else "not measured by these logs",
+                }
+            )
     return rows

@@ -31,14 +31,14 @@ class Span:
 
     index: int
     name: str
-    kind: str                           # ramp, hold, sine_disturbance, sine_force, sweep, curve, unknown
+    kind: str  # ramp, hold, sine_disturbance, sine_force, sweep, curve, unknown
     t_start_s: float
     t_end_s: float
-    parameters: dict[str, Any]          # the segment's table (kind-specific keys, SI units)
-    speed_compensation: bool | None     # as the supervisor or procedure declared it
+    parameters: dict[str, Any]  # the segment's table (kind-specific keys, SI units)
+    speed_compensation: bool | None  # as the supervisor or procedure declared it
     planned_duration_s: float | None
-    source: str                         # events | procedure | signals
-    segment: Any = field(default=None, compare=False, repr=False)   # rebuilt rig.procedure segment
+    source: str  # events | procedure | signals
+    segment: Any = field(default=None, compare=False, repr=False)  # rebuilt rig.procedure segment
 
     @property
     def duration_s(self) -> float:
@@ -85,7 +85,7 @@ def load_procedure_info(text: str, parameters: Mapping[str, Any], config: Any) -
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError:
-        return None                     # a Python procedure (or not a procedure): nothing to rebuild
+        return None  # a Python procedure (or not a procedure): nothing to rebuild
     if "segment" not in data:
         return None
     head = data.get("procedure", {}) if isinstance(data.get("procedure", {}), dict) else {}
@@ -171,21 +171,49 @@ def spans_from_events(events: Sequence[Event], procedure: ProcedureInfo | None, 
                 seg = cand
                 params = segment_table(cand)
         planned = d.get("duration_s")
-        planned_f = float(planned) if isinstance(planned, (int, float)) else (
-            float(seg.duration_s) if seg is not None else None)
+        planned_f = (
+            float(planned)
+            if isinstance(planned, (int, float))
+            else (float(seg.duration_s) if seg is not None else None)
+        )
         comp = d.get("speed_compensation")
-        spans.append(Span(index, name, kind, float(e.time_s), float(max(t_end, e.time_s)), params,
-                          comp if isinstance(comp, bool) else None, planned_f, "events", seg))
+        spans.append(
+            Span(
+                index,
+                name,
+                kind,
+                float(e.time_s),
+                float(max(t_end, e.time_s)),
+                params,
+                comp if isinstance(comp, bool) else None,
+                planned_f,
+                "events",
+                seg,
+            )
+        )
     return spans
 
 
-def spans_from_boundaries(segments: Sequence[Any], starts_s: Sequence[float], end_s: float,
-                          source: str = "procedure") -> list[Span]:
+def spans_from_boundaries(
+    segments: Sequence[Any], starts_s: Sequence[float], end_s: float, source: str = "procedure"
+) -> list[Span]:
     """Spans for procedure segments whose start times were found (by counting running cycles)."""
     spans = []
     for i, t0 in enumerate(starts_s):
         seg = segments[i]
         t1 = starts_s[i + 1] if i + 1 < len(starts_s) else end_s
-        spans.append(Span(i, seg.name, seg.kind, float(t0), float(max(t1, t0)), segment_table(seg),
-                          seg.speed_compensation, float(seg.duration_s), source, seg))
+        spans.append(
+            Span(
+                i,
+                seg.name,
+                seg.kind,
+                float(t0),
+                float(max(t1, t0)),
+                segment_table(seg),
+                seg.speed_compensation,
+                float(seg.duration_s),
+                source,
+                seg,
+            )
+        )
     return spans

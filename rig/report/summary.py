@@ -43,38 +43,72 @@ def plain(value: Any) -> Any:
 
 def segment_dict(sr: SpanResult) -> dict[str, Any]:
     sp = sr.span
-    return {"index": sp.index, "name": sp.name, "kind": sp.kind, "t_start_s": sp.t_start_s, "t_end_s": sp.t_end_s,
-            "duration_s": sp.duration_s, "planned_duration_s": sp.planned_duration_s, "completed": sp.completed,
-            "speed_compensation_declared": sp.speed_compensation, "compensation_on": compensation_on(sr),
-            "source": sp.source, "parameters": dict(sp.parameters), "figures": dict(sr.figures),
-            "info": dict(sr.info), "notes": list(sr.notes)}
+    return {
+        "index": sp.index,
+        "name": sp.name,
+        "kind": sp.kind,
+        "t_start_s": sp.t_start_s,
+        "t_end_s": sp.t_end_s,
+        "duration_s": sp.duration_s,
+        "planned_duration_s": sp.planned_duration_s,
+        "completed": sp.completed,
+        "speed_compensation_declared": sp.speed_compensation,
+        "compensation_on": compensation_on(sr),
+        "source": sp.source,
+        "parameters": dict(sp.parameters),
+        "figures": dict(sr.figures),
+        "info": dict(sr.info),
+        "notes": list(sr.notes),
+    }
 
 
 def test_dict(t: TestResult) -> dict[str, Any]:
     passed = [v["passed"] for v in t.acceptance]
-    return {"slug": t.slug, "file": t.path.name, "sha256": t.sha256, "run": t.info, "notes": list(t.notes),
-            "segment_source": t.segment_source, "segments": [segment_dict(s) for s in t.spans],
-            "acceptance": t.acceptance, "acceptance_passed": all(passed) if passed else None,
-            "events_total": t.events_total, "events": t.events, "trips": t.trips}
+    return {
+        "slug": t.slug,
+        "file": t.path.name,
+        "sha256": t.sha256,
+        "run": t.info,
+        "notes": list(t.notes),
+        "segment_source": t.segment_source,
+        "segments": [segment_dict(s) for s in t.spans],
+        "acceptance": t.acceptance,
+        "acceptance_passed": all(passed) if passed else None,
+        "events_total": t.events_total,
+        "events": t.events,
+        "trips": t.trips,
+    }
 
 
-def summary(tests: Sequence[TestResult], failures: Sequence[InputFailure], inputs: Sequence[tuple[str, str]],
-            pairs: Sequence[Pair], unpaired: Sequence[tuple[TestResult, SpanResult]],
-            paper_rows: Sequence[Mapping[str, Any]], generator: str) -> dict[str, Any]:
+def summary(
+    tests: Sequence[TestResult],
+    failures: Sequence[InputFailure],
+    inputs: Sequence[tuple[str, str]],
+    pairs: Sequence[Pair],
+    unpaired: Sequence[tuple[TestResult, SpanResult]],
+    paper_rows: Sequence[Mapping[str, Any]],
+    generator: str,
+) -> dict[str, Any]:
     """The whole report as one JSON-ready dict."""
     verdicts = [v for t in tests for v in t.acceptance]
     n_pass = sum(1 for v in verdicts if v["passed"])
-    return plain({
-        "report": {"format": REPORT_FORMAT, "format_version": REPORT_FORMAT_VERSION, "generator": generator},
-        "inputs": [{"path": p, "status": s} for p, s in inputs],
-        "failures": [{"path": f.path, "message": f.message} for f in failures],
-        "tests": [test_dict(t) for t in tests],
-        "pairs": [p.as_dict() for p in pairs],
-        "unpaired": [{"test": t.slug, "segment": s.span.name, "segment_index": s.span.index} for t, s in unpaired],
-        "paper": list(paper_rows),
-        "acceptance": {"criteria": len(verdicts), "passed": n_pass, "failed": len(verdicts) - n_pass,
-                       "all_passed": n_pass == len(verdicts)},
-    })
+    return plain(
+        {
+            "report": {"format": REPORT_FORMAT, "format_version": REPORT_FORMAT_VERSION, "generator": generator},
+            "inputs": [{"path": p, "status": s} for p, s in inputs],
+            "failures": [{"path": f.path, "message": f.message} for f in failures],
+            "tests": [test_dict(t) for t in tests],
+            "pairs": [p.as_dict() for p in pairs],
+            "unpaired": [{"test": t.slug, "segment": s.span.name, "segment_index": s.span.index} for t, s in unpaired],
+            "paper": list(paper_rows),
+            "acceptance": {
+                "criteria": len(verdicts),
+                "passed": n_pass,
+                "failed": len(verdicts) - n_pass,
+                "all_passed": n_pass == len(verdicts),
+            },
+        }
+    )
 
 
 def to_json(data: Mapping[str, Any]) -> str:
@@ -104,17 +138,42 @@ def segments_csv(data: Mapping[str, Any]) -> str:
     """One row per segment of every test: identity, then every figure (columns sorted)."""
     names = sorted({k for t in data["tests"] for s in t["segments"] for k in s["figures"]})
     head = ["test", "file", "segment_index", "segment", "kind", "compensation_on", "t_start_s", "t_end_s", "completed"]
-    rows = [[t["slug"], t["file"], s["index"], s["name"], s["kind"], s["compensation_on"], s["t_start_s"],
-             s["t_end_s"], s["completed"], *[s["figures"].get(k) for k in names]]
-            for t in data["tests"] for s in t["segments"]]
+    rows = [
+        [
+            t["slug"],
+            t["file"],
+            s["index"],
+            s["name"],
+            s["kind"],
+            s["compensation_on"],
+            s["t_start_s"],
+            s["t_end_s"],
+            s["completed"],
+            *[s["figures"].get(k) for k in names],
+        ]
+        for t in data["tests"]
+        for s in t["segments"]
+    ]
     return _csv(head + names, rows)
 
 
 def pairs_csv(data: Mapping[str, Any]) -> str:
     names = sorted({k for p in data["pairs"] for k in p["figures"]})
     head = ["case", "force_N", "amplitude_m", "frequency_Hz", "off_test", "off_segment", "on_test", "on_segment"]
-    rows = [[p["case"], p["force_N"], p["amplitude_m"], p["frequency_Hz"], p["off"]["test"], p["off"]["segment"],
-             p["on"]["test"], p["on"]["segment"], *[p["figures"].get(k) for k in names]] for p in data["pairs"]]
+    rows = [
+        [
+            p["case"],
+            p["force_N"],
+            p["amplitude_m"],
+            p["frequency_Hz"],
+            p["off"]["test"],
+            p["off"]["segment"],
+            p["on"]["test"],
+            p["on"]["segment"],
+            *[p["figures"].get(k) for k in names],
+        ]
+        for p in data["pairs"]
+    ]
     return _csv(head + names, rows)
 
 
@@ -124,11 +183,26 @@ def paper_csv(data: Mapping[str, Any]) -> str:
 
 
 def acceptance_csv(data: Mapping[str, Any]) -> str:
-    head = ["test", "criterion", "segment", "segment_index", "max_residual_force_N", "residual_force_N",
-            "max_rms_force_error_N", "rms_force_error_N", "settle_s", "passed", "message"]
+    head = [
+        "test",
+        "criterion",
+        "segment",
+        "segment_index",
+        "max_residual_force_N",
+        "residual_force_N",
+        "max_rms_force_error_N",
+        "rms_force_error_N",
+        "settle_s",
+        "passed",
+        "message",
+    ]
     rows = [[t["slug"], *[v[k] for k in head[1:]]] for t in data["tests"] for v in t["acceptance"]]
     return _csv(head, rows)
 
 
-CSV_FILES = {"summary.csv": segments_csv, "pairs.csv": pairs_csv, "paper.csv": paper_csv,
-             "acceptance.csv": acceptance_csv}
+CSV_FILES = {
+    "summary.csv": segments_csv,
+    "pairs.csv": pairs_csv,
+    "paper.csv": paper_csv,
+    "acceptance.csv": acceptance_csv,
+}

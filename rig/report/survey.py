@@ -28,9 +28,9 @@ class Survey:
     force_command_N: np.ndarray
     position_command_m: np.ndarray
     compensation: np.ndarray
-    running: np.ndarray                 # 1 where the state channel says running
+    running: np.ndarray  # 1 where the state channel says running
     segment_starts_s: tuple[float, ...]
-    running_end_s: float | None         # one period after the last running row
+    running_end_s: float | None  # one period after the last running row
     has_state: bool
 
 
@@ -40,8 +40,11 @@ def survey(log, planned_cycles: Sequence[int] = (), max_points: int = MAX_POINTS
     wanted = [n for n in SURVEY_CHANNELS if n in names]
     stride = max(1, math.ceil(log.rows / max_points))
     dt = 1.0 / log.rate_Hz
-    bounds = np.concatenate([[0], np.cumsum(np.asarray(planned_cycles, dtype=np.int64))])[:-1] \
-        if len(planned_cycles) else np.empty(0, dtype=np.int64)
+    bounds = (
+        np.concatenate([[0], np.cumsum(np.asarray(planned_cycles, dtype=np.int64))])[:-1]
+        if len(planned_cycles)
+        else np.empty(0, dtype=np.int64)
+    )
     starts: list[float] = []
     parts: dict[str, list[np.ndarray]] = {n: [] for n in SURVEY_CHANNELS}
     running_count = 0
@@ -83,5 +86,14 @@ def survey(log, planned_cycles: Sequence[int] = (), max_points: int = MAX_POINTS
         running_end = min(acc, t_end_log) if planned_cycles else None
     else:
         running_end = None if last_running_t is None else last_running_t + dt
-    return Survey(stride, cat["time"], cat["force_command"], cat["position_command"], cat["speed_compensation"],
-                  running, tuple(starts), running_end, has_state)
+    return Survey(
+        stride,
+        cat["time"],
+        cat["force_command"],
+        cat["position_command"],
+        cat["speed_compensation"],
+        running,
+        tuple(starts),
+        running_end,
+        has_state,
+    )

@@ -43,13 +43,13 @@ _I = CONTROL_INDEX
 I_TIME, I_SEQ, I_FC, I_F = _I["time"], _I["seq"], _I["force_command"], _I["force"]
 I_P1, I_P2, I_DP, I_PS, I_V = _I["p1"], _I["p2"], _I["dp"], _I["supply_pressure"], _I["velocity"]
 I_XC, I_X, I_VALVE = _I["position_command"], _I["position"], _I["valve_command"]
-I_LAW0, I_LAW1 = _I["V_I"], _I["Y"] + 1          # V_I, V_P, V_D, V_C, V_S, X, Y: law outputs 2..8
+I_LAW0, I_LAW1 = _I["V_I"], _I["Y"] + 1  # V_I, V_P, V_D, V_C, V_S, X, Y: law outputs 2..8
 I_COMP, I_SOL, I_BYP, I_STATE = _I["speed_compensation"], _I["solenoid"], _I["bypass_open"], _I["state"]
 I_PERIOD, I_LATE, I_COMPUTE = _I["period"], _I["lateness"], _I["compute"]
 assert [n for n in _I if I_LAW0 <= _I[n] < I_LAW1] == ["V_I", "V_P", "V_D", "V_C", "V_S", "X", "Y"]
 
 RUN_STATUSES = ("completed", "stopped", "tripped", "estopped", "error")
-TIMING_LIMITS = ("act", "indicate")   # what overrun-kind limits do: their configured action, or only indicate
+TIMING_LIMITS = ("act", "indicate")  # what overrun-kind limits do: their configured action, or only indicate
 _STATUS_RANK = {"completed": 0, "stopped": 1, "error": 2, "tripped": 3, "estopped": 4}
 
 
@@ -57,7 +57,7 @@ _STATUS_RANK = {"completed": 0, "stopped": 1, "error": 2, "tripped": 3, "estoppe
 class RunResult:
     """How a run ended, and what happened in it."""
 
-    status: str                           # completed | stopped | tripped | estopped | error
+    status: str  # completed | stopped | tripped | estopped | error
     reason: str
     start_time_s: float
     end_time_s: float
@@ -107,9 +107,18 @@ def _toward(value: float, target: float, step: float) -> float:
 class Supervisor:
     """Runs the rig through one backend; whatever happens it ends in the safe state and says why."""
 
-    def __init__(self, config: RigConfig, backend: Backend, *, stream: Stream | None = None,
-                 law: Any = None, realtime: bool | None = None, settings: SupervisorSettings | None = None,
-                 pacer_factory: Any = None, timing_limits: str = "act") -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        backend: Backend,
+        *,
+        stream: Stream | None = None,
+        law: Any = None,
+        realtime: bool | None = None,
+        settings: SupervisorSettings | None = None,
+        pacer_factory: Any = None,
+        timing_limits: str = "act",
+    ) -> None:
         """``timing_limits="indicate"``: the overrun-kind limits (a late cycle) only indicate, whatever
         their configured action. For a lockstep simulator paced to the wall clock: its plant does not
         advance while the loop is late, so a late cycle harms nothing physical. Recorded as an info
@@ -119,17 +128,19 @@ class Supervisor:
         self.stream = stream if stream is not None else Stream()
         self.settings = settings if settings is not None else supervisor_settings(config)
         if timing_limits not in TIMING_LIMITS:
-            raise ConfigError(f"Supervisor: timing_limits = {timing_limits!r}: expected one of "
-                              f"{', '.join(TIMING_LIMITS)}")
+            raise ConfigError(
+                f"Supervisor: timing_limits = {timing_limits!r}: expected one of {', '.join(TIMING_LIMITS)}"
+            )
         self.timing_limits = timing_limits
         specs = limits_config(config).detector
-        self.relaxed_limits: tuple[str, ...] = ()    # overrun limits made 'indicate' by timing_limits
+        self.relaxed_limits: tuple[str, ...] = ()  # overrun limits made 'indicate' by timing_limits
         if timing_limits == "indicate":
             self.relaxed_limits = tuple(d.name for d in specs if d.kind == "overrun" and d.action != "indicate")
             specs = tuple(_indicating(d) for d in specs)
         self.limits = LimitChecker(specs)
         if law is None:
             from rig.control.law import AdaptiveForceLaw
+
             law = AdaptiveForceLaw.from_config(config)
         self.law = law
         self._law_array = getattr(law, "step_array", None)
@@ -221,8 +232,7 @@ class Supervisor:
         """Publish the partial sample block now."""
         self._pub.flush()
 
-    def run(self, procedure: Iterable[Segment], *, max_cycles: int | None = None,
-            name: str | None = None) -> RunResult:
+    def run(self, procedure: Iterable[Segment], *, max_cycles: int | None = None, name: str | None = None) -> RunResult:
         """Arm, run ``procedure``, then stop safely; returns how it ended (for scripts).
 
         Blocks the calling thread, which becomes the control loop; operator commands from other
@@ -236,23 +246,29 @@ class Supervisor:
             if self.state is State.OFF:
                 self.open()
             if self.state is not State.READY:
-                raise TransitionError(f"run refused in state {self.state.label}: the rig must be ready "
-                                      "(reset a trip or emergency stop first)")
+                raise TransitionError(
+                    f"run refused in state {self.state.label}: the rig must be ready "
+                    "(reset a trip or emergency stop first)"
+                )
             self._check_can_arm()
             session = self._enter_realtime()
             if self.realtime:
                 for _ in range(round(self.settings.paced_warmup_s * self.rate_Hz)):
                     self._guarded_cycle()
                     if self.state is not State.READY:
-                        raise TransitionError(f"run refused: the rig left ready during the warm-up "
-                                              f"(now {self.state.label})")
+                        raise TransitionError(
+                            f"run refused: the rig left ready during the warm-up (now {self.state.label})"
+                        )
             self._begin_run(procedure, auto_run=True, source="script", name=name)
             self._operator_event("arm", True, "arm (run requested)", "script")
             self._enter_arming("run requested")
             start = self.cycle
             while self._run is not None:
-                if max_cycles is not None and self.cycle - start >= max_cycles and \
-                        self.state in (State.ARMING, State.ARMED, State.RUNNING, State.HOLDING):
+                if (
+                    max_cycles is not None
+                    and self.cycle - start >= max_cycles
+                    and self.state in (State.ARMING, State.ARMED, State.RUNNING, State.HOLDING)
+                ):
                     self._run.end_as("stopped", f"max_cycles {max_cycles} reached")
                     self._transition("stop", f"max_cycles {max_cycles} reached")
                 self._guarded_cycle()
@@ -264,8 +280,7 @@ class Supervisor:
         assert self.last_result is not None
         result = self.last_result
         if result.status == "error" and result.error is not None:
-            raise ProcedureError(f"procedure failed; the rig was stopped safely: {result.error}") \
-                from result.error
+            raise ProcedureError(f"procedure failed; the rig was stopped safely: {result.error}") from result.error
         return result
 
     def start_thread(self) -> threading.Thread:
@@ -276,8 +291,7 @@ class Supervisor:
             self.open()
         self._shutdown.clear()
         started = threading.Event()
-        self._thread = threading.Thread(target=self._thread_main, args=(started,), name="rig-supervisor",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._thread_main, args=(started,), name="rig-supervisor", daemon=True)
         self._thread.start()
         started.wait(5.0)
         return self._thread
@@ -300,8 +314,7 @@ class Supervisor:
             started.set()
             try:
                 s = self.settings
-                grace = (self._max_force / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s
-                         + 1.0)
+                grace = self._max_force / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1.0
                 shutdown_at: float | None = None
                 while True:
                     if self._shutdown.is_set():
@@ -328,8 +341,11 @@ class Supervisor:
         self.pacer = self._pacer_factory()
         for note in session.notes:
             self.realtime_notes.append(note.message)
-            self._event("info", f"realtime: {note.message}", {"realtime": note.feature, "granted": note.granted,
-                                                               "method": self.pacer.method})
+            self._event(
+                "info",
+                f"realtime: {note.message}",
+                {"realtime": note.feature, "granted": note.granted, "method": self.pacer.method},
+            )
         return session
 
     # -- the cycle -------------------------------------------------------------------------------
@@ -358,8 +374,9 @@ class Supervisor:
             elif self.state not in (State.TRIPPED, State.ESTOPPED, State.OFF):
                 self._end_run_as("tripped" if isinstance(exc, BackendError) else "error", reason, exc)
                 self._transition("trip", f"loop failed: {reason}")
-            self._event("error", f"control loop failed, rig made safe: {reason}",
-                        {"error": reason, "type": type(exc).__name__})
+            self._event(
+                "error", f"control loop failed, rig made safe: {reason}", {"error": reason, "type": type(exc).__name__}
+            )
             if self._run is not None:
                 self._finish_run()
             self._pub.flush()
@@ -504,9 +521,17 @@ class Supervisor:
         if seg is not None:
             if seg.speed_compensation is not None:
                 self._comp = bool(seg.speed_compensation)
-            self._event("segment", f"segment {runner.index}: {seg.name} ({seg.kind}, {seg.duration_s:g} s)",
-                        {"index": runner.index, "name": seg.name, "kind": seg.kind,
-                         "duration_s": float(seg.duration_s), "speed_compensation": self._comp})
+            self._event(
+                "segment",
+                f"segment {runner.index}: {seg.name} ({seg.kind}, {seg.duration_s:g} s)",
+                {
+                    "index": runner.index,
+                    "name": seg.name,
+                    "kind": seg.kind,
+                    "duration_s": float(seg.duration_s),
+                    "speed_compensation": self._comp,
+                },
+            )
         if sp is None:
             self._end_run_as("completed", "procedure completed")
             self._transition("complete", "procedure completed")
@@ -526,26 +551,30 @@ class Supervisor:
         ok_s = sample.supply_pressure_Pa >= s.arm_min_supply_pressure_Pa
         ok_b = not sample.bypass_open
         if ok_p and ok_s and ok_b:
-            self._transition("armed", f"armed after {self.time_s - self._state_t:.3f} s: line pressures "
-                             f"{sample.p1_Pa / 1e6:.2f} / {sample.p2_Pa / 1e6:.2f} MPa, bypass closed")
+            self._transition(
+                "armed",
+                f"armed after {self.time_s - self._state_t:.3f} s: line pressures "
+                f"{sample.p1_Pa / 1e6:.2f} / {sample.p2_Pa / 1e6:.2f} MPa, bypass closed",
+            )
             return
         if self.time_s - self._state_t >= s.arm_timeout_s:
             causes = []
             if not ok_s:
-                causes.append(f"supply pressure {sample.supply_pressure_Pa:.4g} Pa below "
-                              f"{s.arm_min_supply_pressure_Pa:g} Pa")
+                causes.append(
+                    f"supply pressure {sample.supply_pressure_Pa:.4g} Pa below {s.arm_min_supply_pressure_Pa:g} Pa"
+                )
             if not ok_p:
-                causes.append(f"line pressures p1 {sample.p1_Pa:.4g} Pa, p2 {sample.p2_Pa:.4g} Pa "
-                              f"(need {s.arm_min_line_pressure_Pa:g} Pa each)")
+                causes.append(
+                    f"line pressures p1 {sample.p1_Pa:.4g} Pa, p2 {sample.p2_Pa:.4g} Pa "
+                    f"(need {s.arm_min_line_pressure_Pa:g} Pa each)"
+                )
             if not ok_b:
                 causes.append("bypass valves still open")
-            value = sample.supply_pressure_Pa if not ok_s else (min(sample.p1_Pa, sample.p2_Pa) if not ok_p
-                                                                else 1.0)
+            value = sample.supply_pressure_Pa if not ok_s else (min(sample.p1_Pa, sample.p2_Pa) if not ok_p else 1.0)
             thr = s.arm_min_supply_pressure_Pa if not ok_s else (s.arm_min_line_pressure_Pa if not ok_p else 0.0)
             channel = "supply_pressure" if not ok_s else ("p1" if not ok_p else "bypass_open")
             msg = f"arm_timeout: not armed after {s.arm_timeout_s:g} s: {'; '.join(causes)} -> trip"
-            self._act_on_limits([Firing("arm_timeout", "interlock", channel, "trip", float(value), float(thr),
-                                        msg)])
+            self._act_on_limits([Firing("arm_timeout", "interlock", channel, "trip", float(value), float(thr), msg)])
 
     def _stopping_step(self, sample: Sample) -> None:
         s = self.settings
@@ -560,19 +589,33 @@ class Supervisor:
             bypass_ok = sample.bypass_open
             supply_ok = sample.supply_pressure_Pa < s.safe_supply_pressure_Pa
             if bypass_ok and supply_ok:
-                self._transition("stopped", f"de-energised: bypass open, supply "
-                                 f"{sample.supply_pressure_Pa / 1e6:.2f} MPa")
+                self._transition(
+                    "stopped", f"de-energised: bypass open, supply {sample.supply_pressure_Pa / 1e6:.2f} MPa"
+                )
             elif t - self._phase_t >= s.disarm_timeout_s:
                 if not supply_ok:
-                    f = Firing("shutoff_response", "interlock", "supply_pressure", "trip",
-                               float(sample.supply_pressure_Pa), s.safe_supply_pressure_Pa,
-                               f"shutoff_response: supply pressure {sample.supply_pressure_Pa:.4g} Pa still above "
-                               f"{s.safe_supply_pressure_Pa:g} Pa {s.disarm_timeout_s:g} s after de-energising "
-                               "the shutoff valve -> trip")
+                    f = Firing(
+                        "shutoff_response",
+                        "interlock",
+                        "supply_pressure",
+                        "trip",
+                        float(sample.supply_pressure_Pa),
+                        s.safe_supply_pressure_Pa,
+                        f"shutoff_response: supply pressure {sample.supply_pressure_Pa:.4g} Pa still above "
+                        f"{s.safe_supply_pressure_Pa:g} Pa {s.disarm_timeout_s:g} s after de-energising "
+                        "the shutoff valve -> trip",
+                    )
                 else:
-                    f = Firing("bypass_response", "interlock", "bypass_open", "trip", 0.0, 1.0,
-                               f"bypass_response: bypass valves not open {s.disarm_timeout_s:g} s after "
-                               "de-energising the shutoff valve -> trip")
+                    f = Firing(
+                        "bypass_response",
+                        "interlock",
+                        "bypass_open",
+                        "trip",
+                        0.0,
+                        1.0,
+                        f"bypass_response: bypass valves not open {s.disarm_timeout_s:g} s after "
+                        "de-energising the shutoff valve -> trip",
+                    )
                 self._act_on_limits([f])
 
     def _release(self) -> None:
@@ -624,8 +667,10 @@ class Supervisor:
         if cmd == "reset":
             s = self.settings
             if sample is not None and not sample.supply_pressure_Pa < s.safe_supply_pressure_Pa:
-                raise TransitionError(f"reset refused: supply pressure {sample.supply_pressure_Pa:.4g} Pa is "
-                                      f"above {s.safe_supply_pressure_Pa:g} Pa (shutoff valve still open?)")
+                raise TransitionError(
+                    f"reset refused: supply pressure {sample.supply_pressure_Pa:.4g} Pa is "
+                    f"above {s.safe_supply_pressure_Pa:g} Pa (shutoff valve still open?)"
+                )
             if sample is not None and not sample.bypass_open:
                 raise TransitionError("reset refused: the bypass valves do not report open")
             self._operator_event(cmd, True, "reset", src)
@@ -639,13 +684,13 @@ class Supervisor:
 
     def _operator_event(self, cmd: str, accepted: bool, message: str, source: str) -> None:
         text = f"{source} {cmd}" + ("" if accepted else f" refused: {message}")
-        self._event("operator", text, {"command": cmd, "accepted": accepted, "source": source,
-                                       "message": message})
+        self._event("operator", text, {"command": cmd, "accepted": accepted, "source": source, "message": message})
 
     def _check_can_arm(self) -> None:
         if not self._has_trip_limits:
-            raise TransitionError(f"arm refused: no trip limit detectors are configured "
-                                  f"([[limits.detector]] in {self.config.source})")
+            raise TransitionError(
+                f"arm refused: no trip limit detectors are configured ([[limits.detector]] in {self.config.source})"
+            )
 
     # -- runs ---------------------------------------------------------------------------------------
     def _begin_run(self, procedure: Any, auto_run: bool, source: str, name: str | None = None) -> None:
@@ -655,8 +700,9 @@ class Supervisor:
             iter(procedure)
         except TypeError:
             raise ProcedureError(f"procedure {procedure!r}: not an iterable of segments") from None
-        name = name or getattr(procedure, "name", None) or getattr(procedure, "__name__", None) \
-            or type(procedure).__name__
+        name = (
+            name or getattr(procedure, "name", None) or getattr(procedure, "__name__", None) or type(procedure).__name__
+        )
         self._run = _Run(self.time_s, self.cycle, procedure, auto_run)
         self._event("run_start", f"run started: {name}", {"procedure": str(name), "source": source})
         self._note_timing_limits()
@@ -666,9 +712,12 @@ class Supervisor:
         if self.timing_limits != "indicate":
             return
         names = ", ".join(self.relaxed_limits) or "none configured to act"
-        self._event("info", f"timing limits only indicate ({names}): a lockstep simulated plant does not "
-                    "advance while the loop is late, so a late cycle harms nothing physical",
-                    {"timing_limits": self.timing_limits, "relaxed": list(self.relaxed_limits)})
+        self._event(
+            "info",
+            f"timing limits only indicate ({names}): a lockstep simulated plant does not "
+            "advance while the loop is late, so a late cycle harms nothing physical",
+            {"timing_limits": self.timing_limits, "relaxed": list(self.relaxed_limits)},
+        )
 
     def _start_running(self, reason: str) -> None:
         run = self._run
@@ -690,13 +739,26 @@ class Supervisor:
         if not run.status:
             run.end_as("stopped", f"ended in state {self.state.label}")
         segments = tuple(run.runner.results) if run.runner is not None else ()
-        data = {"status": run.status, "reason": run.reason, "duration_s": self.time_s - run.start_time_s,
-                "cycles": self.cycle - run.start_cycle, "segments": len(segments)}
+        data = {
+            "status": run.status,
+            "reason": run.reason,
+            "duration_s": self.time_s - run.start_time_s,
+            "cycles": self.cycle - run.start_cycle,
+            "segments": len(segments),
+        }
         self._event("run_end", f"run {run.status}: {run.reason}", data)
         self._run = None
-        self.last_result = RunResult(run.status, run.reason, run.start_time_s, self.time_s,
-                                     self.cycle - run.start_cycle, segments, tuple(run.limits),
-                                     tuple(run.events), run.error)
+        self.last_result = RunResult(
+            run.status,
+            run.reason,
+            run.start_time_s,
+            self.time_s,
+            self.cycle - run.start_cycle,
+            segments,
+            tuple(run.limits),
+            tuple(run.events),
+            run.error,
+        )
 
     # -- limits and trips -----------------------------------------------------------------------------
     def _act_on_limits(self, firings: list[Firing]) -> None:
@@ -709,7 +771,7 @@ class Supervisor:
         state = self.lifecycle.state
         if worst.action == "trip":
             if state in (State.TRIPPED, State.ESTOPPED):
-                self._safe_outputs()   # already off; the limit is on record
+                self._safe_outputs()  # already off; the limit is on record
             elif state is not State.OFF:
                 self._trip(worst)
         elif worst.action == "stop":
@@ -754,8 +816,11 @@ class Supervisor:
             if self._run is not None and self._run.runner is not None:
                 self._run.runner.abort()
             self._ramp_in = False
-            self._phase, self._phase_t = ("ramp", self.time_s) if self._solenoid and old is not State.ARMING \
+            self._phase, self._phase_t = (
+                ("ramp", self.time_s)
+                if self._solenoid and old is not State.ARMING
                 else ("settle", self.time_s - self.settings.disarm_settle_s)
+            )
         elif new is State.ARMED:
             self._fc = 0.0
             self.law.reset()

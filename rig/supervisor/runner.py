@@ -18,7 +18,7 @@ from rig.errors import ProcedureError
 from rig.segment import Segment, SegmentResult, Setpoint
 
 CHUNK_CYCLES = 1000
-MAX_EMPTY_SEGMENTS = 10_000   # zero-length segments in a row before a procedure counts as runaway
+MAX_EMPTY_SEGMENTS = 10_000  # zero-length segments in a row before a procedure counts as runaway
 
 
 class ProcedureRunner:
@@ -36,7 +36,7 @@ class ProcedureRunner:
         self.index = -1
         self.results: list[SegmentResult] = []
         self.finished = False
-        self.started_segment: Segment | None = None   # set on the step a new segment began
+        self.started_segment: Segment | None = None  # set on the step a new segment began
         self._n = 0
         self._k = 0
         self._chunk_k0 = 0
@@ -98,8 +98,7 @@ class ProcedureRunner:
                 return True
             empty += 1
             if empty > MAX_EMPTY_SEGMENTS:
-                raise ProcedureError(f"procedure yielded more than {MAX_EMPTY_SEGMENTS} zero-length "
-                                     "segments in a row")
+                raise ProcedureError(f"procedure yielded more than {MAX_EMPTY_SEGMENTS} zero-length segments in a row")
 
     def _pull(self, result: SegmentResult | None) -> Segment | None:
         try:
@@ -114,8 +113,10 @@ class ProcedureRunner:
         except Exception as exc:  # the procedure's own code failed: the supervisor stops safely
             raise ProcedureError(f"procedure raised {exc!r}") from exc
         if not isinstance(seg, Segment):
-            raise ProcedureError(f"procedure yielded {seg!r}: not a segment (needs name, kind, duration_s, "
-                                 "speed_compensation and setpoints(t_s, start))")
+            raise ProcedureError(
+                f"procedure yielded {seg!r}: not a segment (needs name, kind, duration_s, "
+                "speed_compensation and setpoints(t_s, start))"
+            )
         d = seg.duration_s
         if not isinstance(d, (int, float)) or not math.isfinite(d) or d < 0:
             raise ProcedureError(f"segment {seg.name!r}: duration_s = {d!r}: expected a finite number >= 0")
@@ -150,8 +151,7 @@ class ProcedureRunner:
             raise ProcedureError(f"segment {seg.name!r}: setpoints() failed: {exc!r}") from exc
         if not (np.all(np.isfinite(f)) and np.all(np.isfinite(x))):
             bad = float(t[int(np.argmax(~(np.isfinite(f) & np.isfinite(x))))])
-            raise ProcedureError(f"segment {seg.name!r}: setpoints() returned a non-finite value at "
-                                 f"t = {bad:.4f} s")
+            raise ProcedureError(f"segment {seg.name!r}: setpoints() returned a non-finite value at t = {bad:.4f} s")
         self._chunk_k0 = k0
         self._chunk_f = f
         self._chunk_x = x

@@ -24,8 +24,8 @@ from rig.tui.screens import AckResetDialog, LimitsScreen, MonitorScreen, SetupSc
 from rig.tui.view import RigView
 from rig.tui.widgets import ESTOP_KEY
 
-UI_RATE_HZ = 10.0          # drain, view and redraw: plots move by about one dot column per tick
-QUIT_TIMEOUT_S = 15.0      # after asking for a safe stop on quit, leave anyway (closing makes it an estop)
+UI_RATE_HZ = 10.0  # drain, view and redraw: plots move by about one dot column per tick
+QUIT_TIMEOUT_S = 15.0  # after asking for a safe stop on quit, leave anyway (closing makes it an estop)
 
 BridgeFactory = Callable[[str], LiveBridge]
 
@@ -55,13 +55,20 @@ class RigApp(App[int]):
 
     # var: the screens watch these and redraw their own widgets; the app itself never repaints for them
     view: var[RigView | None] = var(None, always_update=True)
-    message: var[tuple[str, bool]] = var(("keys: a arm, r run, h hold, c resume, s stop, d disarm, "
-                                                     "k reset, 1-3 screens", True))
-    plan_text: var[str] = var("no file loaded: type a path above and press Enter (f: file field, "
-                                        "o: browse)")
+    message: var[tuple[str, bool]] = var(
+        ("keys: a arm, r run, h hold, c resume, s stop, d disarm, k reset, 1-3 screens", True)
+    )
+    plan_text: var[str] = var("no file loaded: type a path above and press Enter (f: file field, o: browse)")
 
-    def __init__(self, bridge: Bridge, *, ui_rate_Hz: float = UI_RATE_HZ, file: str | None = None,
-                 bridge_factory: BridgeFactory | None = None, poll: bool = True) -> None:
+    def __init__(
+        self,
+        bridge: Bridge,
+        *,
+        ui_rate_Hz: float = UI_RATE_HZ,
+        file: str | None = None,
+        bridge_factory: BridgeFactory | None = None,
+        poll: bool = True,
+    ) -> None:
         super().__init__()
         self.bridge: Bridge = bridge
         self.ui_rate_Hz = ui_rate_Hz
@@ -81,7 +88,7 @@ class RigApp(App[int]):
     # -- life ------------------------------------------------------------------------------------
     def on_mount(self) -> None:
         self.bridge.start()
-        if self.bridge.queue is not None:      # loaded before the UI started
+        if self.bridge.queue is not None:  # loaded before the UI started
             self.plan_text = self.bridge.queue.plan_text
             self.file_path = self.file_path or self.bridge.queue.source
         self.tick()
@@ -90,7 +97,7 @@ class RigApp(App[int]):
             self.load_file(self._initial_file)
 
     def on_unmount(self) -> None:
-        self.bridge.close()          # live: stops the rig safely; watch: leaves the run alone
+        self.bridge.close()  # live: stops the rig safely; watch: leaves the run alone
 
     def tick(self) -> None:
         """Drain the bridge, show what changed, finish a quit once the rig is safe."""
@@ -123,7 +130,7 @@ class RigApp(App[int]):
     def action_reset(self) -> None:
         view = self.view
         if view is None or view.state not in ("tripped", "estopped"):
-            self.bridge.command("reset")      # the supervisor says why it is refused
+            self.bridge.command("reset")  # the supervisor says why it is refused
             return
         self.push_screen(AckResetDialog(view.state, view.trip_reason), self._acknowledged)
 
@@ -139,10 +146,13 @@ class RigApp(App[int]):
         if self.bridge.mode == "live" and not self.bridge.safe and self._quit_deadline is None:
             self._quit_deadline = time.monotonic() + QUIT_TIMEOUT_S
             self.bridge.command("stop")
-            self.message = ("quitting: stopping the rig safely first (ramp down, de-energise); q again: "
-                            "quit now, the supervisor's shutdown then stops it", False)
+            self.message = (
+                "quitting: stopping the rig safely first (ramp down, de-energise); q again: "
+                "quit now, the supervisor's shutdown then stops it",
+                False,
+            )
             return
-        self.exit(self.exit_code)       # a second q: closing the bridge still brings the rig to safe
+        self.exit(self.exit_code)  # a second q: closing the bridge still brings the rig to safe
 
     # -- setup -----------------------------------------------------------------------------------
     def load_file(self, path: str) -> bool:

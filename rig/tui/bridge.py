@@ -53,10 +53,10 @@ from rig.tui.queue import EMPTY_QUEUE, QueuedRun, QueueView, RunQueue
 from rig.tui.stepping import SteppedClock
 from rig.tui.view import PlotData, RigView, limit_views
 
-UI_QUEUE_BLOCKS = 256          # blocks the UI's subscription holds between two polls (50 rows each)
+UI_QUEUE_BLOCKS = 256  # blocks the UI's subscription holds between two polls (50 rows each)
 LOOP_SWITCH_INTERVAL_S = 2e-4  # GIL hand-over interval while the loop shares this process with the UI
-LOG_CLOSE_TIMEOUT_S = 10.0     # closing the UI: wait this long for a test's log to be closed by its reader
-SOURCE = "rig tui"             # names the UI in the logs' result events
+LOG_CLOSE_TIMEOUT_S = 10.0  # closing the UI: wait this long for a test's log to be closed by its reader
+SOURCE = "rig tui"  # names the UI in the logs' result events
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,11 +114,21 @@ class LiveBridge:
 
     mode = "live"
 
-    def __init__(self, config: RigConfig, backend: Backend, *, backend_name: str | None = None,
-                 realtime: bool | None = None, settings: SupervisorSettings | None = None,
-                 clock: SteppedClock | None = None, window_s: float = 5.0,
-                 ui_queue_blocks: int = UI_QUEUE_BLOCKS, log_dir: str | Path | None = None,
-                 operator: str = "", timing_limits: str | None = None) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        backend: Backend,
+        *,
+        backend_name: str | None = None,
+        realtime: bool | None = None,
+        settings: SupervisorSettings | None = None,
+        clock: SteppedClock | None = None,
+        window_s: float = 5.0,
+        ui_queue_blocks: int = UI_QUEUE_BLOCKS,
+        log_dir: str | Path | None = None,
+        operator: str = "",
+        timing_limits: str | None = None,
+    ) -> None:
         """``log_dir``: one HDF5 log per test there (``rig tui --out``); None: no logs (headless tests).
         ``operator``: recorded in the logs (default: the campaign's operator, else $USER).
         ``timing_limits``: the supervisor's (act | indicate); default: indicate on a backend that is
@@ -131,23 +141,32 @@ class LiveBridge:
         self.operator = operator
         self._logged: list[_Logged] = []
         pacer_factory = None
-        if clock is not None:   # the thread runs only the cycles granted (headless tests, frozen snapshots)
+        if clock is not None:  # the thread runs only the cycles granted (headless tests, frozen snapshots)
             realtime, pacer_factory = True, clock.pacer
             settings = clock.settings(settings or supervisor_settings(config))
         if timing_limits is None:
             timing_limits = "act" if backend.paced else "indicate"
-        self.supervisor = Supervisor(config, backend, realtime=realtime, settings=settings,
-                                     pacer_factory=pacer_factory, timing_limits=timing_limits)
+        self.supervisor = Supervisor(
+            config,
+            backend,
+            realtime=realtime,
+            settings=settings,
+            pacer_factory=pacer_factory,
+            timing_limits=timing_limits,
+        )
         relaxed = self.supervisor.relaxed_limits
-        self.timing_note = f"sim: timing limits only indicate ({', '.join(relaxed)}); its plant waits for " \
-            "late cycles" if relaxed else ""
+        self.timing_note = (
+            f"sim: timing limits only indicate ({', '.join(relaxed)}); its plant waits for late cycles"
+            if relaxed
+            else ""
+        )
         self._sub = self.supervisor.stream.subscribe("tui", maxsize=ui_queue_blocks)
         self.feed = Feed(self.supervisor.rate_Hz, window_s, paced=self.supervisor.realtime)
         self.queue: RunQueue | None = None
         self._pending: list[tuple[str, Future[str]]] = []
         self.messages: deque[Message] = deque(maxlen=50)
-        self._campaign = False       # run the queue's tests one after another
-        self._auto = ""              # campaign sequencing: "arm" (next test) | "run" (armed for it) | ""
+        self._campaign = False  # run the queue's tests one after another
+        self._auto = ""  # campaign sequencing: "arm" (next test) | "run" (armed for it) | ""
         self._switch_interval: float | None = None
         self._view: RigView | None = None
         self._dirty = False
@@ -184,9 +203,9 @@ class LiveBridge:
             for lg in self._logged:
                 lg.rec.interrupted = f"{SOURCE} closed during the run"
         if self.clock is not None:
-            self.clock.release()       # let a stepped loop run its safe stop to the end
+            self.clock.release()  # let a stepped loop run its safe stop to the end
         try:
-            self.supervisor.close()    # stop_thread: stop ramp, de-energise (estop if too slow); then off
+            self.supervisor.close()  # stop_thread: stop ramp, de-energise (estop if too slow); then off
         finally:
             try:
                 self._close_logs()
@@ -205,13 +224,16 @@ class LiveBridge:
             try:
                 rec.close("stopped", why, 0.0, interrupted=True)
             except RigError:
-                pass      # on record in rec.error; nothing left to show it on
+                pass  # on record in rec.error; nothing left to show it on
 
     @property
     def setup_notes(self) -> tuple[str, ...]:
         """What the setup screen says about this bridge beside the file and backend."""
-        logs = f"logs: one HDF5 log per test in {self.log_dir}" if self.log_dir is not None else \
-            "logs: off (no log directory given)"
+        logs = (
+            f"logs: one HDF5 log per test in {self.log_dir}"
+            if self.log_dir is not None
+            else "logs: off (no log directory given)"
+        )
         return (logs, self.timing_note) if self.timing_note else (logs,)
 
     @property
@@ -243,20 +265,23 @@ class LiveBridge:
         if name == "run":
             q = self.queue
             run = q.next_run(self.config) if q is not None else None
-            if run is None and self.state is State.ARMED:   # otherwise the supervisor says why not
-                why = "every test of the queue has run (load the file again to repeat it)" if q is not None \
+            if run is None and self.state is State.ARMED:  # otherwise the supervisor says why not
+                why = (
+                    "every test of the queue has run (load the file again to repeat it)"
+                    if q is not None
                     else "no procedure loaded (choose and check a file on the setup screen, key 3)"
+                )
                 return self._track(name, _refused(f"run refused: {why}"))
             self._campaign = q is not None and len(q.items) > 1
             if run is None:
-                return self._track(name, op.run(run))     # the supervisor says why not
+                return self._track(name, op.run(run))  # the supervisor says why not
             return self._run(name, run)
         return self._track(name, getattr(op, name)())
 
     def _run(self, label: str, run: QueuedRun) -> Future[str]:
         """Send 'run' for the queue's current test; armed, its log is opened first (it sees the run start)."""
         if self.log_dir is None or self.state is not State.ARMED or self.queue is None:
-            return self._track(label, self.supervisor.operator.run(run))   # not logged, or refused anyway
+            return self._track(label, self.supervisor.operator.run(run))  # not logged, or refused anyway
         try:
             lg = self._open_log(self.queue, run)
         except (RigError, OSError) as exc:
@@ -273,12 +298,26 @@ class LiveBridge:
         number, total = q.cursor + 1, len(q.items)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         path = run_log_path(self.log_dir, run.name, number if q.campaign else None)
-        info = run_info(run.procedure, self.config, test_name=run.name, campaign=q.campaign,
-                        operator=self.operator or q.operator or os.environ.get("USER", ""), backend=self.source,
-                        parameters=item.parameters)
-        rec = RunRecording(self.supervisor.stream, path, info, self.config, run.procedure.acceptance, run.yielded,
-                           has_truth=getattr(self.backend, "truth_row", None) is not None, source=SOURCE,
-                           close_at_run_end=True)
+        info = run_info(
+            run.procedure,
+            self.config,
+            test_name=run.name,
+            campaign=q.campaign,
+            operator=self.operator or q.operator or os.environ.get("USER", ""),
+            backend=self.source,
+            parameters=item.parameters,
+        )
+        rec = RunRecording(
+            self.supervisor.stream,
+            path,
+            info,
+            self.config,
+            run.procedure.acceptance,
+            run.yielded,
+            has_truth=getattr(self.backend, "truth_row", None) is not None,
+            source=SOURCE,
+            close_at_run_end=True,
+        )
         lg = _Logged(rec, Future(), number, total, run.name)
         self._logged.append(lg)
         return lg
@@ -291,7 +330,7 @@ class LiveBridge:
                 continue
             fut = lg.future
             if not rec.closed and fut.done() and fut.exception() is not None and rec.reader.run_end is None:
-                lg.refused.append(f"run refused: {fut.exception()}")   # nothing ran: the log says why
+                lg.refused.append(f"run refused: {fut.exception()}")  # nothing ran: the log says why
                 try:
                     rec.close("error", lg.refused[-1], 0.0)
                 except RigError:
@@ -300,17 +339,20 @@ class LiveBridge:
                 continue
             lg.said_end = self._dirty = True
             if rec.error is not None:
-                self.messages.append(Message(f"test {lg.number}/{lg.total} {lg.name}: the log failed: {rec.error}",
-                                             False))
+                self.messages.append(
+                    Message(f"test {lg.number}/{lg.total} {lg.name}: the log failed: {rec.error}", False)
+                )
             elif rec.outcome is not None and lg.said_start:
-                self.messages.append(Message(result_line(lg.number, lg.total, lg.name, rec.outcome, rec.path),
-                                             rec.outcome.ok))
+                self.messages.append(
+                    Message(result_line(lg.number, lg.total, lg.name, rec.outcome, rec.path), rec.outcome.ok)
+                )
 
     def load(self, path: str | Path) -> RunQueue:
         """Load and check a procedure or campaign file (ProcedureError if refused); it becomes the queue."""
         if self.supervisor.state in (State.RUNNING, State.HOLDING, State.STOPPING) or self.feed.run_active:
-            raise TransitionError(f"load refused in state {self.supervisor.state.label}: a test is running "
-                                  "(stop it first)")
+            raise TransitionError(
+                f"load refused in state {self.supervisor.state.label}: a test is running (stop it first)"
+            )
         queue = RunQueue.load(path, self.config)
         self.queue = queue
         self._dirty = True
@@ -341,7 +383,7 @@ class LiveBridge:
     # -- polling -----------------------------------------------------------------------------------------
     def poll(self) -> RigView:
         """Drain the stream, advance the campaign, return what to show. Call in the UI thread."""
-        self._collect()             # commands were answered before the events they caused
+        self._collect()  # commands were answered before the events they caused
         err = self.supervisor.thread_error
         if err is not None and not self._loop_error_shown:
             self._loop_error_shown = self._dirty = True
@@ -356,7 +398,7 @@ class LiveBridge:
                 self._on_event(item)
         self._watch_logs()
         self._sequence()
-        if items or self._view is None or self._dirty:   # nothing new: the same view, nothing to redraw
+        if items or self._view is None or self._dirty:  # nothing new: the same view, nothing to redraw
             self._view, self._dirty = self.view(), False
         return self._view
 
@@ -367,8 +409,9 @@ class LiveBridge:
             for lg in self._logged:
                 if not lg.said_start and not lg.said_end:
                     lg.said_start = True
-                    self.messages.append(Message(f"test {lg.number}/{lg.total} {lg.name} started; log {lg.rec.path}",
-                                                 True))
+                    self.messages.append(
+                        Message(f"test {lg.number}/{lg.total} {lg.name} started; log {lg.rec.path}", True)
+                    )
                     break
         q = self.queue
         if q is None:
@@ -405,13 +448,23 @@ class LiveBridge:
         lim = self.supervisor.limits
         queue = self._queue_view()
         return RigView(
-            mode=self.mode, source=self.source, state=feed.state, trip_state=feed.trip_state,
-            trip_reason=feed.trip_reason, time_s=feed.time_s, readouts=_readouts(feed), plots=_plots(feed),
-            events=tuple(feed.events), events_seen=feed.events_seen,
+            mode=self.mode,
+            source=self.source,
+            state=feed.state,
+            trip_state=feed.trip_state,
+            trip_reason=feed.trip_reason,
+            time_s=feed.time_s,
+            readouts=_readouts(feed),
+            plots=_plots(feed),
+            events=tuple(feed.events),
+            events_seen=feed.events_seen,
             limits=limit_views(lim.detectors, feed.state, feed.fired, lim.pending_cycles()),
-            queue=queue, health=feed.health(),
-            note="LOOP STOPPED" if self.supervisor.thread_error is not None else
-            ("campaign running" if self._campaign else ""))
+            queue=queue,
+            health=feed.health(),
+            note="LOOP STOPPED"
+            if self.supervisor.thread_error is not None
+            else ("campaign running" if self._campaign else ""),
+        )
 
     def _queue_view(self) -> QueueView:
         if self.queue is None:
@@ -451,12 +504,12 @@ class WatchBridge:
         self._row = 0
         self._event = 0
         self.queue: RunQueue | None = None
-        try:    # the procedure as the log stores it, checked again, gives the progress and time left
+        try:  # the procedure as the log stores it, checked again, gives the progress and time left
             text = self.log.run_info.procedure_text
             if text:
                 self.queue = RunQueue.from_text(text, f"{self.path.name}:procedure_text", self.config)
         except (RigError, ValueError, OSError):
-            self.queue = None     # a Python procedure, or text this version cannot read: no time left
+            self.queue = None  # a Python procedure, or text this version cannot read: no time left
         self.messages: deque[Message] = deque(maxlen=50)
         self._pending: list[tuple[str, Future[str]]] = []
         self._view: RigView | None = None
@@ -478,13 +531,15 @@ class WatchBridge:
 
     @property
     def safe(self) -> bool:
-        return True           # nothing here can leave the rig unsafe: the run is controlled elsewhere
+        return True  # nothing here can leave the rig unsafe: the run is controlled elsewhere
 
     def command(self, name: str) -> Future[str]:
-        where = "the terminal running it" if name != "estop" else \
-            "the terminal running it (Ctrl-C there) or the rig's emergency stop button"
-        f = _refused(f"{name} refused: this UI only watches {self.path.name}; it cannot command that run. "
-                     f"Use {where}.")
+        where = (
+            "the terminal running it"
+            if name != "estop"
+            else "the terminal running it (Ctrl-C there) or the rig's emergency stop button"
+        )
+        f = _refused(f"{name} refused: this UI only watches {self.path.name}; it cannot command that run. Use {where}.")
         self._pending.append((name, f))
         return f
 
@@ -505,9 +560,9 @@ class WatchBridge:
             ds = log.file[fmt.EVENTS]
             m = ds.shape[0]
             if m > self._event:
-                for rec in ds[self._event:m]:
+                for rec in ds[self._event : m]:
                     if not rec["kind"]:
-                        break          # a row an interrupted write left as fill
+                        break  # a row an interrupted write left as fill
                     ev = fmt.decode_event(rec)
                     self.feed.add_event(ev)
                     self._event += 1
@@ -547,11 +602,21 @@ class WatchBridge:
             title = f"watching {name}" if name else "watching"
             queue = QueueView(title, (), -1, seg if feed.run_active else "", math.nan, math.nan, math.nan)
         return RigView(
-            mode=self.mode, source=self.source, state=feed.state, trip_state=feed.trip_state,
-            trip_reason=feed.trip_reason, time_s=feed.time_s, readouts=_readouts(feed), plots=_plots(feed),
-            events=tuple(feed.events), events_seen=feed.events_seen,
+            mode=self.mode,
+            source=self.source,
+            state=feed.state,
+            trip_state=feed.trip_state,
+            trip_reason=feed.trip_reason,
+            time_s=feed.time_s,
+            readouts=_readouts(feed),
+            plots=_plots(feed),
+            events=tuple(feed.events),
+            events_seen=feed.events_seen,
             limits=limit_views(self._limits.detectors, feed.state, feed.fired, None),
-            queue=queue, health=feed.health(), note=note)
+            queue=queue,
+            health=feed.health(),
+            note=note,
+        )
 
 
 Bridge = LiveBridge | WatchBridge

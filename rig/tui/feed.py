@@ -65,7 +65,7 @@ class PlotSpec:
     scale: float
     channel: str
     reference: str | None
-    min_span: float            # smallest y span shown (display units): noise is not blown up to full height
+    min_span: float  # smallest y span shown (display units): noise is not blown up to full height
 
 
 PLOTS: tuple[PlotSpec, ...] = (
@@ -81,14 +81,14 @@ PLOT_COLUMNS: tuple[int, ...] = tuple(sorted({_I[c] for p in PLOTS for c in (p.c
 class Health:
     """Loop health over the last second of rows, and counters over the session."""
 
-    rate_Hz: float                 # achieved: rows per second of measured period
-    paced: bool                    # False: lockstep (simulated time, no wall-clock deadlines)
+    rate_Hz: float  # achieved: rows per second of measured period
+    paced: bool  # False: lockstep (simulated time, no wall-clock deadlines)
     lateness_mean_s: float
     lateness_max_s: float
     compute_max_s: float
-    overruns: int                  # cycles that ended after the next cycle's deadline (paced only)
-    dropped_rows: int              # rows this UI (or the log's writer) did not get
-    missed_frames: int             # samples that did not arrive fresh: repeated or skipped seq at the source
+    overruns: int  # cycles that ended after the next cycle's deadline (paced only)
+    dropped_rows: int  # rows this UI (or the log's writer) did not get
+    missed_frames: int  # samples that did not arrive fresh: repeated or skipped seq at the source
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,32 +97,33 @@ class SegmentNow:
     name: str
     kind: str
     duration_s: float
-    running_s: float               # time spent running in it (holding does not count)
+    running_s: float  # time spent running in it (holding does not count)
 
 
 class Feed:
     """Stream items in, display state out; see the module docstring."""
 
-    def __init__(self, rate_Hz: float = 1000.0, window_s: float = 5.0, max_events: int = 400,
-                 paced: bool | None = None) -> None:
+    def __init__(
+        self, rate_Hz: float = 1000.0, window_s: float = 5.0, max_events: int = 400, paced: bool | None = None
+    ) -> None:
         self.rate_Hz = float(rate_Hz)
         self.window_s = float(window_s)
         self._cap = max(16, int(round(window_s * rate_Hz)))
         self._ring = np.full((self._cap, len(CONTROL_CHANNELS)), np.nan)
-        self._head = 0                 # next row to write
-        self._count = 0                # rows held (<= cap)
+        self._head = 0  # next row to write
+        self._count = 0  # rows held (<= cap)
         self.rows_seen = 0
         self.latest: np.ndarray | None = None
         self.events: deque[Event] = deque(maxlen=max_events)
         self.events_seen = 0
         self.state = State.OFF.label
-        self.trip_reason = ""          # why the last trip or emergency stop happened
-        self.trip_state = ""           # "tripped" or "estopped" for that reason
-        self.fired: dict[str, str] = {}   # limit name -> its firing message, until a reset or a new run
+        self.trip_reason = ""  # why the last trip or emergency stop happened
+        self.trip_state = ""  # "tripped" or "estopped" for that reason
+        self.fired: dict[str, str] = {}  # limit name -> its firing message, until a reset or a new run
         self.run_name = ""
         self.run_active = False
         self.run_running_s = 0.0
-        self.run_ends: list[dict] = []    # data of each run_end event seen, oldest first
+        self.run_ends: list[dict] = []  # data of each run_end event seen, oldest first
         self.segment: SegmentNow | None = None
         self._paced = paced
         self.overruns = 0
@@ -154,9 +155,12 @@ class Feed:
             s = self.segment
             self.segment = SegmentNow(s.index, s.name, s.kind, s.duration_s, s.running_s + running)
         seq = rows[:, _I["seq"]]
-        steps = np.diff(seq)   # within a block rows are consecutive cycles; across blocks the UI may have
-        self.missed_frames += (int(np.count_nonzero(steps == 0.0)) + int(np.sum(np.maximum(steps - 1.0, 0.0)))
-                               + int(seq[0] == self._last_seq))   # dropped some, so only a repeat counts
+        steps = np.diff(seq)  # within a block rows are consecutive cycles; across blocks the UI may have
+        self.missed_frames += (
+            int(np.count_nonzero(steps == 0.0))
+            + int(np.sum(np.maximum(steps - 1.0, 0.0)))
+            + int(seq[0] == self._last_seq)
+        )  # dropped some, so only a repeat counts
         self._last_seq = float(seq[-1])
         late = rows[:, _I["lateness"]]
         if self._paced is None and np.any(late != 0.0):
@@ -167,14 +171,14 @@ class Feed:
                 self.overruns += int(np.count_nonzero(late + rows[:, _I["compute"]] > period))
             m = float(np.nanmax(late)) if np.any(np.isfinite(late)) else 0.0
             self._lateness_max_s = max(self._lateness_max_s, m)
-        keep = rows[-self._cap:]
+        keep = rows[-self._cap :]
         k = keep.shape[0]
         end = self._head + k
         if end <= self._cap:
-            self._ring[self._head:end] = keep
+            self._ring[self._head : end] = keep
         else:
             first = self._cap - self._head
-            self._ring[self._head:] = keep[:first]
+            self._ring[self._head :] = keep[:first]
             self._ring[: k - first] = keep[first:]
         self._head = end % self._cap
         self._count = min(self._cap, self._count + k)
@@ -201,8 +205,13 @@ class Feed:
             self.segment = None
             self.fired.clear()
         elif kind == "segment":
-            self.segment = SegmentNow(int(data.get("index", 0)), str(data.get("name", "")),
-                                      str(data.get("kind", "")), float(data.get("duration_s", 0.0)), 0.0)
+            self.segment = SegmentNow(
+                int(data.get("index", 0)),
+                str(data.get("name", "")),
+                str(data.get("kind", "")),
+                float(data.get("duration_s", 0.0)),
+                0.0,
+            )
         elif kind == "run_end":
             self.run_active = False
             self.run_ends.append(dict(data))
@@ -229,7 +238,7 @@ class Feed:
             return {c: np.empty(0) for c in cols}
         start = (self._head - n) % self._cap
         if start + n <= self._cap:
-            block = self._ring[start:start + n][:, cols]
+            block = self._ring[start : start + n][:, cols]
         else:
             block = np.concatenate((self._ring[start:, cols], self._ring[: self._head, cols]))
         return {c: block[:, j] for j, c in enumerate(cols)}
@@ -237,17 +246,25 @@ class Feed:
     def health(self) -> Health:
         n = min(self._count, int(self.rate_Hz))
         if n == 0:
-            return Health(math.nan, self.paced, math.nan, math.nan, math.nan, self.overruns, self.dropped_rows,
-                          self.missed_frames)
+            return Health(
+                math.nan, self.paced, math.nan, math.nan, math.nan, self.overruns, self.dropped_rows, self.missed_frames
+            )
         w = self.window((_I["period"], _I["lateness"], _I["compute"]))
         period = w[_I["period"]][-n:]
         late = w[_I["lateness"]][-n:]
         comp = w[_I["compute"]][-n:]
         total = float(np.nansum(period[period > 0]))
         rate = n / total if total > 0 else math.nan
-        return Health(rate, self.paced, float(np.nanmean(late)), self._lateness_max_s,
-                      float(np.nanmax(comp)) if np.any(np.isfinite(comp)) else math.nan,
-                      self.overruns, self.dropped_rows, self.missed_frames)
+        return Health(
+            rate,
+            self.paced,
+            float(np.nanmean(late)),
+            self._lateness_max_s,
+            float(np.nanmax(comp)) if np.any(np.isfinite(comp)) else math.nan,
+            self.overruns,
+            self.dropped_rows,
+            self.missed_frames,
+        )
 
 
 def _state_label(code: float, fallback: str) -> str:

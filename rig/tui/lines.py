@@ -16,7 +16,7 @@ from rich.style import Style
 from textual.strip import Strip
 from textual.widget import Widget
 
-Run = tuple[str, str]          # (text, style: a rich style string, or "." + component class name)
+Run = tuple[str, str]  # (text, style: a rich style string, or "." + component class name)
 Line = Sequence[Run]
 
 
@@ -33,7 +33,7 @@ class LinesWidget(Widget):
         self._lines: tuple[tuple[Run, ...], ...] = ()
         self._strips: dict[int, Strip] = {}
         self._component_styles: dict[str, Style] = {}
-        self._base: Style | None = None       # the widget's own style, looked up once per change
+        self._base: Style | None = None  # the widget's own style, looked up once per change
 
     @property
     def plain(self) -> str:

@@ -30,10 +30,10 @@ def dot_grid(values: np.ndarray, width_dots: int, height_dots: int, lo: float, h
         return grid
     edges = np.linspace(0, v.size, width_dots + 1).astype(np.int64)
     starts = np.minimum(edges[:-1], v.size - 1)
-    vmin = np.minimum.reduceat(v, starts)              # an empty bin (fewer samples than columns) holds one
+    vmin = np.minimum.reduceat(v, starts)  # an empty bin (fewer samples than columns) holds one
     vmax = np.maximum.reduceat(v, starts)
     last = v[np.maximum(edges[1:] - 1, 0)]
-    prev = np.concatenate(([vmin[0]], last[:-1]))      # join each column to where the previous one ended
+    prev = np.concatenate(([vmin[0]], last[:-1]))  # join each column to where the previous one ended
     lo_v, hi_v = np.minimum(vmin, prev), np.maximum(vmax, prev)
     scale = (height_dots - 1) / (hi - lo)
     top = np.clip(np.rint((hi - hi_v) * scale), 0, height_dots - 1).astype(np.int64)
@@ -57,13 +57,21 @@ def y_range(values: np.ndarray, reference: np.ndarray | None, min_span: float) -
     if finite.size == 0:
         return -min_span / 2, min_span / 2
     lo, hi = float(finite.min()), float(finite.max())
-    span = max(hi - lo, min_span, 1e-6 * max(abs(lo), abs(hi)))   # never narrower than the float spacing
+    span = max(hi - lo, min_span, 1e-6 * max(abs(lo), abs(hi)))  # never narrower than the float spacing
     mid = (hi + lo) / 2
     return mid - 0.55 * span, mid + 0.55 * span
 
 
-def plot_lines(values: np.ndarray, reference: np.ndarray | None, capacity: int, width: int, height: int,
-               title: str, unit: str, min_span: float) -> list[list[Run]]:
+def plot_lines(
+    values: np.ndarray,
+    reference: np.ndarray | None,
+    capacity: int,
+    width: int,
+    height: int,
+    title: str,
+    unit: str,
+    min_span: float,
+) -> list[list[Run]]:
     """The plot as lines of (text, style) runs: a title line with the value and y range, then the dots."""
     lo, hi = y_range(values, reference, min_span)
     last = values[-1] if values.size else math.nan
@@ -78,11 +86,11 @@ def plot_lines(values: np.ndarray, reference: np.ndarray | None, capacity: int, 
     # a window not yet full is drawn at the right: the time axis stays the same
     used = min(2 * width, max(1, math.ceil(2 * width * values.size / max(capacity, 1))))
     grid = np.zeros((4 * rows, 2 * width), dtype=bool)
-    grid[:, 2 * width - used:] = dot_grid(values, used, 4 * rows, lo, hi)
+    grid[:, 2 * width - used :] = dot_grid(values, used, 4 * rows, lo, hi)
     main = braille_codes(grid)
     if reference is not None:
         grid[:] = False
-        grid[:, 2 * width - used:] = dot_grid(reference, used, 4 * rows, lo, hi)
+        grid[:, 2 * width - used :] = dot_grid(reference, used, 4 * rows, lo, hi)
         back = braille_codes(grid)
     else:
         back = np.zeros_like(main)
@@ -90,7 +98,7 @@ def plot_lines(values: np.ndarray, reference: np.ndarray | None, capacity: int, 
         m = main[r]
         chars = _BRAILLE[np.where(m > 0, m, back[r])]
         bright = m > 0
-        cuts = np.flatnonzero(np.diff(bright.astype(np.int8))) + 1     # runs of one style
+        cuts = np.flatnonzero(np.diff(bright.astype(np.int8))) + 1  # runs of one style
         line: list[Run] = []
         for a, b in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [width])), strict=True):
             line.append(("".join(chars[a:b]), LINE if bright[a] else REFERENCE))
@@ -105,8 +113,9 @@ class BraillePlots(LinesWidget):
 
     COMPONENT_CLASSES = {"braille-plot--title", "braille-plot--line", "braille-plot--reference"}
 
-    def __init__(self, specs: Sequence[PlotSpec], *, name: str | None = None, id: str | None = None,
-                 classes: str | None = None) -> None:
+    def __init__(
+        self, specs: Sequence[PlotSpec], *, name: str | None = None, id: str | None = None, classes: str | None = None
+    ) -> None:
         super().__init__(name=name, id=id, classes=classes)
         self.specs = tuple(specs)
         self._data: tuple[tuple[np.ndarray, np.ndarray | None], ...] = tuple((np.empty(0), None) for _ in specs)

@@ -42,11 +42,11 @@ class QueuedRun:
 @dataclass
 class QueueItem:
     name: str
-    origin: str                     # procedure file, or "inline" in a campaign
+    origin: str  # procedure file, or "inline" in a campaign
     plan: Plan
-    status: str = PENDING           # pending | running | completed | stopped | tripped | estopped | error
+    status: str = PENDING  # pending | running | completed | stopped | tripped | estopped | error
     reason: str = ""
-    parameters: dict[str, Any] = field(default_factory=dict)   # the campaign's grid values (logged)
+    parameters: dict[str, Any] = field(default_factory=dict)  # the campaign's grid values (logged)
 
     @property
     def duration_s(self) -> float:
@@ -58,12 +58,12 @@ class QueueView:
     """The queue as shown: the current test, its segment, progress and time left."""
 
     title: str
-    items: tuple[tuple[str, str, float], ...]     # (name, status, duration_s)
-    current: int                                  # index of the test running or next to run; -1: empty
-    segment: str                                  # "2/4 hold 55 kN (hold)", or ""
-    progress: float                               # of the current test, 0..1 (nan: nothing loaded)
-    time_left_s: float                            # of the current test
-    queue_left_s: float                           # of this and the remaining tests
+    items: tuple[tuple[str, str, float], ...]  # (name, status, duration_s)
+    current: int  # index of the test running or next to run; -1: empty
+    segment: str  # "2/4 hold 55 kN (hold)", or ""
+    progress: float  # of the current test, 0..1 (nan: nothing loaded)
+    time_left_s: float  # of the current test
+    queue_left_s: float  # of this and the remaining tests
 
 
 EMPTY_QUEUE = QueueView("no procedure loaded", (), -1, "", math.nan, math.nan, math.nan)
@@ -72,14 +72,15 @@ EMPTY_QUEUE = QueueView("no procedure loaded", (), -1, "", math.nan, math.nan, m
 class RunQueue:
     """Tests loaded from one file, in order, with a cursor on the one to run next."""
 
-    def __init__(self, source: str, title: str, items: list[QueueItem], plan_text: str, *, campaign: str = "",
-                 operator: str = "") -> None:
+    def __init__(
+        self, source: str, title: str, items: list[QueueItem], plan_text: str, *, campaign: str = "", operator: str = ""
+    ) -> None:
         self.source = source
         self.title = title
         self.items = items
-        self.plan_text = plan_text      # the same table 'rig check' prints
-        self.campaign = campaign        # the campaign's name ("" for a lone procedure)
-        self.operator = operator        # the campaign's operator, if it names one
+        self.plan_text = plan_text  # the same table 'rig check' prints
+        self.campaign = campaign  # the campaign's name ("" for a lone procedure)
+        self.operator = operator  # the campaign's operator, if it names one
         self.cursor = 0
 
     @classmethod
@@ -98,12 +99,17 @@ class RunQueue:
         if isinstance(plan, CampaignPlan):
             items = [QueueItem(t.name, t.origin, p, parameters=dict(t.parameters)) for t, p in plan.tests]
             c = plan.campaign
-            return cls(str(path), f"campaign {c.name}", items, plan.table(segments=False), campaign=c.name,
-                       operator=c.operator)
+            return cls(
+                str(path), f"campaign {c.name}", items, plan.table(segments=False), campaign=c.name, operator=c.operator
+            )
         assert isinstance(plan, Plan)
         proc = plan.procedure
-        return cls(str(path), proc.name, [QueueItem(proc.name, str(path), plan, parameters=dict(proc.parameters))],
-                   plan.table())
+        return cls(
+            str(path),
+            proc.name,
+            [QueueItem(proc.name, str(path), plan, parameters=dict(proc.parameters))],
+            plan.table(),
+        )
 
     @property
     def current(self) -> QueueItem | None:
@@ -140,9 +146,9 @@ class RunQueue:
         items = tuple((i.name, i.status, i.duration_s) for i in self.items)
         if item is None:
             return QueueView(self.title, items, self.cursor, "", 1.0, 0.0, 0.0)
-        done = running_s if item.status != PENDING else 0.0   # an ended test shows how far it got
+        done = running_s if item.status != PENDING else 0.0  # an ended test shows how far it got
         d = item.duration_s
         progress = min(1.0, done / d) if d > 0 else (1.0 if active else 0.0)
         left = max(0.0, d - done)
-        rest = sum(i.duration_s for i in self.items[self.cursor + 1:])
+        rest = sum(i.duration_s for i in self.items[self.cursor + 1 :])
         return QueueView(self.title, items, self.cursor, segment if active else "", progress, left, left + rest)

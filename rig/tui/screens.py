@@ -43,7 +43,7 @@ class RigScreen(Screen):
     """Tabs, banner, a body, the message line and the footer; redrawn from the app's view."""
 
     MODE = ""
-    AUTO_FOCUS = None          # keys act on the rig, not on a field, until a field is chosen
+    AUTO_FOCUS = None  # keys act on the rig, not on a field, until a field is chosen
 
     @property
     def rig_app(self) -> RigApp:
@@ -136,12 +136,22 @@ class SetupScreen(RigScreen):
     def body(self) -> Iterable[Any]:
         app = self.rig_app
         with Horizontal(id="setup-row"):
-            yield FileInput(value=app.file_path, placeholder="procedure or campaign file; enter: load and check",
-                        id="file", compact=True)
+            yield FileInput(
+                value=app.file_path,
+                placeholder="procedure or campaign file; enter: load and check",
+                id="file",
+                compact=True,
+            )
             names = backend_names()
-            yield Select([(n, n) for n in names], value=app.backend_choice if app.backend_choice in names
-                         else Select.NULL, allow_blank=app.backend_choice not in names, id="backend",
-                         disabled=app.bridge.mode != "live", compact=True, type_to_search=False)
+            yield Select(
+                [(n, n) for n in names],
+                value=app.backend_choice if app.backend_choice in names else Select.NULL,
+                allow_blank=app.backend_choice not in names,
+                id="backend",
+                disabled=app.bridge.mode != "live",
+                compact=True,
+                type_to_search=False,
+            )
         yield Static("\n".join(app.bridge.setup_notes), id="setup-note", markup=False)
         with Horizontal(id="setup-main"):
             with VerticalScroll(id="plan-box"):
@@ -159,7 +169,7 @@ class SetupScreen(RigScreen):
         super().show_view(view)
         self.query_one("#queue-list", QueueList).show(view)
         note = self.query_one("#setup-note", Static)
-        text = "\n".join(self.rig_app.bridge.setup_notes)     # the bridge changes with the backend
+        text = "\n".join(self.rig_app.bridge.setup_notes)  # the bridge changes with the backend
         if str(note.content) != text:
             note.update(text)
 

@@ -37,32 +37,33 @@ class LimitView:
 @dataclass(frozen=True, slots=True)
 class PlotData:
     spec: PlotSpec
-    values: np.ndarray              # display units, oldest first
-    reference: np.ndarray | None    # display units, or None
+    values: np.ndarray  # display units, oldest first
+    reference: np.ndarray | None  # display units, or None
 
 
 @dataclass(frozen=True, eq=False)
 class RigView:
     """What the UI shows at one tick. ``eq=False``: a new view is always a change."""
 
-    mode: str                                   # "live" or "watch"
-    source: str                                 # backend name, or the log watched
+    mode: str  # "live" or "watch"
+    source: str  # backend name, or the log watched
     state: str
     trip_state: str = ""
     trip_reason: str = ""
     time_s: float = math.nan
-    readouts: tuple[tuple[str, str, str], ...] = ()   # (label, value text, unit)
+    readouts: tuple[tuple[str, str, str], ...] = ()  # (label, value text, unit)
     plots: tuple[PlotData, ...] = ()
     events: tuple[Event, ...] = ()
     events_seen: int = 0
     limits: tuple[LimitView, ...] = ()
     queue: QueueView = EMPTY_QUEUE
     health: Health | None = None
-    note: str = ""                              # e.g. the watched log's status
+    note: str = ""  # e.g. the watched log's status
 
 
-def limit_views(detectors: Sequence[DetectorSpec], state: str, fired: Mapping[str, str],
-                pending: np.ndarray | None = None) -> tuple[LimitView, ...]:
+def limit_views(
+    detectors: Sequence[DetectorSpec], state: str, fired: Mapping[str, str], pending: np.ndarray | None = None
+) -> tuple[LimitView, ...]:
     """Each detector's status in ``state``; ``pending`` are the checker's violating-cycle counts."""
     out = []
     for j, d in enumerate(detectors):

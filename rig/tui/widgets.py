@@ -80,24 +80,33 @@ class StateBanner(Horizontal):
             word.add_class(cls)
         set_text(word, " ".join(label.upper()))
         mode = "live" if view.mode == "live" else "watching"
-        t = f"{mode}: {view.source}"       # the run time is on the queue line: this line stays still
+        t = f"{mode}: {view.source}"  # the run time is on the queue line: this line stays still
         if view.note:
             t += f"   {view.note}"
         q = view.queue
-        test = q.title if q.current < 0 or not q.items else \
-            f"{q.title}: {q.items[min(q.current, len(q.items) - 1)][0]}" if len(q.items) > 1 else q.title
+        test = (
+            q.title
+            if q.current < 0 or not q.items
+            else f"{q.title}: {q.items[min(q.current, len(q.items) - 1)][0]}"
+            if len(q.items) > 1
+            else q.title
+        )
         trip = f"last {view.trip_state}: {view.trip_reason}" if view.trip_reason else "no trip"
-        self.query_one("#state-info", LinesWidget).show_lines([
-            [(t, "")], [(f"test: {test}", "")],
-            [(trip, "bold red" if view.state in ("tripped", "estopped") else "")]])
+        self.query_one("#state-info", LinesWidget).show_lines(
+            [[(t, "")], [(f"test: {test}", "")], [(trip, "bold red" if view.state in ("tripped", "estopped") else "")]]
+        )
 
 
 class Readouts(LinesWidget):
     """Live values with their units."""
 
     def show(self, view: RigView) -> None:
-        self.show_lines([[(f" {label:<10}", "dim"), (f"{value:>9}", "bold"), (f" {unit}", "")]
-                         for label, value, unit in view.readouts])
+        self.show_lines(
+            [
+                [(f" {label:<10}", "dim"), (f"{value:>9}", "bold"), (f" {unit}", "")]
+                for label, value, unit in view.readouts
+            ]
+        )
 
 
 class Plots(BraillePlots):
@@ -143,8 +152,15 @@ class QueuePanel(LinesWidget):
 class QueueList(Static):
     """Every test of the queue with its status."""
 
-    MARK = {"pending": " ", "running": ">", "completed": "✓", "stopped": "■", "tripped": "!", "estopped": "!",
-            "error": "x"}
+    MARK = {
+        "pending": " ",
+        "running": ">",
+        "completed": "✓",
+        "stopped": "■",
+        "tripped": "!",
+        "estopped": "!",
+        "error": "x",
+    }
 
     def show(self, view: RigView) -> None:
         q = view.queue
@@ -170,12 +186,20 @@ class HealthBar(LinesWidget):
             return
         line: list[Run] = [(" loop ", "dim"), (f"{h.rate_Hz:.0f} Hz", "")]
         if h.paced:
-            line += [("  late ", "dim"), (f"{h.lateness_mean_s * 1e3:.2f}/{h.lateness_max_s * 1e3:.2f} ms", ""),
-                     ("  overruns ", "dim"), (str(h.overruns), "bold red" if h.overruns else "")]
+            line += [
+                ("  late ", "dim"),
+                (f"{h.lateness_mean_s * 1e3:.2f}/{h.lateness_max_s * 1e3:.2f} ms", ""),
+                ("  overruns ", "dim"),
+                (str(h.overruns), "bold red" if h.overruns else ""),
+            ]
         else:
             line.append((" lockstep (simulated time)", "dim"))
-        line += [("  missed ", "dim"), (str(h.missed_frames), "bold yellow" if h.missed_frames else ""),
-                 ("  dropped ", "dim"), (str(h.dropped_rows), "bold yellow" if h.dropped_rows else "")]
+        line += [
+            ("  missed ", "dim"),
+            (str(h.missed_frames), "bold yellow" if h.missed_frames else ""),
+            ("  dropped ", "dim"),
+            (str(h.dropped_rows), "bold yellow" if h.dropped_rows else ""),
+        ]
         self.show_lines([line])
 
 
@@ -214,20 +238,29 @@ class LimitsTable(DataTable):
 class EventList(RichLog):
     """The event list, newest at the bottom."""
 
-    KIND_STYLE = {"state": "bold", "limit": "bold red", "operator": "cyan", "run_start": "green", "run_end": "green",
-                  "error": "bold red", "overflow": "yellow", "procedure": "red", "segment": ""}
+    KIND_STYLE = {
+        "state": "bold",
+        "limit": "bold red",
+        "operator": "cyan",
+        "run_start": "green",
+        "run_end": "green",
+        "error": "bold red",
+        "overflow": "yellow",
+        "procedure": "red",
+        "segment": "",
+    }
 
     def on_mount(self) -> None:
         self._seen = 0
 
     def show(self, view: RigView) -> None:
-        if view.events_seen < self._seen:      # another bridge (backend changed): start again
+        if view.events_seen < self._seen:  # another bridge (backend changed): start again
             self.clear()
             self._seen = 0
         new = view.events_seen - self._seen
         if new <= 0:
             return
-        for ev in view.events[-min(new, len(view.events)):]:
+        for ev in view.events[-min(new, len(view.events)) :]:
             self.write(event_text(ev, self.KIND_STYLE.get(ev.kind, "")))
         self._seen = view.events_seen
 
