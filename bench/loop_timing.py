@@ -5,7 +5,7 @@
 
 Runs the paper's curve case (33 kN with a +/-12.5 mm, 1 Hz bogie disturbance, speed
 compensation on) through ``Supervisor(realtime=True)`` for 60 s of wall time (3 s with --quick):
-the full cycle (simulator, force law, limits, stream) paced by rig.pacing to absolute deadlines,
+the full cycle (simulator, force law, limits, stream) paced by rig.supervisor.pacing to absolute deadlines,
 with a subscriber draining the stream on another thread as the logger would. Figures are for the
 cycles from arming on (the warm-up in ready is reported apart). Prints the period,
 lateness and compute-time percentiles, the largest lateness, overruns, what real-time settings
@@ -29,12 +29,12 @@ import numpy as np  # noqa: E402
 
 from rig.channels import CONTROL_INDEX  # noqa: E402
 from rig.config import load_config  # noqa: E402
-from rig.lifecycle import State  # noqa: E402
-from rig.limits import LimitsConfig, limits_config  # noqa: E402
 from rig.procedure.segments import Ramp, SineDisturbance  # noqa: E402
 from rig.stream import SampleBlock  # noqa: E402
 from rig.supervisor import Supervisor  # noqa: E402
-from rig.supervisor_config import supervisor_settings  # noqa: E402
+from rig.supervisor.lifecycle import State  # noqa: E402
+from rig.supervisor.limits import LimitsConfig, limits_config  # noqa: E402
+from rig.supervisor.settings import supervisor_settings  # noqa: E402
 from sim_backend.backend import SimBackend  # noqa: E402
 
 C = CONTROL_INDEX

@@ -27,13 +27,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.can_backend import CanBackend, virtual_rig_backend  # noqa: E402
-from drivers.serial_backend import virtual_serial_backend  # noqa: E402
-from drivers.sim_server import VirtualRigServer  # noqa: E402
+from drivers.can_backend import CanBackend  # noqa: E402
 from rig.backend import Backend, Command  # noqa: E402
 from rig.config import load_config  # noqa: E402
 from rig.control.law import AdaptiveForceLaw  # noqa: E402
 from sim_backend.backend import SimBackend  # noqa: E402
+from sim_backend.server import VirtualRigServer  # noqa: E402
+from sim_backend.virtual_backends import virtual_rig_backend, virtual_serial_backend  # noqa: E402
 
 
 def run_loop(backend: Backend, cfg, cycles: int, node=None, paced: bool = False) -> dict[str, float]:

@@ -32,9 +32,9 @@ import numpy as np  # noqa: E402
 
 from rig.channels import CONTROL_INDEX  # noqa: E402
 from rig.config import RigConfig, load_config  # noqa: E402
-from rig.lifecycle import State  # noqa: E402
-from rig.limits import LimitsConfig, limits_config  # noqa: E402
 from rig.stream import SampleBlock  # noqa: E402
+from rig.supervisor.lifecycle import State  # noqa: E402
+from rig.supervisor.limits import LimitsConfig, limits_config  # noqa: E402
 from rig.tui.app import UI_RATE_HZ, RigApp  # noqa: E402
 from rig.tui.bridge import LiveBridge  # noqa: E402
 

@@ -9,14 +9,12 @@ previous sample, same ``seq``, and the supervisor's stale-data limit judges. The
 heartbeats, arming and health are LinkBackend's (drivers/link_backend.py); this module keeps the
 bus: opening it, sending and receiving frames, and its counters.
 
-``virtual_rig_backend`` starts the virtual rig (drivers/virtual_rig.py) on a private virtual bus
-channel and returns a CanBackend connected to it.
+The virtual rig on a private virtual bus channel is sim_backend's (sim_backend/virtual_backends.py).
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from itertools import count
 from typing import Any
 
@@ -24,18 +22,17 @@ import can
 
 from drivers.can_codec import (
     IO_MESSAGES,
+    RESYNC_AFTER_S,
     CounterCheck,
     Emergency,
     Frame,
     RigCodec,
     SampleAssembler,
 )
-from drivers.link_backend import InProcessNode, LinkBackend
+from drivers.link_backend import LinkBackend
 from drivers.settings import CanSettings, can_settings
-from drivers.virtual_rig import RESYNC_AFTER_S, CanNode
 from rig.config import RigConfig
 from rig.errors import BackendError, ProtocolError, TransportError
-from sim_backend.faults import Fault
 
 # SocketCAN error classes (linux/can/error.h), carried in an error frame's identifier.
 _ERROR_CLASSES = (
@@ -199,35 +196,3 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
         if self._emcy is not None:
             details["emcy_code"] = float(self._emcy.error_code)
         return {"dropped": self._bad + self._asm.unpaired, "errors": self._errors, "details": details}
-
-
-class VirtualRigCanBackend(InProcessNode, CanBackend):
-    """A CanBackend wired to an in-process virtual rig on a private python-can virtual channel."""
-
-    name = "can-virtual"
-
-    def __init__(
-        self,
-        config: RigConfig,
-        *,
-        lockstep: bool = True,
-        channel: str | None = None,
-        seed: int | None = None,
-        faults: Iterable[Fault] = (),
-        watchdog_ms: float | None = None,
-        **options: Any,
-    ) -> None:
-        channel = channel or f"rig-virtual-{os.getpid()}-{id(self):x}"
-        super().__init__(config, interface="virtual", channel=channel, lockstep=lockstep, **options)
-        self._attach_node(config, seed=seed, faults=faults, watchdog_ms=watchdog_ms)
-
-    def _start_node(self) -> CanNode:
-        node_bus = can.Bus(interface="virtual", channel=self.channel)
-        thread = CanNode(self.node, node_bus, RigCodec(self.settings.io_node_id, self.settings.supervisor_node_id))
-        thread.start()
-        return thread
-
-
-def virtual_rig_backend(config: RigConfig, **options: Any) -> CanBackend:
-    """A CanBackend connected to a fresh in-process virtual rig (lockstep unless lockstep=False)."""
-    return VirtualRigCanBackend(config, **options)

@@ -33,6 +33,7 @@ DBC_SUPERVISOR_NODE_ID = 127
 SAMPLE_SEQ_BITS = 11  # IO_MOTION.SeqHigh (7) * 16 + Counter (4)
 COMMAND_SEQ_BITS = 16  # SV_COMMAND.SeqHigh (12) * 16 + Counter (4)
 COUNTER_MODULO = 16
+RESYNC_AFTER_S = 0.05  # a counter after this much silence starts afresh (the far end restarted)
 
 # Heartbeat states (CANopen NMT codes).
 STATE_BOOT = 0

@@ -7,25 +7,23 @@ whatever carries the frames. A transport (drivers/can_backend.py, drivers/serial
 keeps only what is its own: opening and closing the bus or port, sending one frame, pumping
 what has arrived into ``_last`` / ``_heard()``, and its counters in health.
 
-``InProcessNode`` adds the virtual rig (drivers/virtual_rig.py) in this process as the node,
-started on open() and stopped on close(), for tests and rehearsals without hardware.
+The virtual rig's in-process backends (sim_backend/virtual_backends.py) put the simulated node at
+the far end of these same links, for tests and rehearsals without hardware.
 """
 
 from __future__ import annotations
 
 import time
 from abc import abstractmethod
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from itertools import count
 from typing import Any, Generic, Protocol, TypeVar
 
 from drivers.can_codec import STATE_OPERATIONAL, STATE_STOPPED
 from drivers.settings import LinkSettings
-from drivers.virtual_rig import RigNode
 from rig.backend import Backend, BackendHealth, Command, Sample
 from rig.config import RigConfig
 from rig.errors import BackendError, TransportError
-from sim_backend.faults import Fault
 
 L = TypeVar("L")  # the open link: a python-can bus, a pyserial port
 F = TypeVar("F")  # one encoded frame, as the link sends it
@@ -253,57 +251,3 @@ class LinkBackend(Backend, Generic[L, F]):
         else:
             ok, message = True, ""
         return BackendHealth(ok=ok, message=message, frames_rx=self._rx, frames_tx=self._tx, **self._link_health())
-
-
-class NodeThread(Protocol):
-    """The virtual rig serving its end of a link (drivers/virtual_rig.py: CanNode, SerialNode)."""
-
-    def start(self) -> None: ...
-
-    def stop(self) -> None: ...
-
-
-class InProcessNode(LinkBackend[L, F]):
-    """A LinkBackend whose node is a virtual rig in this process, started on open() and stopped
-    on close(). Mix in before the transport: ``class X(InProcessNode, CanBackend)``."""
-
-    def _attach_node(
-        self, config: RigConfig, *, seed: int | None, faults: Iterable[Fault], watchdog_ms: float | None
-    ) -> None:
-        """Create the virtual rig; call at the end of ``__init__``."""
-        self.node = RigNode(
-            config,
-            lockstep=self.lockstep,
-            seed=seed,
-            faults=faults,
-            watchdog_ms=self.settings.watchdog_ms if watchdog_ms is None else watchdog_ms,
-        )
-        self._node_thread: NodeThread | None = None
-
-    @abstractmethod
-    def _start_node(self) -> NodeThread:
-        """Put the node on its end of a fresh link (so that ``_connect`` finds it) and start it."""
-
-    def open(self) -> None:
-        if self._link is not None:
-            return
-        self._node_thread = self._start_node()
-        try:
-            super().open()
-        except BaseException:
-            self._stop_node()
-            raise
-
-    def _stop_node(self) -> None:
-        if self._node_thread is not None:
-            self._node_thread.stop()
-            self._node_thread = None
-
-    def close(self) -> None:
-        super().close()
-        if self._node_thread is not None:
-            time.sleep(0.002)  # let the node take the disarm frame before it stops
-            self._stop_node()
-
-    def inject(self, fault: Fault) -> None:
-        self.node.rig.faults.append(fault)

@@ -4,8 +4,7 @@ The port is opened with ``serial.serial_for_url`` from the [serial] table, so a 
 pseudo-terminal or ``loop://`` all work. Frames are checked by the streaming decoder (garbage is
 skipped and counted as resynchronisations, damaged frames as drops); a sample whose sequence
 does not move forward is dropped too. A port that does not exist or disappears raises
-TransportError naming it. ``virtual_serial_backend`` puts the virtual rig on a pseudo-terminal in
-this process and returns a SerialBackend opened on it. The read cycle, heartbeats, arming and
+TransportError naming it. The read cycle, heartbeats, arming and
 health are LinkBackend's (drivers/link_backend.py); this module keeps the port.
 """
 
@@ -13,12 +12,11 @@ from __future__ import annotations
 
 import select
 import time
-from collections.abc import Iterable
 from typing import Any
 
 import serial
 
-from drivers.link_backend import InProcessNode, LinkBackend
+from drivers.link_backend import LinkBackend
 from drivers.serial_framing import FrameDecoder
 from drivers.serial_messages import (
     TYPE_ERROR,
@@ -28,10 +26,8 @@ from drivers.serial_messages import (
     SerialError,
 )
 from drivers.settings import SerialSettings, serial_settings
-from drivers.virtual_rig import PtyPort, SerialNode
 from rig.config import RigConfig
 from rig.errors import ProtocolError, TransportError
-from sim_backend.faults import Fault
 
 
 class SerialBackend(LinkBackend[Any, bytes]):
@@ -162,34 +158,3 @@ class SerialBackend(LinkBackend[Any, bytes]):
         if self._error is not None:
             details["error_code"] = float(self._error.error_code)
         return {"dropped": self._bad + self.decoder.bad_frames, "resyncs": self.decoder.resyncs, "details": details}
-
-
-class VirtualSerialBackend(InProcessNode, SerialBackend):
-    """A SerialBackend on a pseudo-terminal whose master side is the virtual rig, in this process."""
-
-    name = "serial-virtual"
-
-    def __init__(
-        self,
-        config: RigConfig,
-        *,
-        lockstep: bool = True,
-        seed: int | None = None,
-        faults: Iterable[Fault] = (),
-        watchdog_ms: float | None = None,
-        **options: Any,
-    ) -> None:
-        super().__init__(config, url="<pty>", lockstep=lockstep, **options)
-        self._attach_node(config, seed=seed, faults=faults, watchdog_ms=watchdog_ms)
-
-    def _start_node(self) -> SerialNode:
-        pty = PtyPort()
-        self.url = pty.slave_path
-        thread = SerialNode(self.node, pty)
-        thread.start()
-        return thread
-
-
-def virtual_serial_backend(config: RigConfig, **options: Any) -> SerialBackend:
-    """A SerialBackend connected over a pseudo-terminal to a fresh in-process virtual rig."""
-    return VirtualSerialBackend(config, **options)

@@ -125,14 +125,32 @@ class Backend(ABC):
 
 BackendFactory = Callable[..., Backend]
 
-# name -> "module:callable(config, **options) -> Backend"; imported only when chosen.
-BACKENDS: dict[str, str] = {
+ENTRY_POINT_GROUP = "rig.backends"
+
+# The distribution's own backends, as pyproject.toml declares them under [project.entry-points."rig.backends"]:
+# name -> "module:callable(config, **options) -> Backend". Used when the package runs from a source tree
+# that is not installed; an installed package (this one or another) registers its backends as entry
+# points, which python-can's interfaces do the same way. Nothing is imported until a backend is chosen.
+BUILTIN_BACKENDS: dict[str, str] = {
     "sim": "sim_backend.backend:SimBackend",
-    "can-virtual": "drivers.can_backend:virtual_rig_backend",
+    "can-virtual": "sim_backend.virtual_backends:virtual_rig_backend",
     "can": "drivers.can_backend:CanBackend",
     "serial": "drivers.serial_backend:SerialBackend",
-    "serial-virtual": "drivers.serial_backend:virtual_serial_backend",
+    "serial-virtual": "sim_backend.virtual_backends:virtual_serial_backend",
 }
+
+
+def _registry() -> dict[str, str]:
+    """Every backend by name: the built-in table, overridden and extended by installed entry points."""
+    from importlib.metadata import entry_points
+
+    table = dict(BUILTIN_BACKENDS)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        table[ep.name] = ep.value
+    return table
+
+
+BACKENDS: dict[str, str] = _registry()
 
 
 def backend_names() -> list[str]:
@@ -140,12 +158,15 @@ def backend_names() -> list[str]:
 
 
 def make_backend(name: str, config: RigConfig, **options: object) -> Backend:
-    """Build the backend registered under ``name``."""
+    """Build the backend registered under ``name`` (imported only now)."""
     try:
         target = BACKENDS[name]
     except KeyError:
         raise BackendError(f"unknown backend {name!r} (known: {', '.join(backend_names())})") from None
     module_name, _, attr = target.partition(":")
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise BackendError(f"backend {name!r}: cannot import {module_name}: {exc}") from exc
     factory: BackendFactory = getattr(module, attr)
     return factory(config, **options)

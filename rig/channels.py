@@ -39,7 +39,7 @@ CONTROL_CHANNELS: tuple[Channel, ...] = (
     Channel("speed_compensation", "1", "1 when speed compensation is on"),
     Channel("solenoid", "1", "1 when the shutoff valve solenoid is commanded energised"),
     Channel("bypass_open", "1", "1 when the bypass valves report open"),
-    Channel("state", "1", "Supervisor state code (see rig.lifecycle.State)"),
+    Channel("state", "1", "Supervisor state code (see rig.supervisor.lifecycle.State)"),
     Channel("period", "s", "Time between the starts of this cycle and the previous one"),
     Channel("lateness", "s", "Start of this cycle after its deadline"),
     Channel("compute", "s", "Time from sample read to command written"),

@@ -343,7 +343,7 @@ def check_consistency(cfg: RigConfig) -> None:
         )
 
 
-_OWNERS = ("rig.limits", "rig.supervisor_config", "drivers.settings", "rig.logs.settings")
+_OWNERS = ("rig.supervisor.limits", "rig.supervisor.settings", "drivers.settings", "rig.logs.settings")
 
 
 def _import_section_owners() -> None:

@@ -17,9 +17,8 @@ from rig.backend import STATUS_OUTPUTS_DISABLED, STATUS_SENSOR_FAULT, STATUS_WAT
 from rig.channels import TRUTH_CHANNELS
 from rig.config import RigConfig
 from rig.control.position import PositionController, PositionParams
-from sim_backend.faults import Fault
-from sim_backend.params import P_A, plant_params
-from sim_backend.physics import (
+from rig.plant.params import P_A, plant_params
+from rig.plant.physics import (
     N_INPUTS,
     S_BYPASS,
     S_P1,
@@ -42,6 +41,7 @@ from sim_backend.physics import (
     healthy_inputs,
     initial_state,
 )
+from sim_backend.faults import Fault
 from sim_backend.sensors import MEASURED, NoiseSource, ReadOut, quantise_bipolar
 
 # Noise columns

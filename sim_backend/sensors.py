@@ -1,6 +1,6 @@
 """Transducer read-out: the A/D converter and noise applied to the transducer states.
 
-The transducers' dynamics are states of the physics (sim_backend.physics); here their outputs are
+The transducers' dynamics are states of the physics (rig.plant.physics); here their outputs are
 sampled once per control period, given seeded Gaussian noise, and quantised by a 16-bit A/D over
 each transducer's range (section 4: 16-bit A/D and D/A).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sim_backend.physics import S_PSV, S_SP1, S_SP2, S_SPOS, S_SVEL
+from rig.plant.physics import S_PSV, S_SP1, S_SP2, S_SPOS, S_SVEL
 
 # Order of the measured channels in the arrays below.
 MEASURED = ("p1", "p2", "velocity", "position", "supply_pressure")

@@ -19,14 +19,15 @@ import can
 import numpy as np
 import pytest
 
-from drivers.can_backend import CanBackend, virtual_rig_backend
+from drivers.can_backend import CanBackend
 from drivers.can_codec import Frame, RigCodec
-from drivers.serial_backend import SerialBackend, virtual_serial_backend
+from drivers.serial_backend import SerialBackend
 from rig.backend import STATUS_OUTPUTS_DISABLED, STATUS_SENSOR_FAULT, STATUS_WATCHDOG, Backend, Command
 from rig.config import load_config
 from rig.errors import BackendError, TransportError
 from sim_backend.backend import SimBackend
 from sim_backend.faults import Fault
+from sim_backend.virtual_backends import virtual_rig_backend, virtual_serial_backend
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = load_config()

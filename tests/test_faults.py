@@ -15,10 +15,10 @@ import pytest
 
 from rig.channels import CONTROL_INDEX, TRUTH_INDEX
 from rig.config import RigConfig, load_config
-from rig.lifecycle import State
 from rig.procedure.segments import Ramp, SineDisturbance
 from rig.stream import SampleBlock
 from rig.supervisor import Supervisor
+from rig.supervisor.lifecycle import State
 from sim_backend.backend import SimBackend
 from sim_backend.faults import FAULT_KINDS, SENSOR_CHANNELS, Fault
 

@@ -9,7 +9,7 @@ import pytest
 
 from rig.channels import CONTROL_INDEX
 from rig.errors import TransitionError
-from rig.lifecycle import (
+from rig.supervisor.lifecycle import (
     OPERATOR_TRIGGERS,
     SAFE_STATES,
     TRANSITIONS,

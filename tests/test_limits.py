@@ -13,8 +13,8 @@ from rig.backend import STATUS_SENSOR_FAULT, STATUS_WATCHDOG
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
 from rig.config import default_config_text, load_config, parse_config
 from rig.errors import ConfigError
-from rig.lifecycle import State
-from rig.limits import DetectorSpec, Firing, LimitChecker, LimitsConfig, limits_config, most_severe
+from rig.supervisor.lifecycle import State
+from rig.supervisor.limits import DetectorSpec, Firing, LimitChecker, LimitsConfig, limits_config, most_severe
 
 N = len(CONTROL_CHANNELS)
 

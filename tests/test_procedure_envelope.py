@@ -21,7 +21,7 @@ from rig.procedure import (
     check_segment,
     loads,
 )
-from rig.segment import Setpoint
+from rig.procedure.protocol import Setpoint
 
 CFG = load_config()
 ENV = Envelope.from_config(CFG)

@@ -19,11 +19,11 @@ import numpy as np
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS, TRUTH_INDEX
 from rig.config import load_config
-from rig.lifecycle import State
 from rig.logs import LoggingSettings, LogWriter, RunInfo, config_as_dict, open_log
 from rig.procedure.loader import loads
-from rig.segment import Setpoint
+from rig.procedure.protocol import Setpoint
 from rig.stream import Event, SampleBlock
+from rig.supervisor.lifecycle import State
 
 RATE_HZ = 1000.0
 DT = 1.0 / RATE_HZ

@@ -17,10 +17,10 @@ from rig.analysis import AnalysisError, mean_abs_flow, sine_fit, sine_fit_chunks
 from rig.analysis.cycles import cycle_average, waveform_amplitude
 from rig.logs import open_log
 from rig.report.accumulators import CycleAverage, EnvelopeSet, Moments
-from rig.report.feed import PullFeed
 from rig.report.metrics import analyse_log
 from rig.report.pairing import find_pairs
 from rig.report.paper import force_key, frequency_key, span_measures
+from rig.report.pull_feed import PullFeed
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.slcan_adapter import ERROR, OK, SlcanAdapter, decode_frame, encode_frame
+from sim_backend.slcan_adapter import ERROR, OK, SlcanAdapter, decode_frame, encode_frame
 
 
 class _Port:

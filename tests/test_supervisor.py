@@ -12,14 +12,14 @@ import pytest
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_INDEX
 from rig.config import RigConfig, load_config
 from rig.errors import ConfigError, ProcedureError, RigError, TransitionError, TransportError
-from rig.lifecycle import State
-from rig.limits import DetectorSpec, LimitsConfig, limits_config
-from rig.pacing import Pacer
+from rig.procedure.protocol import SegmentResult, Setpoint
 from rig.procedure.segments import Hold, Ramp
-from rig.segment import SegmentResult, Setpoint
 from rig.stream import Event, SampleBlock, Subscription
 from rig.supervisor import Supervisor
-from rig.supervisor_config import SupervisorSettings, supervisor_settings
+from rig.supervisor.lifecycle import State
+from rig.supervisor.limits import DetectorSpec, LimitsConfig, limits_config
+from rig.supervisor.pacing import Pacer
+from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 from sim_backend.backend import SimBackend
 
 C = CONTROL_INDEX
@@ -553,7 +553,7 @@ def test_the_pacer_sleeps_to_absolute_deadlines():
 
 
 def test_realtime_requests_are_noted_whether_granted_or_not():
-    from rig.pacing import enter_realtime
+    from rig.supervisor.pacing import enter_realtime
 
     session = enter_realtime(SupervisorSettings(realtime_priority=10, lock_memory=True, freeze_gc=True))
     try:

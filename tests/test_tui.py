@@ -16,8 +16,8 @@ from textual.widgets import Input, Select, Static
 
 from rig.channels import CONTROL_INDEX as C
 from rig.config import RigConfig, load_config
-from rig.lifecycle import State
 from rig.logs import open_log
+from rig.supervisor.lifecycle import State
 from rig.tui.app import RigApp
 from rig.tui.bridge import LiveBridge
 from rig.tui.lines import LinesWidget

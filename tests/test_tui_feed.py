@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
 from rig.cli import build_parser
-from rig.lifecycle import State
-from rig.limits import DetectorSpec
 from rig.stream import Event
+from rig.supervisor.lifecycle import State
+from rig.supervisor.limits import DetectorSpec
 from rig.tui.feed import Feed
 from rig.tui.plot import braille_codes, dot_grid, y_range
 from rig.tui.view import limit_views

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import load_config
-from rig.lifecycle import State
+from rig.supervisor.lifecycle import State
 from rig.tui.app import RigApp
 from rig.tui.bridge import LiveBridge
 from rig.tui.stepping import SteppedClock

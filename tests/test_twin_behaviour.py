@@ -9,8 +9,8 @@ from rig.backend import Command
 from rig.control.design import DESIGN_FORCES_N, analyse_range, worst
 from rig.experiments import SineCase, run_case
 from rig.paper import sine_figures
+from rig.plant.physics import S_BYPASS, S_VZ, S_Z
 from sim_backend.backend import SimBackend
-from sim_backend.physics import S_BYPASS, S_VZ, S_Z
 
 
 def _hold(backend, n, energise, valve=0.0, setpoint=0.0):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from sim_backend.derivation import PAPER_AREAS_M2, area_spread, derived_area_m2, supply_pressure_for
-from sim_backend.params import plant_params
-from sim_backend.physics import (
+from rig.plant.derivation import PAPER_AREAS_M2, area_spread, derived_area_m2, supply_pressure_for
+from rig.plant.params import plant_params
+from rig.plant.physics import (
     S_BYPASS,
     S_P1,
     S_P2,

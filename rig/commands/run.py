@@ -39,9 +39,9 @@ from rig.procedure import Campaign, Envelope, Procedure, check, load
 from rig.procedure.envelope import guarded
 from rig.procedure.plan import CampaignPlan, Plan
 from rig.procedure.progress import Progress
+from rig.procedure.protocol import Segment
 from rig.procedure.recording import Outcome, RunRecording, result_line, run_info, run_log_path
 from rig.procedure.state import CampaignState, safe_name
-from rig.segment import Segment
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.sim_server import VirtualRigServer
+    from sim_backend.server import VirtualRigServer
 
     config = load_config(args.config)
     stop = threading.Event()

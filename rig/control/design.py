@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.backend import Command
 from rig.config import RigConfig
 from rig.control.law import AdaptiveForceLaw, LawParams
 
@@ -51,21 +50,43 @@ class LoopReport:
 
 
 def operating_point(cfg: RigConfig, force_N: float = 0.0, settle_s: float = 3.0) -> np.ndarray:
-    """The twin's state after holding ``force_N`` armed for ``settle_s`` (rig mode, no disturbance)."""
-    from sim_backend.backend import SimBackend
+    """The plant's state after holding ``force_N`` armed for ``settle_s`` (rig mode, no disturbance).
 
-    cfg = cfg.replace(sensors={"pressure_noise_Pa": 0.0, "velocity_noise_m_s": 0.0, "position_noise_m": 0.0})
-    backend = SimBackend(cfg)
-    backend.open()
-    backend.arm()
+    The plant (rig.plant) integrated as the twin integrates it, with the law closed on the transducer
+    states and the driving actuator's position loop holding zero; no noise and no converters, which
+    an operating point does not need."""
+    from rig.control.position import PositionController, PositionParams
+    from rig.plant.params import plant_params
+    from rig.plant.physics import (
+        S_SP1,
+        S_SP2,
+        S_SPOS,
+        S_SVEL,
+        U_DRIVE_VALVE,
+        U_VALVE,
+        advance_period,
+        healthy_inputs,
+        initial_state,
+    )
+
+    p = plant_params(cfg)
+    x = initial_state(p)
+    u = healthy_inputs(0.0, solenoid=True)
+    u_old = u.copy()
+    work = np.empty((5, x.shape[0]))
+    period = 1.0 / cfg.control.rate_Hz
+    delay = min(cfg.simulation.command_delay_s, 0.999 * period)
     law = AdaptiveForceLaw.from_config(cfg)
+    position = PositionController(PositionParams.from_config(cfg))
     n = int(settle_s * cfg.control.rate_Hz)
     for k in range(n):
-        s = backend.read()
         fc = force_N * min(1.0, k / (0.5 * n))
-        out = law.step_array(fc, s.p1_Pa, s.p2_Pa, s.velocity_m_s, False)
-        backend.write(Command(k, out[0], True, 0.0))
-    return backend.rig.x.copy()
+        out = law.step_array(fc, x[S_SP1], x[S_SP2], x[S_SVEL], False)
+        u_old[:] = u
+        u[U_VALVE] = max(-1.0, min(1.0, float(out[0])))
+        u[U_DRIVE_VALVE] = position.step(0.0, x[S_SPOS])
+        advance_period(x, u_old, u, p, period, delay, cfg.simulation.substeps, cfg.simulation.stability_margin, work)
+    return x.copy()
 
 
 def linearise(
@@ -74,8 +95,8 @@ def linearise(
     """(A, b, c_force, c_velocity): dx/dt = A dx + b d(valve), measured force = c_force dx and
     measured velocity = c_velocity dx, by central differences; the driving actuator's position
     loop (proportional, setpoint held) is closed inside A, as it is on the rig."""
-    from sim_backend.params import P_A, plant_params
-    from sim_backend.physics import (
+    from rig.plant.params import P_A, plant_params
+    from rig.plant.physics import (
         S_SP1,
         S_SP2,
         S_SPOS,
@@ -363,8 +384,8 @@ class CompensationGains:
 
 
 def compensation_from_equations(cfg: RigConfig) -> CompensationGains:
-    from sim_backend.hydraulics import orifice_conductance_max
-    from sim_backend.params import P_G_LEAK, P_K_ORIFICE, P_T, no_load_flow_gain, plant_params
+    from rig.plant.hydraulics import orifice_conductance_max
+    from rig.plant.params import P_G_LEAK, P_K_ORIFICE, P_T, no_load_flow_gain, plant_params
 
     p = plant_params(cfg)
     a = cfg.actuator.area_m2

@@ -35,8 +35,8 @@ from rig.errors import ProcedureError
 from rig.procedure import schema
 from rig.procedure.loader import Campaign, Procedure
 from rig.procedure.plan import M3_S_TO_L_MIN, CampaignPlan, Plan, SegmentPlan
+from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 from rig.procedure.schema import fail
-from rig.segment import Segment, SegmentResult, Setpoint
 
 MAX_TEST_DURATION_S = 24 * 3600.0  # a longer test is a mistake in a file, not a plan
 SAMPLES_PER_CYCLE_MIN = 10  # highest command frequency = control rate / this
@@ -114,8 +114,8 @@ _DETECTOR_QUANTITY = {
 
 
 def _level_detectors(cfg: RigConfig) -> tuple[tuple[str, str, str, float, float, float], ...]:
-    """Limit detectors a procedure's commands could set off (rig.limits), to warn about them."""
-    from rig.limits import limits_config
+    """Limit detectors a procedure's commands could set off (rig.supervisor.limits), to warn about them."""
+    from rig.supervisor.limits import limits_config
 
     out = []
     for d in limits_config(cfg).detector:

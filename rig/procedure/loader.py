@@ -31,9 +31,9 @@ from rig.config import RigConfig, load_config
 from rig.errors import ProcedureError
 from rig.procedure import schema
 from rig.procedure.acceptance import Criterion
+from rig.procedure.protocol import Segment, SegmentResult
 from rig.procedure.schema import MISSING_VALUE, fail
 from rig.procedure.segments import KINDS, Curve
-from rig.segment import Segment, SegmentResult
 
 MAX_TESTS = 10_000  # a campaign (after grid expansion) beyond this is a mistake
 MAX_SEGMENTS = 100_000  # a procedure, TOML or a Python dry run

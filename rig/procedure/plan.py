@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from rig.segment import Segment, Setpoint
+from rig.procedure.protocol import Segment, Setpoint
 
 if TYPE_CHECKING:
     from rig.procedure.loader import Campaign, Procedure, Test

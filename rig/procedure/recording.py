@@ -30,11 +30,11 @@ import numpy as np
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
 from rig.cli import EXIT_ABORTED, EXIT_BACKEND, EXIT_FAILED, EXIT_INVALID, EXIT_OK, EXIT_TRIPPED
 from rig.errors import LogError
-from rig.lifecycle import State
 from rig.procedure.acceptance import AcceptanceTracker, Criterion, Verdict
+from rig.procedure.protocol import Segment
 from rig.procedure.state import log_path
-from rig.segment import Segment
 from rig.stream import Event, SampleBlock, Stream, Subscription
+from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig

@@ -1,6 +1,6 @@
 """The segment kinds a procedure is built from, each a frozen dataclass that checks itself.
 
-Every kind implements :class:`rig.segment.Segment`: ``setpoints(t_s, start)`` returns the force
+Every kind implements :class:`rig.procedure.protocol.Segment`: ``setpoints(t_s, start)`` returns the force
 command (N) and the driving-actuator position setpoint (m) at times since the segment started,
 continuing from the setpoint in force when it starts. Building a segment with a bad value
 (negative frequency, not-a-number, unknown choice) raises :class:`~rig.errors.ProcedureError`;
@@ -22,8 +22,8 @@ import numpy as np
 
 from rig.errors import ProcedureError
 from rig.procedure import schema
+from rig.procedure.protocol import Setpoint
 from rig.procedure.schema import derived, spec
-from rig.segment import Setpoint
 
 if TYPE_CHECKING:
     from rig.config import RigConfig

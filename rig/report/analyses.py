@@ -25,7 +25,7 @@ from rig.analysis import (
     swept_sine_response,
 )
 from rig.report.accumulators import Buffer, CycleAverage, Moments
-from rig.report.feed import PullFeed
+from rig.report.pull_feed import PullFeed
 from rig.report.spans import Span
 
 Chunk = Mapping[str, np.ndarray]

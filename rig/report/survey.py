@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.lifecycle import State
+from rig.supervisor.lifecycle import State
 
 SURVEY_CHANNELS = ("time", "state", "force_command", "position_command", "speed_compensation")
 MAX_POINTS = 200_000

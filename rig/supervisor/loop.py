@@ -4,7 +4,7 @@ Each cycle: read a Sample; apply queued operator commands; advance the state's s
 checks, the procedure's setpoints, the stop ramp); run the force law where the loop is closed;
 check every limit on the cycle's row and act (a trip makes this very cycle's command safe);
 write the Command; publish the row. Lockstep backends run as fast as the machine allows and
-deterministically; paced ones (or ``realtime=True``) follow rig.pacing's absolute deadlines.
+deterministically; paced ones (or ``realtime=True``) follow rig.supervisor.pacing's absolute deadlines.
 
 Safe state: force command zero, valve command zero, shutoff solenoid de-energised (bypass open).
 However a run ends (completed, stopped, tripped, emergency stop, procedure error) the rig is
@@ -26,15 +26,15 @@ import numpy as np
 from rig.backend import Backend, Command, Sample
 from rig.channels import CONTROL_INDEX
 from rig.errors import BackendError, ConfigError, ProcedureError, RigError, TransitionError
-from rig.lifecycle import SAFE_STATES, Lifecycle, State
-from rig.limits import DetectorSpec, Firing, LimitChecker, limits_config, most_severe
-from rig.pacing import Pacer, RealtimeSession, enter_realtime
-from rig.segment import Segment, SegmentResult, Setpoint
+from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 from rig.stream import Event, Stream
+from rig.supervisor.lifecycle import SAFE_STATES, Lifecycle, State
+from rig.supervisor.limits import DetectorSpec, Firing, LimitChecker, limits_config, most_severe
 from rig.supervisor.operator import CommandQueue, Operator, OperatorRequest
+from rig.supervisor.pacing import Pacer, RealtimeSession, enter_realtime
 from rig.supervisor.publisher import StreamPublisher
 from rig.supervisor.runner import ProcedureRunner
-from rig.supervisor_config import SupervisorSettings, supervisor_settings
+from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 
 if TYPE_CHECKING:
     from rig.config import RigConfig

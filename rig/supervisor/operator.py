@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.errors import TransitionError
-from rig.lifecycle import OPERATOR_TRIGGERS
+from rig.supervisor.lifecycle import OPERATOR_TRIGGERS
 
 
 @dataclass(frozen=True, slots=True)

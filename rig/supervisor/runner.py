@@ -2,7 +2,7 @@
 
 The runner pulls one segment at a time, evaluates its setpoints in chunks of cycles (vectorised,
 so a 60 s sine costs a few numpy calls), and when a segment ends hands its
-:class:`~rig.segment.SegmentResult` back to a generator procedure through ``send``. It never
+:class:`~rig.procedure.protocol.SegmentResult` back to a generator procedure through ``send``. It never
 touches the rig: the supervisor decides whether a setpoint is applied, frozen or ramped away.
 """
 
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from rig.errors import ProcedureError
-from rig.segment import Segment, SegmentResult, Setpoint
+from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 
 CHUNK_CYCLES = 1000
 MAX_EMPTY_SEGMENTS = 10_000  # zero-length segments in a row before a procedure counts as runaway

@@ -42,12 +42,12 @@ from rig.backend import Backend, make_backend
 from rig.channels import CONTROL_INDEX
 from rig.config import RigConfig, parse_config
 from rig.errors import LogError, RigError, TransitionError
-from rig.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
-from rig.limits import LimitChecker
 from rig.procedure.recording import RunRecording, result_line, run_info, run_log_path
 from rig.stream import Event, SampleBlock
 from rig.supervisor import Supervisor
-from rig.supervisor_config import SupervisorSettings, supervisor_settings
+from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
+from rig.supervisor.limits import LimitChecker
+from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 from rig.tui.feed import PLOTS, READOUTS, Feed
 from rig.tui.queue import EMPTY_QUEUE, QueuedRun, QueueView, RunQueue
 from rig.tui.stepping import SteppedClock
@@ -256,7 +256,7 @@ class LiveBridge:
 
     # -- commands --------------------------------------------------------------------------------------
     def command(self, name: str) -> Future[str]:
-        """Send an operator command (rig.lifecycle.OPERATOR_TRIGGERS); the future says accepted or why not."""
+        """Send an operator command (lifecycle.OPERATOR_TRIGGERS); the future says accepted or why not."""
         if name not in OPERATOR_TRIGGERS:
             return self._track(name, _refused(f"unknown command {name!r} (known: {', '.join(OPERATOR_TRIGGERS)})"))
         op = self.supervisor.operator

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
-from rig.lifecycle import State
 from rig.stream import Event, Item, SampleBlock
+from rig.supervisor.lifecycle import State
 
 _I = CONTROL_INDEX
 _RUNNING = float(State.RUNNING.code)

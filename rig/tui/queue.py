@@ -18,7 +18,7 @@ from typing import Any
 from rig.config import RigConfig
 from rig.procedure import Campaign, CampaignPlan, Plan, Procedure, check, load, loads
 from rig.procedure.envelope import guarded
-from rig.segment import Segment, SegmentResult
+from rig.procedure.protocol import Segment, SegmentResult
 
 PENDING = "pending"
 

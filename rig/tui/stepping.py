@@ -1,6 +1,6 @@
 """A clock that lets a supervisor thread run only as many cycles as it is granted.
 
-The supervisor runs on its own thread, paced by a :class:`rig.pacing.Pacer` whose clock and
+The supervisor runs on its own thread, paced by a :class:`rig.supervisor.pacing.Pacer` whose clock and
 sleep are this object's: each cycle waits for a grant, then virtual time moves one period on.
 Between grants the thread sleeps on a condition, so the process is idle. Headless UI tests use it
 to drive the real threaded loop in lockstep (what the loop computes never depends on how fast
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import threading
 
-from rig.pacing import Pacer
-from rig.supervisor_config import SupervisorSettings
+from rig.supervisor.pacing import Pacer
+from rig.supervisor.settings import SupervisorSettings
 
 # A stepped loop asks the operating system for nothing (no real-time priority, memory lock, gc freeze).
 QUIET_SETTINGS = dict(realtime_priority=0, lock_memory=False, freeze_gc=False, spin_s=0.0)

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.limits import DetectorSpec
 from rig.stream import Event
+from rig.supervisor.limits import DetectorSpec
 from rig.tui.feed import Health, PlotSpec
 from rig.tui.queue import EMPTY_QUEUE, QueueView
 

@@ -14,8 +14,8 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal
 from textual.widgets import DataTable, Footer, RichLog, Static
 
-from rig.lifecycle import State
 from rig.stream import Event
+from rig.supervisor.lifecycle import State
 from rig.tui.feed import PLOTS
 from rig.tui.lines import LinesWidget, Run
 from rig.tui.plot import BraillePlots

@@ -26,6 +26,7 @@ from drivers.can_codec import (
     EMCY_NO_ERROR,
     EMCY_PROTOCOL_ERROR,
     EMCY_SENSOR_FAULT,
+    RESYNC_AFTER_S,
     STATE_OPERATIONAL,
     STATE_STOPPED,
     CounterCheck,
@@ -48,7 +49,6 @@ from sim_backend.faults import Fault
 from sim_backend.plant import SimulatedRig
 
 HEARTBEAT_PERIOD_S = 0.1
-RESYNC_AFTER_S = 0.05  # a counter after this much silence starts afresh (supervisor restarted)
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from rig.config import RigConfig
-from sim_backend.hydraulics import orifice_coefficient
+from rig.plant.hydraulics import orifice_coefficient
 
 # Indices into the parameter array.
 P_A = 0
@@ -123,7 +123,7 @@ def plant_params(cfg: RigConfig) -> np.ndarray:
 
 def no_load_flow_gain(cfg: RigConfig) -> float:
     """G_Q: load flow per unit valve command at zero load pressure (m^3/s), from the edge law."""
-    from sim_backend.hydraulics import orifice_shape
+    from rig.plant.hydraulics import orifice_shape
 
     h = cfg.hydraulics
     k = orifice_coefficient(

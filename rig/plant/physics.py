@@ -1,6 +1,6 @@
 """The demonstrator's physics: ``derivatives(state, inputs, params)`` and nothing else.
 
-Pure compiled functions of named states (S_*), inputs (U_*) and parameters (sim_backend.params.P_*).
+Pure compiled functions of named states (S_*), inputs (U_*) and parameters (rig.plant.params.P_*).
 Clocks, noise, quantisation and injected faults wrap this model from outside (sim_backend.plant).
 Sign convention: y = bogie position - car body position is the force actuator's extension; line 1
 volume grows with y (V1 = V_dead + A (L/2 + y)), so p1 > p2 pushes the bogie towards +y. Sections
@@ -14,13 +14,13 @@ import math
 import numpy as np
 from numba import njit
 
-from sim_backend.hydraulics import (
+from rig.plant.hydraulics import (
     orifice_conductance_max,
     orifice_flow,
     servovalve_line_flows,
     symmetric_valve_load_flow,
 )
-from sim_backend.params import (
+from rig.plant.params import (
     P_A,
     P_A_D,
     P_B_D,

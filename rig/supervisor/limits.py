@@ -35,7 +35,7 @@ import numpy as np
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
 from rig.config import q, register_section
 from rig.errors import ConfigError
-from rig.lifecycle import State
+from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
@@ -64,7 +64,7 @@ class DetectorSpec:
         choices=ACTIONS,
     )
     kind: str = q(
-        "", "level, validity, stale, tracking, overrun or status (see rig/limits.py)", choices=KINDS, default="level"
+        "", "level, validity, stale, tracking, overrun or status (see the module)", choices=KINDS, default="level"
     )
     channel: str = q("", "Control channel watched (rig.channels); thresholds are in its unit", default="")
     low: float = q("channel unit", "Fires below this (validity: low end of the transducer range)", default=-INF)

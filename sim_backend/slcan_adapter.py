@@ -14,7 +14,7 @@ import threading
 
 import can
 
-from drivers.virtual_rig import PtyPort
+from sim_backend.virtual_rig import PtyPort
 
 OK = b"\r"
 ERROR = b"\a"

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from rig.supervisor_config import SupervisorSettings
+    from rig.supervisor.settings import SupervisorSettings
 
 CLOCK_MONOTONIC = 1
 TIMER_ABSTIME = 1

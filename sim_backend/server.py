@@ -13,10 +13,10 @@ import can
 
 from drivers.can_codec import RigCodec
 from drivers.settings import can_settings
-from drivers.slcan_adapter import SlcanAdapter
-from drivers.virtual_rig import CanNode, PtyPort, RigNode, SerialNode
 from rig.config import RigConfig
 from sim_backend.faults import Fault
+from sim_backend.slcan_adapter import SlcanAdapter
+from sim_backend.virtual_rig import CanNode, PtyPort, RigNode, SerialNode
 
 
 class VirtualRigServer:

@@ -1,6 +1,6 @@
 """The [supervisor] table: arming and disarming sequence, stream blocks and real-time options.
 
-Limits live in [limits] (rig/limits.py); the no-fresh-data count is the ``stale`` detector's
+Limits live in [limits] (rig/supervisor/limits.py); the no-fresh-data count is the ``stale`` detector's
 ``persistence_cycles`` there, so it is set in one place only.
 """
 
