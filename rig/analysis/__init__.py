@@ -13,6 +13,7 @@ from rig.analysis.frequency_response import (
     stepped_sine_response,
     swept_sine_response,
 )
+from rig.analysis.oscillation import HighFrequency, Oscillation, band_floor_Hz, high_frequency, oscillation
 from rig.analysis.ramp import RampMetrics, ramp_metrics
 from rig.analysis.sine import (
     SineFit,
@@ -28,16 +29,21 @@ from rig.analysis.window import AnalysisError, window_slice
 __all__ = [
     "AnalysisError",
     "FrequencyResponse",
+    "HighFrequency",
+    "Oscillation",
     "RampMetrics",
     "SineFit",
     "StepWindow",
     "TrackingError",
+    "band_floor_Hz",
     "bandwidth_3dB",
     "flow_from_velocity",
     "frequency_response",
     "half_peak_to_peak",
+    "high_frequency",
     "mean_abs_flow",
     "mean_flow",
+    "oscillation",
     "peak_to_peak",
     "phase_at",
     "ramp_metrics",

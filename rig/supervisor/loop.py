@@ -98,6 +98,19 @@ def _indicating(spec: DetectorSpec) -> DetectorSpec:
     return dataclasses.replace(spec, action="indicate") if spec.kind == "overrun" else spec
 
 
+def _segment_parameters(seg: Segment) -> dict[str, Any]:
+    """The segment as its table (what a procedure file would say), for the log's segment event: the
+    report and the log reader take a segment's parameters from there, not by re-reading the procedure."""
+    to_table = getattr(seg, "to_table", None)
+    if to_table is None:
+        return {}
+    try:
+        table = to_table()
+    except Exception:  # noqa: BLE001 - a custom segment's own method: its parameters are not essential
+        return {}
+    return {str(k): v for k, v in table.items() if isinstance(v, (bool, int, float, str))}
+
+
 def _toward(value: float, target: float, step: float) -> float:
     if value < target:
         return min(target, value + step)
@@ -530,6 +543,8 @@ class Supervisor:
                     "kind": seg.kind,
                     "duration_s": float(seg.duration_s),
                     "speed_compensation": self._comp,
+                    "max_frequency_Hz": float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0),
+                    "parameters": _segment_parameters(seg),
                 },
             )
         if sp is None:
