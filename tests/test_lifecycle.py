@@ -10,12 +10,18 @@ import pytest
 from rig.channels import CONTROL_INDEX
 from rig.errors import TransitionError
 from rig.supervisor.lifecycle import (
+    ENTRY_ACTIONS,
     OPERATOR_TRIGGERS,
+    TRIGGER_CODE,
     SAFE_STATES,
     TRANSITIONS,
     Lifecycle,
     State,
+    EntryAction,
     allowed_triggers,
+    entry_actions,
+    entry_array,
+    transition_array,
 )
 
 ALL_TRIGGERS = sorted({t for (_, t) in TRANSITIONS})
@@ -134,3 +140,46 @@ def test_docs_transition_table_matches_the_code():
     documented = _doc_table()
     code = {(s.label, t): d.label for (s, t), d in TRANSITIONS.items()}
     assert documented == code
+
+
+def _doc_entry_table() -> set[tuple[str, str, str]]:
+    rows = set()
+    text = DOC.read_text(encoding="utf-8")
+    section = text.split("## Entry actions", 1)[1].split("\n## ", 1)[0]
+    for line in section.splitlines():
+        m = re.match(r"^\|\s*`(\w+)`\s*\|\s*`(\w+)`\s*\|\s*`?(\w*)`?\s*\|", line)
+        if m:
+            rows.add((m.group(1), m.group(2), m.group(3)))
+    return rows
+
+
+def test_docs_entry_action_table_matches_the_code():
+    code = set()
+    for state, actions in ENTRY_ACTIONS.items():
+        for action, after in actions:
+            assert len(after) <= 1  # the document's table has one 'only after' state per row
+            code.add((state.label, action.label, after[0].label if after else ""))
+    assert _doc_entry_table() == code
+    documented = DOC.read_text(encoding="utf-8").split("## Entry actions", 1)[1]
+    for a in EntryAction:
+        assert f"- `{a.label}`:" in documented
+
+
+def test_compiled_tables_are_the_python_tables():
+    tr, en = transition_array(), entry_array()
+    for s in State:
+        for t, code in TRIGGER_CODE.items():
+            target = TRANSITIONS.get((s, t))
+            assert tr[s.code, code] == (target.code if target is not None else -1)
+        for d in State:
+            bits = sum(a.bit for a in entry_actions(s, d))
+            assert en[s.code, d.code] == bits
+
+
+def test_every_way_into_the_safe_states_makes_the_outputs_safe():
+    for (old, _), new in TRANSITIONS.items():
+        if new in (State.TRIPPED, State.ESTOPPED) and old is not new:
+            acts = entry_actions(old, new)
+            assert EntryAction.SAFE_OUTPUTS in acts and EntryAction.DISARM_BACKEND in acts
+        if new is State.READY and old is State.STOPPING:
+            assert EntryAction.DISARM_BACKEND in entry_actions(old, new)

@@ -546,7 +546,10 @@ def test_the_pacer_sleeps_to_absolute_deadlines():
 
     pacer = Pacer(1000.0, spin_s=0.0)
     t0 = time.monotonic_ns()
-    starts = [pacer.wait().start_ns for _ in range(20)]
+    starts = []
+    for _ in range(20):
+        pacer.wait()
+        starts.append(pacer.start_ns)
     assert starts[-1] - t0 >= 19 * 1_000_000
     assert all(s >= t0 + k * 1_000_000 for k, s in enumerate(starts))
     assert "CLOCK_MONOTONIC" in pacer.method or "time.sleep" in pacer.method

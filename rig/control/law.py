@@ -226,5 +226,9 @@ class AdaptiveForceLaw:
         law_step(self._k, self.state, force_command_N, p1_Pa, p2_Pa, velocity_m_s, compensation_on, self._out)
         return self._out
 
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(parameters, state, outputs): the arrays ``law_step`` works on, for a compiled caller."""
+        return self._k, self.state, self._out
+
     def describe(self) -> dict[str, float]:
         return asdict(self.params)

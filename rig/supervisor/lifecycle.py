@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from enum import Enum
 
+import numpy as np
+
 from rig.errors import TransitionError
 
 
@@ -141,3 +143,74 @@ class Lifecycle:
         new = self.target(trigger)
         old, self.state = self.state, new
         return old, new
+
+
+# --- entry actions --------------------------------------------------------------------------------
+# What entering a state does to the outputs, beside the transition table: one table, applied by one
+# piece of compiled code (rig.supervisor.kernel.apply_transition) whoever fires the trigger: the
+# cycle's own sequences, a limit, an operator command. docs/lifecycle.md describes it; a test checks
+# the two agree.
+
+
+class EntryAction(Enum):
+    """One thing entering a state does; ``bit`` is its flag in the compiled entry table."""
+
+    SAFE_OUTPUTS = (1, "force command 0, valve 0, solenoid de-energised, force law reset")
+    ENERGISE = (2, "solenoid energised, force command 0, valve 0, force law reset")
+    ZERO_FORCE = (4, "force command 0, force law reset (the loop closes at zero force)")
+    RAMP_IN = (8, "the procedure's force command is followed through the start rate limiter")
+    BEGIN_STOP = (16, "force command ramps to zero, settles, then the solenoid is de-energised")
+    ARM_BACKEND = (32, "the backend's outputs are enabled before this cycle's command")
+    DISARM_BACKEND = (64, "the backend's outputs are disabled after this cycle's command")
+
+    def __init__(self, bit: int, meaning: str) -> None:
+        self.bit = bit
+        self.meaning = meaning
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+A = EntryAction
+# new state -> (action, the previous states it applies after; empty: any)
+ENTRY_ACTIONS: dict[State, tuple[tuple[EntryAction, tuple[State, ...]], ...]] = {
+    S.OFF: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, (S.STOPPING,))),
+    S.READY: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, (S.STOPPING,))),
+    S.ARMING: ((A.ARM_BACKEND, ()), (A.ENERGISE, ())),
+    S.ARMED: ((A.ZERO_FORCE, ()),),
+    S.RUNNING: ((A.RAMP_IN, (S.ARMED,)),),
+    S.HOLDING: (),
+    S.STOPPING: ((A.BEGIN_STOP, ()),),
+    S.TRIPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),
+    S.ESTOPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),
+}
+
+# Every trigger, in a fixed order: its index is its code in the compiled transition table.
+TRIGGERS: tuple[str, ...] = tuple(dict.fromkeys(t for (_, t) in TRANSITIONS))
+TRIGGER_CODE: dict[str, int] = {t: i for i, t in enumerate(TRIGGERS)}
+
+
+def entry_actions(old: State, new: State) -> tuple[EntryAction, ...]:
+    """The actions entering ``new`` from ``old`` takes, in table order (none for a self-transition)."""
+    if old is new:
+        return ()
+    return tuple(a for a, after in ENTRY_ACTIONS[new] if not after or old in after)
+
+
+def transition_array() -> np.ndarray:
+    """TRANSITIONS as int64[state code, trigger code] -> next state code, -1 where refused."""
+    table = np.full((len(State), len(TRIGGERS)), -1, dtype=np.int64)
+    for (s, t), d in TRANSITIONS.items():
+        table[s.code, TRIGGER_CODE[t]] = d.code
+    return table
+
+
+def entry_array() -> np.ndarray:
+    """ENTRY_ACTIONS as int64[old code, new code] -> bit mask of EntryAction bits."""
+    table = np.zeros((len(State), len(State)), dtype=np.int64)
+    for old in State:
+        for new in State:
+            for a in entry_actions(old, new):
+                table[old.code, new.code] |= a.bit
+    return table

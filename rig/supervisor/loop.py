@@ -1,10 +1,12 @@
 """The Supervisor: lifecycle, limits and interlocks, and the fixed-rate read / compute / write loop.
 
-Each cycle: read a Sample; apply queued operator commands; advance the state's sequence (arming
-checks, the procedure's setpoints, the stop ramp); run the force law where the loop is closed;
-check every limit on the cycle's row and act (a trip makes this very cycle's command safe);
-write the Command; publish the row. Lockstep backends run as fast as the machine allows and
-deterministically; paced ones (or ``realtime=True``) follow rig.supervisor.pacing's absolute deadlines.
+Each cycle: read the sample into an array; apply queued operator commands; run the compiled cycle
+(rig.supervisor.kernel: the state's sequence, the procedure's setpoint, the force law, the row);
+check every limit on the cycle's row and act (a trip makes this very cycle's command safe); write
+the command; publish the row. What the compiled cycle did by itself (a state change, a segment's
+start or end, the release of the shutoff valve) it leaves in a record that this module turns into
+events. Lockstep backends run as fast as the machine allows and deterministically; paced ones (or
+``realtime=True``) follow rig.supervisor.pacing's absolute deadlines.
 
 Safe state: force command zero, valve command zero, shutoff solenoid de-energised (bypass open).
 However a run ends (completed, stopped, tripped, emergency stop, procedure error) the rig is
@@ -17,80 +19,129 @@ import dataclasses
 import math
 import threading
 import time
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rig.backend import Backend, Command, Sample
 from rig.channels import CONTROL_INDEX
+from rig.control.law import AdaptiveForceLaw
 from rig.errors import BackendError, ConfigError, ProcedureError, RigError, TransitionError
-from rig.procedure.protocol import Segment, SegmentResult, Setpoint
-from rig.stream import Event, Stream
-from rig.supervisor.lifecycle import SAFE_STATES, Lifecycle, State
+from rig.procedure.protocol import Segment, Setpoint
+from rig.stream import Stream
+from rig.supervisor import interlocks
+from rig.supervisor.kernel import apply_transition, cycle_step, fill_commands
+from rig.supervisor.lifecycle import (
+    SAFE_STATES,
+    TRIGGER_CODE,
+    EntryAction,
+    Lifecycle,
+    State,
+    entry_array,
+    transition_array,
+)
 from rig.supervisor.limits import DetectorSpec, Firing, LimitChecker, limits_config, most_severe
 from rig.supervisor.operator import CommandQueue, Operator, OperatorRequest
+from rig.supervisor.outputs import (
+    C_SEQ,
+    C_SOL,
+    C_VALVE,
+    C_XC,
+    K_AREA,
+    K_ARM_LINE_PA,
+    K_ARM_SUPPLY_PA,
+    K_ARM_TIMEOUT_S,
+    K_DISARM_STEP,
+    K_DISARM_TIMEOUT_S,
+    K_FMAX,
+    K_HOLD_TIMEOUT_S,
+    K_PERIOD,
+    K_RAMP_STEP,
+    K_SAFE_SUPPLY_PA,
+    K_SETTLE_S,
+    K_VLIM,
+    L_KIND,
+    L_NEW,
+    L_OLD,
+    L_TRIGGER,
+    L_V1,
+    L_V2,
+    L_V3,
+    L_V4,
+    LOG_REFUSED,
+    LOG_RELEASE,
+    LOG_ROWS,
+    LOG_SEGMENT,
+    LOG_TRANSITION,
+    LOG_WIDTH,
+    M_BYPASS,
+    M_P1,
+    M_P2,
+    M_POS,
+    M_PS,
+    M_SEQ,
+    M_SOL,
+    M_STATUS,
+    M_T,
+    M_VALVE,
+    M_VEL,
+    N_COMMAND,
+    N_MEASUREMENT,
+    N_SETTINGS,
+    R_ARM_TIMEOUT,
+    R_ARMED,
+    R_AUTORUN,
+    R_BYPASS_RESPONSE,
+    R_COMPLETE,
+    R_HOLD_TIMEOUT,
+    R_PROCEDURE_ERROR,
+    R_SHUTOFF_RESPONSE,
+    R_STOPPED,
+    REQ_LOG,
+    REQ_WAIT_SETPOINT,
+    SP_WIDTH,
+    W_ACTIONS,
+    W_AUTORUN,
+    W_COMP,
+    W_CYCLE,
+    W_FC,
+    W_LATENESS,
+    W_NLOG,
+    W_PERIOD,
+    W_RUN,
+    W_SEG,
+    W_SEG_K,
+    W_SEG_MAX,
+    W_SEG_N,
+    W_SEG_SQ,
+    W_SOL,
+    W_STATE,
+    W_T,
+    W_VALVE,
+    W_WAIT_SP,
+    W_XC,
+    Outputs,
+    new_workspace,
+)
 from rig.supervisor.pacing import Pacer, RealtimeSession, enter_realtime
 from rig.supervisor.publisher import StreamPublisher
-from rig.supervisor.runner import ProcedureRunner
+from rig.supervisor.runs import RUN_STATUSES, RunRecord, RunResult
+from rig.supervisor.setpoint_ring import SetpointRing
+from rig.supervisor.setpoint_stream import SetpointStream
 from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
 
-_I = CONTROL_INDEX
-I_TIME, I_SEQ, I_FC, I_F = _I["time"], _I["seq"], _I["force_command"], _I["force"]
-I_P1, I_P2, I_DP, I_PS, I_V = _I["p1"], _I["p2"], _I["dp"], _I["supply_pressure"], _I["velocity"]
-I_XC, I_X, I_VALVE = _I["position_command"], _I["position"], _I["valve_command"]
-I_LAW0, I_LAW1 = _I["V_I"], _I["Y"] + 1  # V_I, V_P, V_D, V_C, V_S, X, Y: law outputs 2..8
-I_COMP, I_SOL, I_BYP, I_STATE = _I["speed_compensation"], _I["solenoid"], _I["bypass_open"], _I["state"]
-I_PERIOD, I_LATE, I_COMPUTE = _I["period"], _I["lateness"], _I["compute"]
-assert [n for n in _I if I_LAW0 <= _I[n] < I_LAW1] == ["V_I", "V_P", "V_D", "V_C", "V_S", "X", "Y"]
+__all__ = ["RUN_STATUSES", "RunResult", "Supervisor"]
 
-RUN_STATUSES = ("completed", "stopped", "tripped", "estopped", "error")
+I_COMPUTE = CONTROL_INDEX["compute"]
 TIMING_LIMITS = ("act", "indicate")  # what overrun-kind limits do: their configured action, or only indicate
-_STATUS_RANK = {"completed": 0, "stopped": 1, "error": 2, "tripped": 3, "estopped": 4}
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """How a run ended, and what happened in it."""
-
-    status: str  # completed | stopped | tripped | estopped | error
-    reason: str
-    start_time_s: float
-    end_time_s: float
-    cycles: int
-    segments: tuple[SegmentResult, ...] = ()
-    limits: tuple[Firing, ...] = ()
-    events: tuple[Event, ...] = ()
-    error: BaseException | None = field(default=None, compare=False)
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "completed"
-
-
-@dataclass
-class _Run:
-    start_time_s: float
-    start_cycle: int
-    procedure: Any
-    auto_run: bool
-    status: str = ""
-    reason: str = ""
-    error: BaseException | None = None
-    runner: ProcedureRunner | None = None
-    limits: list[Firing] = field(default_factory=list)
-    events: list[Event] = field(default_factory=list)
-
-    def end_as(self, status: str, reason: str, error: BaseException | None = None) -> None:
-        """Record why the run is ending; a more severe ending overrides a milder one."""
-        if not self.status or _STATUS_RANK[status] > _STATUS_RANK[self.status]:
-            self.status, self.reason = status, reason
-            if error is not None:
-                self.error = error
+SETPOINT_RING_ROWS = 8192  # the stream's lead: 8 s at 1 kHz
+SETPOINT_LOW_ROWS = 2048  # refill the ring when fewer rows than this are queued
+_T = TRIGGER_CODE
+_A_ARM, _A_DISARM = EntryAction.ARM_BACKEND.bit, EntryAction.DISARM_BACKEND.bit
 
 
 def _indicating(spec: DetectorSpec) -> DetectorSpec:
@@ -98,23 +149,61 @@ def _indicating(spec: DetectorSpec) -> DetectorSpec:
     return dataclasses.replace(spec, action="indicate") if spec.kind == "overrun" else spec
 
 
-def _segment_parameters(seg: Segment) -> dict[str, Any]:
-    """The segment as its table (what a procedure file would say), for the log's segment event: the
-    report and the log reader take a segment's parameters from there, not by re-reading the procedure."""
-    to_table = getattr(seg, "to_table", None)
-    if to_table is None:
-        return {}
-    try:
-        table = to_table()
-    except Exception:  # noqa: BLE001 - a custom segment's own method: its parameters are not essential
-        return {}
-    return {str(k): v for k, v in table.items() if isinstance(v, (bool, int, float, str))}
+def settings_array(config: RigConfig, s: SupervisorSettings) -> np.ndarray:
+    """The K_* numbers the compiled cycle needs (rig.supervisor.outputs)."""
+    period = 1.0 / float(config.control.rate_Hz)
+    k = np.zeros(N_SETTINGS)
+    k[K_PERIOD] = period
+    k[K_AREA] = config.actuator.area_m2
+    k[K_FMAX] = config.actuator.max_force_N
+    k[K_VLIM] = config.control.valve_command_limit
+    k[K_RAMP_STEP] = s.force_ramp_rate_N_s * period
+    k[K_DISARM_STEP] = s.disarm_ramp_rate_N_s * period
+    k[K_SETTLE_S] = s.disarm_settle_s
+    k[K_DISARM_TIMEOUT_S] = s.disarm_timeout_s
+    k[K_SAFE_SUPPLY_PA] = s.safe_supply_pressure_Pa
+    k[K_HOLD_TIMEOUT_S] = s.hold_timeout_s
+    k[K_ARM_TIMEOUT_S] = s.arm_timeout_s
+    k[K_ARM_LINE_PA] = s.arm_min_line_pressure_Pa
+    k[K_ARM_SUPPLY_PA] = s.arm_min_supply_pressure_Pa
+    return k
 
 
-def _toward(value: float, target: float, step: float) -> float:
-    if value < target:
-        return min(target, value + step)
-    return max(target, value - step)
+def _sample_into(sample: Sample, out: np.ndarray) -> None:
+    out[M_SEQ] = sample.seq
+    out[M_T] = sample.t_s
+    out[M_P1] = sample.p1_Pa
+    out[M_P2] = sample.p2_Pa
+    out[M_VEL] = sample.velocity_m_s
+    out[M_POS] = sample.position_m
+    out[M_PS] = sample.supply_pressure_Pa
+    out[M_VALVE] = sample.valve_command
+    out[M_SOL] = 1.0 if sample.solenoid_energised else 0.0
+    out[M_BYPASS] = 1.0 if sample.bypass_open else 0.0
+    out[M_STATUS] = sample.status
+
+
+def _reader(backend: Backend) -> Callable[[np.ndarray], None]:
+    """The backend's array read (no object per cycle) where it has one, else read() into the array."""
+    read_into = getattr(backend, "read_into", None)
+    if read_into is not None:
+        return read_into  # type: ignore[no-any-return]
+
+    def read(out: np.ndarray) -> None:
+        _sample_into(backend.read(), out)
+
+    return read
+
+
+def _writer(backend: Backend) -> Callable[[np.ndarray], None]:
+    write_array = getattr(backend, "write_array", None)
+    if write_array is not None:
+        return write_array  # type: ignore[no-any-return]
+
+    def write(cmd: np.ndarray) -> None:
+        backend.write(Command(int(cmd[C_SEQ]), float(cmd[C_VALVE]), bool(cmd[C_SOL]), float(cmd[C_XC])))
+
+    return write
 
 
 class Supervisor:
@@ -126,10 +215,10 @@ class Supervisor:
         backend: Backend,
         *,
         stream: Stream | None = None,
-        law: Any = None,
+        law: AdaptiveForceLaw | None = None,
         realtime: bool | None = None,
         settings: SupervisorSettings | None = None,
-        pacer_factory: Any = None,
+        pacer_factory: Callable[[], Pacer] | None = None,
         timing_limits: str = "act",
     ) -> None:
         """``timing_limits="indicate"``: the overrun-kind limits (a late cycle) only indicate, whatever
@@ -151,12 +240,7 @@ class Supervisor:
             self.relaxed_limits = tuple(d.name for d in specs if d.kind == "overrun" and d.action != "indicate")
             specs = tuple(_indicating(d) for d in specs)
         self.limits = LimitChecker(specs)
-        if law is None:
-            from rig.control.law import AdaptiveForceLaw
-
-            law = AdaptiveForceLaw.from_config(config)
-        self.law = law
-        self._law_array = getattr(law, "step_array", None)
+        self.law = law if law is not None else AdaptiveForceLaw.from_config(config)
         self.rate_Hz = float(config.control.rate_Hz)
         self.period_s = 1.0 / self.rate_Hz
         self.realtime = bool(backend.paced if realtime is None else realtime)
@@ -165,12 +249,23 @@ class Supervisor:
         self.lifecycle = Lifecycle()
         self._commands = CommandQueue()
         self.operator = Operator(self._commands)
-        self._area = config.actuator.area_m2
-        self._max_force = config.actuator.max_force_N
-        self._vlim = config.control.valve_command_limit
+        # The cycle's arrays (rig.supervisor.outputs): nothing below is allocated per cycle.
+        self._w = new_workspace()
+        self.outputs = Outputs(self._w)
+        self._k = settings_array(config, self.settings)
+        self._meas = np.zeros(N_MEASUREMENT)
+        self._cmd = np.zeros(N_COMMAND)
+        self._row = np.zeros(len(CONTROL_INDEX))
+        self._log = np.zeros((LOG_ROWS, LOG_WIDTH))
+        self._trans = transition_array()
+        self._entry = entry_array()
+        self._law_k, self._law_z, self._law_out = self.law.arrays()
+        self._sp = SetpointRing(SETPOINT_RING_ROWS, SP_WIDTH)
+        self._sp_row = np.zeros(SP_WIDTH)
+        self._read = _reader(backend)
+        self._write = _writer(backend)
         self._truth_fn = getattr(backend, "truth_row", None)
         self._pub = StreamPublisher(self.stream, self.settings.block_rows, self._truth_fn is not None)
-        self._row = np.zeros(len(CONTROL_INDEX))
         self._loop_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._shutdown = threading.Event()
@@ -178,24 +273,39 @@ class Supervisor:
         self.cycle = 0
         self.time_s = 0.0
         self.last_result: RunResult | None = None
-        self.last_sample: Sample | None = None
         self.realtime_notes: list[str] = []
-        self._reset_outputs()
-        self._xc: float | None = None
-        self._comp = bool(config.speed_compensation.enabled)
+        self._w[W_COMP] = 1.0 if config.speed_compensation.enabled else 0.0
         self._t0_ns: int | None = None
-        self._state_t = 0.0
-        self._phase = ""
-        self._phase_t = 0.0
-        self._ramp_in = False
-        self._disarm_after_write = False
-        self._run: _Run | None = None
+        self._run: RunRecord | None = None
+        self._setpoints: SetpointStream | None = None
+        self._runs = 0
+        self._seen_sample = False
         self.thread_error: BaseException | None = None
 
     # -- public ----------------------------------------------------------------------------------
     @property
     def state(self) -> State:
         return self.lifecycle.state
+
+    @property
+    def last_sample(self) -> Sample | None:
+        """The sample of the last cycle, as an object (built on request; the cycle keeps arrays)."""
+        if not self._seen_sample:
+            return None
+        m = self._meas
+        return Sample(
+            seq=int(m[M_SEQ]),
+            t_s=float(m[M_T]),
+            p1_Pa=float(m[M_P1]),
+            p2_Pa=float(m[M_P2]),
+            velocity_m_s=float(m[M_VEL]),
+            position_m=float(m[M_POS]),
+            supply_pressure_Pa=float(m[M_PS]),
+            valve_command=float(m[M_VALVE]),
+            solenoid_energised=bool(m[M_SOL]),
+            bypass_open=bool(m[M_BYPASS] > 0.5),
+            status=int(m[M_STATUS]),
+        )
 
     def open(self) -> None:
         """Connect the backend: off -> ready."""
@@ -204,9 +314,9 @@ class Supervisor:
         self.cycle = 0
         self._t0_ns = None
         self.limits.reset()
-        self._reset_outputs()
-        self._xc = None
-        self._transition("open", "backend opened")
+        self._w[W_FC] = self._w[W_VALVE] = self._w[W_SOL] = 0.0
+        self._w[W_XC] = math.nan
+        self._fire("open", "backend opened")
         self._note_timing_limits()
 
     def close(self) -> None:
@@ -219,7 +329,7 @@ class Supervisor:
                 self._commands.put("estop", source="close")
                 self._cycle()
             self._pub.flush()
-            self._transition("close", "supervisor closed")
+            self._fire("close", "supervisor closed")
             self.backend.disarm()
             self.backend.close()
 
@@ -274,7 +384,7 @@ class Supervisor:
                         )
             self._begin_run(procedure, auto_run=True, source="script", name=name)
             self._operator_event("arm", True, "arm (run requested)", "script")
-            self._enter_arming("run requested")
+            self._fire("arm", "run requested")
             start = self.cycle
             while self._run is not None:
                 if (
@@ -282,8 +392,8 @@ class Supervisor:
                     and self.cycle - start >= max_cycles
                     and self.state in (State.ARMING, State.ARMED, State.RUNNING, State.HOLDING)
                 ):
-                    self._run.end_as("stopped", f"max_cycles {max_cycles} reached")
-                    self._transition("stop", f"max_cycles {max_cycles} reached")
+                    self._end_run_as("stopped", f"max_cycles {max_cycles} reached")
+                    self._fire("stop", f"max_cycles {max_cycles} reached")
                 self._guarded_cycle()
             self._pub.flush()
         finally:
@@ -327,7 +437,12 @@ class Supervisor:
             started.set()
             try:
                 s = self.settings
-                grace = self._max_force / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1.0
+                grace = (
+                    self.config.actuator.max_force_N / s.disarm_ramp_rate_N_s
+                    + s.disarm_settle_s
+                    + s.disarm_timeout_s
+                    + 1.0
+                )
                 shutdown_at: float | None = None
                 while True:
                     if self._shutdown.is_set():
@@ -337,7 +452,7 @@ class Supervisor:
                             shutdown_at = self.time_s
                             if self.lifecycle.can("stop"):
                                 self._end_run_as("stopped", "supervisor shutting down")
-                                self._transition("stop", "supervisor shutting down")
+                                self._fire("stop", "supervisor shutting down")
                         elif self.time_s - shutdown_at > grace and self.state not in SAFE_STATES:
                             self._estop("supervisor shutdown did not reach the safe state in time")
                     self._guarded_cycle()
@@ -371,8 +486,9 @@ class Supervisor:
             raise
 
     def _fail_safe(self, exc: BaseException) -> None:
+        w = self._w
         self._safe_outputs()
-        xc = self._xc if self._xc is not None else 0.0
+        xc = float(w[W_XC]) if math.isfinite(w[W_XC]) else 0.0
         for action in (lambda: self.backend.write(Command(self.cycle, 0.0, False, xc)), self.backend.disarm):
             try:
                 action()
@@ -383,10 +499,10 @@ class Supervisor:
         try:
             if interrupted and self.lifecycle.can("estop") and self.state is not State.ESTOPPED:
                 self._end_run_as("estopped", reason)
-                self._transition("estop", reason)
+                self._fire("estop", reason)
             elif self.state not in (State.TRIPPED, State.ESTOPPED, State.OFF):
                 self._end_run_as("tripped" if isinstance(exc, BackendError) else "error", reason, exc)
-                self._transition("trip", f"loop failed: {reason}")
+                self._fire("trip", f"loop failed: {reason}")
             self._event(
                 "error", f"control loop failed, rig made safe: {reason}", {"error": reason, "type": type(exc).__name__}
             )
@@ -397,250 +513,202 @@ class Supervisor:
             pass
 
     def _cycle(self) -> None:
+        w = self._w
         pacer = self.pacer if self.realtime else None
         if pacer is not None:
-            timing = pacer.wait()
+            pacer.wait()
+            start_ns = pacer.start_ns
             if self._t0_ns is None:
-                self._t0_ns = timing.start_ns - round(self.cycle * self.period_s * 1e9)
-            t = (timing.start_ns - self._t0_ns) / 1e9
-            period, lateness = timing.period_s, timing.lateness_s
-            c0 = timing.start_ns
+                self._t0_ns = start_ns - round(self.cycle * self.period_s * 1e9)
+            t = (start_ns - self._t0_ns) / 1e9
+            w[W_PERIOD] = pacer.period_s
+            w[W_LATENESS] = pacer.lateness_s
         else:
             t = self.cycle * self.period_s
-            period, lateness = self.period_s, 0.0
-            c0 = time.perf_counter_ns()
+            w[W_PERIOD] = self.period_s
+            w[W_LATENESS] = 0.0
+            start_ns = time.perf_counter_ns()
+        w[W_T] = t
         self.time_s = t
 
-        sample = self.backend.read()
-        self.last_sample = sample
-        pub = self._pub
-        row = self._row
+        self._read(self._meas)
+        self._seen_sample = True
         truth = self._truth_fn() if self._truth_fn is not None else None
-        p1, p2, vel = sample.p1_Pa, sample.p2_Pa, sample.velocity_m_s
-        force = self._area * (p1 - p2)
-        if self._xc is None:
-            self._xc = sample.position_m if math.isfinite(sample.position_m) else 0.0
 
-        for req in self._commands.drain():
-            self._apply_request(req)
+        if self._commands.pending:
+            for req in self._commands.drain():
+                self._apply_request(req)
 
-        self._sequence(sample, force)
-        state = self.lifecycle.state
+        row = self._row
+        req_bits = self._kernel()
+        while req_bits & REQ_WAIT_SETPOINT:
+            self._feed_setpoints(wait=True)
+            req_bits = self._kernel()
+        if req_bits & REQ_LOG:
+            self._read_log()
+        if self._setpoints is not None and self._sp.queued < SETPOINT_LOW_ROWS:
+            self._feed_setpoints(wait=False)
 
-        law_on = self._solenoid and state.force_loop_active
-        if law_on:
-            if self._law_array is not None:
-                out = self._law_array(self._fc, p1, p2, vel, self._comp)
-                valve = float(out[0])
-                row[I_LAW0:I_LAW1] = out[2:9]
-            else:
-                o = self.law.step(self._fc, p1, p2, vel, self._comp)
-                valve = o.valve_command
-                row[I_LAW0:I_LAW1] = (o.V_I, o.V_P, o.V_D, o.V_C, o.V_S, o.X, o.Y)
-            if not math.isfinite(valve):
-                valve = 0.0
-            elif valve > self._vlim:
-                valve = self._vlim
-            elif valve < -self._vlim:
-                valve = -self._vlim
-        else:
-            valve = 0.0
-            row[I_LAW0:I_LAW1] = 0.0
-        self._valve = valve
-
-        row[I_TIME] = t
-        row[I_SEQ] = sample.seq
-        row[I_F] = force
-        row[I_P1] = p1
-        row[I_P2] = p2
-        row[I_DP] = p1 - p2
-        row[I_PS] = sample.supply_pressure_Pa
-        row[I_V] = vel
-        row[I_X] = sample.position_m
-        row[I_BYP] = 1.0 if sample.bypass_open else 0.0
-        row[I_PERIOD] = period
-        row[I_LATE] = lateness
-        self._fill_commands(row)
-        row[I_STATE] = state.code
-
-        firings = self.limits.check(row, state, sample.status)
+        firings = self.limits.check(row, self.lifecycle.state, int(self._meas[M_STATUS]))
         if firings:
             self._act_on_limits(firings)
-            self._fill_commands(row)
-            row[I_STATE] = self.lifecycle.state.code
+            fill_commands(w, row)
 
-        self.backend.write(Command(self.cycle, self._valve, self._solenoid, self._xc))
-        if self._disarm_after_write:
-            self._disarm_after_write = False
+        actions = int(w[W_ACTIONS])
+        w[W_ACTIONS] = 0.0
+        if actions & _A_ARM:
+            self.backend.arm()
+        cmd = self._cmd
+        cmd[C_SEQ] = self.cycle
+        cmd[C_VALVE] = w[W_VALVE]
+        cmd[C_SOL] = w[W_SOL]
+        cmd[C_XC] = w[W_XC]
+        self._write(cmd)
+        if actions & _A_DISARM:
             self.backend.disarm()
-        if self._run is not None and self._run.runner is not None and self.state is State.RUNNING:
-            self._run.runner.record(self._fc, force)
 
         if pacer is not None:
             row[I_COMPUTE] = pacer.cycle_done()
         else:
-            row[I_COMPUTE] = (time.perf_counter_ns() - c0) / 1e9
-        pub.commit(row, truth)
+            row[I_COMPUTE] = (time.perf_counter_ns() - start_ns) / 1e9
+        self._pub.commit(row, truth)
         self.cycle += 1
+        w[W_CYCLE] = self.cycle
         if self._run is not None and self.state in (State.READY, State.TRIPPED, State.ESTOPPED):
             self._finish_run()
 
-    def _fill_commands(self, row: np.ndarray) -> None:
-        row[I_FC] = self._fc
-        row[I_XC] = self._xc
-        row[I_VALVE] = self._valve
-        row[I_COMP] = 1.0 if self._comp else 0.0
-        row[I_SOL] = 1.0 if self._solenoid else 0.0
+    def _kernel(self) -> int:
+        bits = cycle_step(
+            self._w,
+            self._k,
+            self._meas,
+            self._row,
+            self._law_k,
+            self._law_z,
+            self._law_out,
+            self._trans,
+            self._entry,
+            self._log,
+            self._sp.hdr,
+            self._sp.data,
+            self._sp_row,
+        )
+        return int(bits)
 
-    def _reset_outputs(self) -> None:
-        self._fc = 0.0
-        self._valve = 0.0
-        self._solenoid = False
-
-    # -- per-state sequence ----------------------------------------------------------------------
-    def _sequence(self, sample: Sample, force: float) -> None:
-        state = self.lifecycle.state
-        s = self.settings
-        t = self.time_s
-        if state is State.RUNNING:
-            self._running_step()
-        elif state is State.HOLDING:
-            if s.hold_timeout_s > 0 and t - self._state_t >= s.hold_timeout_s:
-                reason = f"held longer than hold_timeout_s = {s.hold_timeout_s:g} s"
-                self._end_run_as("stopped", reason)
-                self._transition("stop", reason)
-        elif state is State.ARMED:
-            self._fc = 0.0
-            if self._run is not None and self._run.auto_run and self._run.runner is None:
-                self._operator_event("run", True, "run (procedure waiting for armed)", "script")
-                self._start_running("armed with a procedure waiting")
-        elif state is State.ARMING:
-            self._arming_step(sample)
-        elif state is State.STOPPING:
-            self._stopping_step(sample)
-
-    def _running_step(self) -> None:
-        run = self._run
-        assert run is not None and run.runner is not None
-        runner = run.runner
-        try:
-            sp = runner.step()
-        except ProcedureError as exc:
-            self._event("procedure", f"procedure error: {exc}", {"error": str(exc)})
-            self._end_run_as("error", str(exc), exc)
-            self._transition("stop", f"procedure error: {exc}")
+    def _feed_setpoints(self, wait: bool) -> None:
+        """Top the setpoint ring up from the run's stream (in this thread: the loop and the stream
+        share it). ``wait``: the cycle cannot go on without a row (lockstep)."""
+        stream = self._setpoints
+        if stream is None:
+            if wait:  # nothing will ever come: end the stream so the cycle completes the run
+                self._w[W_WAIT_SP] = 0.0
             return
-        seg = runner.started_segment
-        if seg is not None:
-            if seg.speed_compensation is not None:
-                self._comp = bool(seg.speed_compensation)
+        stream.fill(self._sp)
+        if wait and self._sp.queued == 0:
+            raise RigError(
+                "the setpoint stream gave no row although the run needs one (a procedure waiting for a "
+                "result it cannot get)"
+            )
+
+    # -- what the compiled cycle did ---------------------------------------------------------------
+    def _read_log(self) -> None:
+        log = self._log
+        for i in range(int(self._w[W_NLOG])):
+            entry = log[i]
+            kind = int(entry[L_KIND])
+            if kind == LOG_TRANSITION:
+                self._logged_transition(entry)
+            elif kind == LOG_RELEASE:
+                self._event("info", "shutoff valve de-energised", {"phase": "release"})
+            elif kind == LOG_SEGMENT:
+                self._logged_segment(entry)
+            elif kind == LOG_REFUSED:
+                self._event(
+                    "error",
+                    f"the cycle's trigger {entry[L_TRIGGER]:g} was refused in state {entry[L_OLD]:g} (nothing changed)",
+                    {},
+                )
+        self._sync_state()
+
+    def _logged_transition(self, entry: np.ndarray) -> None:
+        old, new = State.from_code(int(entry[L_OLD])), State.from_code(int(entry[L_NEW]))
+        trigger = _trigger_name(int(entry[L_TRIGGER]))
+        reason_code = int(entry[L_V1])
+        v2, v3, v4 = float(entry[L_V2]), float(entry[L_V3]), float(entry[L_V4])
+        s = self.settings
+        firing: Firing | None = None
+        if reason_code == R_ARMED:
+            reason = f"armed after {v2:.3f} s: line pressures {v3 / 1e6:.2f} / {v4 / 1e6:.2f} MPa, bypass closed"
+        elif reason_code == R_ARM_TIMEOUT:
+            firing = interlocks.arm_timeout(s, v2, v3, v4, bool(self._meas[M_BYPASS] > 0.5))
+        elif reason_code == R_SHUTOFF_RESPONSE:
+            firing = interlocks.shutoff_response(s, v2)
+        elif reason_code == R_BYPASS_RESPONSE:
+            firing = interlocks.bypass_response(s)
+        if firing is not None:
+            self._event("limit", firing.message, firing.as_data())
+            if self._run is not None:
+                self._run.limits.append(firing)
+            self._end_run_as("tripped", firing.message)
+            reason = firing.message
+        elif reason_code == R_COMPLETE:
+            reason = "procedure completed"
+            self._end_run_as("completed", reason)
+        elif reason_code == R_STOPPED:
+            reason = f"de-energised: bypass open, supply {v2 / 1e6:.2f} MPa"
+        elif reason_code == R_HOLD_TIMEOUT:
+            reason = f"held longer than hold_timeout_s = {s.hold_timeout_s:g} s"
+            self._end_run_as("stopped", reason)
+        elif reason_code == R_AUTORUN:
+            self._operator_event("run", True, "run (procedure waiting for armed)", "script")
+            reason = "armed with a procedure waiting"
+        elif reason_code == R_PROCEDURE_ERROR:
+            err = self._setpoints.error if self._setpoints is not None else None
+            text = str(err) if err is not None else "the procedure failed"
+            self._event("procedure", f"procedure error: {text}", {"error": text})
+            self._end_run_as("error", text, err)
+            reason = f"procedure error: {text}"
+        elif reason_code != R_ARMED:
+            reason = f"{trigger}"
+        self._state_event(old, new, trigger, reason, firing)
+
+    def _logged_segment(self, entry: np.ndarray) -> None:
+        stream = self._setpoints
+        index = int(entry[L_V1])
+        if stream is None or not 0 <= index < len(stream.info):
+            return
+        info = stream.info[index]
+        if entry[L_V2] < 0:  # a segment begins
             self._event(
                 "segment",
-                f"segment {runner.index}: {seg.name} ({seg.kind}, {seg.duration_s:g} s)",
+                f"segment {index}: {info.name} ({info.kind}, {info.duration_s:g} s)",
                 {
-                    "index": runner.index,
-                    "name": seg.name,
-                    "kind": seg.kind,
-                    "duration_s": float(seg.duration_s),
-                    "speed_compensation": self._comp,
-                    "max_frequency_Hz": float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0),
-                    "parameters": _segment_parameters(seg),
+                    "index": index,
+                    "name": info.name,
+                    "kind": info.kind,
+                    "duration_s": info.duration_s,
+                    "speed_compensation": bool(self._w[W_COMP]),
+                    "max_frequency_Hz": info.max_frequency_Hz,
+                    "parameters": info.parameters,
                 },
             )
-        if sp is None:
-            self._end_run_as("completed", "procedure completed")
-            self._transition("complete", "procedure completed")
             return
-        target = max(-self._max_force, min(self._max_force, sp[0]))
-        if self._ramp_in:
-            self._fc = _toward(self._fc, target, self.settings.force_ramp_rate_N_s * self.period_s)
-            if self._fc == target:
-                self._ramp_in = False
-        else:
-            self._fc = target
-        self._xc = sp[1]
-
-    def _arming_step(self, sample: Sample) -> None:
-        s = self.settings
-        ok_p = sample.p1_Pa >= s.arm_min_line_pressure_Pa and sample.p2_Pa >= s.arm_min_line_pressure_Pa
-        ok_s = sample.supply_pressure_Pa >= s.arm_min_supply_pressure_Pa
-        ok_b = not sample.bypass_open
-        if ok_p and ok_s and ok_b:
-            self._transition(
-                "armed",
-                f"armed after {self.time_s - self._state_t:.3f} s: line pressures "
-                f"{sample.p1_Pa / 1e6:.2f} / {sample.p2_Pa / 1e6:.2f} MPa, bypass closed",
-            )
-            return
-        if self.time_s - self._state_t >= s.arm_timeout_s:
-            causes = []
-            if not ok_s:
-                causes.append(
-                    f"supply pressure {sample.supply_pressure_Pa:.4g} Pa below {s.arm_min_supply_pressure_Pa:g} Pa"
-                )
-            if not ok_p:
-                causes.append(
-                    f"line pressures p1 {sample.p1_Pa:.4g} Pa, p2 {sample.p2_Pa:.4g} Pa "
-                    f"(need {s.arm_min_line_pressure_Pa:g} Pa each)"
-                )
-            if not ok_b:
-                causes.append("bypass valves still open")
-            value = sample.supply_pressure_Pa if not ok_s else (min(sample.p1_Pa, sample.p2_Pa) if not ok_p else 1.0)
-            thr = s.arm_min_supply_pressure_Pa if not ok_s else (s.arm_min_line_pressure_Pa if not ok_p else 0.0)
-            channel = "supply_pressure" if not ok_s else ("p1" if not ok_p else "bypass_open")
-            msg = f"arm_timeout: not armed after {s.arm_timeout_s:g} s: {'; '.join(causes)} -> trip"
-            self._act_on_limits([Firing("arm_timeout", "interlock", channel, "trip", float(value), float(thr), msg)])
-
-    def _stopping_step(self, sample: Sample) -> None:
-        s = self.settings
-        t = self.time_s
-        if self._phase == "ramp":
-            self._fc = _toward(self._fc, 0.0, s.disarm_ramp_rate_N_s * self.period_s)
-            if self._fc == 0.0:
-                self._phase, self._phase_t = "settle", t
-        if self._phase == "settle" and t - self._phase_t >= s.disarm_settle_s:
-            self._release()
-        if self._phase == "release":
-            bypass_ok = sample.bypass_open
-            supply_ok = sample.supply_pressure_Pa < s.safe_supply_pressure_Pa
-            if bypass_ok and supply_ok:
-                self._transition(
-                    "stopped", f"de-energised: bypass open, supply {sample.supply_pressure_Pa / 1e6:.2f} MPa"
-                )
-            elif t - self._phase_t >= s.disarm_timeout_s:
-                if not supply_ok:
-                    f = Firing(
-                        "shutoff_response",
-                        "interlock",
-                        "supply_pressure",
-                        "trip",
-                        float(sample.supply_pressure_Pa),
-                        s.safe_supply_pressure_Pa,
-                        f"shutoff_response: supply pressure {sample.supply_pressure_Pa:.4g} Pa still above "
-                        f"{s.safe_supply_pressure_Pa:g} Pa {s.disarm_timeout_s:g} s after de-energising "
-                        "the shutoff valve -> trip",
-                    )
-                else:
-                    f = Firing(
-                        "bypass_response",
-                        "interlock",
-                        "bypass_open",
-                        "trip",
-                        0.0,
-                        1.0,
-                        f"bypass_response: bypass valves not open {s.disarm_timeout_s:g} s after "
-                        "de-energising the shutoff valve -> trip",
-                    )
-                self._act_on_limits([f])
-
-    def _release(self) -> None:
-        """De-energise the shutoff valve: the bypass opens and the force loop is opened."""
-        self._fc = 0.0
-        self._solenoid = False
-        self._valve = 0.0
-        self.law.reset()
-        self._phase, self._phase_t = "release", self.time_s
-        self._event("info", "shutoff valve de-energised", {"phase": "release"})
+        cycles, rms, mx = int(entry[L_V2]), float(entry[L_V3]), float(entry[L_V4])
+        result = stream.segment_ended(index, cycles, rms, mx, completed=cycles >= info.cycles)
+        self._event(
+            "segment_end",
+            f"segment {index} ended: {info.name}, {cycles} cycles, |F - Fc| rms {rms:.4g} N, max {mx:.4g} N",
+            {
+                "index": index,
+                "name": info.name,
+                "completed": result.completed,
+                "cycles": cycles,
+                "force_error_rms_N": rms,
+                "force_error_max_N": mx,
+                "end_force_N": result.end_setpoint.force_N,
+                "end_position_m": result.end_setpoint.position_m,
+            },
+        )
 
     # -- operator ---------------------------------------------------------------------------------
     def _apply_request(self, req: OperatorRequest) -> None:
@@ -650,7 +718,7 @@ class Supervisor:
         except TransitionError as exc:
             self._operator_event(cmd, False, str(exc), req.source)
             req.future.set_exception(exc)
-        except RigError as exc:  # e.g. a procedure refused when its runner was built
+        except RigError as exc:  # e.g. a procedure refused when its stream was built
             err = TransitionError(f"{cmd} refused: {exc}")
             self._operator_event(cmd, False, str(err), req.source)
             req.future.set_exception(err)
@@ -670,14 +738,14 @@ class Supervisor:
         if cmd == "arm":
             self._check_can_arm()
             self._operator_event(cmd, True, "arm", src)
-            self._enter_arming("operator arm")
+            self._fire("arm", "operator arm")
             return "arming: shutoff valve energised"
         if cmd == "run":
             if req.procedure is None:
                 raise TransitionError("run refused: no procedure given")
             self._begin_run(req.procedure, auto_run=False, source=src)
             self._operator_event(cmd, True, "run", src)
-            self._start_running("operator run")
+            self._fire("run", "operator run")
             return "running"
         if cmd == "reset":
             s = self.settings
@@ -689,12 +757,12 @@ class Supervisor:
             if sample is not None and not sample.bypass_open:
                 raise TransitionError("reset refused: the bypass valves do not report open")
             self._operator_event(cmd, True, "reset", src)
-            self._transition("reset", f"reset by {src}")
+            self._fire("reset", f"reset by {src}")
             return "reset: ready"
         self._operator_event(cmd, True, cmd, src)
         if cmd in ("stop", "disarm"):
             self._end_run_as("stopped", f"{cmd} by {src}")
-        self._transition(cmd, f"{cmd} by {src}")
+        self._fire(cmd, f"{cmd} by {src}")
         return f"{cmd}: now {self.state.label}"
 
     def _operator_event(self, cmd: str, accepted: bool, message: str, source: str) -> None:
@@ -711,14 +779,19 @@ class Supervisor:
     def _begin_run(self, procedure: Any, auto_run: bool, source: str, name: str | None = None) -> None:
         if self._run is not None:
             raise TransitionError("run refused: a run is already in progress")
-        try:
-            iter(procedure)
-        except TypeError:
-            raise ProcedureError(f"procedure {procedure!r}: not an iterable of segments") from None
+        self._runs += 1
+        start = Setpoint(0.0, float(self._w[W_XC]) if math.isfinite(self._w[W_XC]) else 0.0)
+        stream = SetpointStream(procedure, self.rate_Hz, start, self._runs)  # ProcedureError: not iterable
         name = (
             name or getattr(procedure, "name", None) or getattr(procedure, "__name__", None) or type(procedure).__name__
         )
-        self._run = _Run(self.time_s, self.cycle, procedure, auto_run)
+        self._sp.clear()
+        self._setpoints = stream
+        self._w[W_RUN] = self._runs
+        self._w[W_WAIT_SP] = 0.0 if self.realtime else 1.0
+        self._w[W_AUTORUN] = 1.0 if auto_run else 0.0
+        stream.fill(self._sp)
+        self._run = RunRecord(self.time_s, self.cycle, procedure, auto_run, str(name))
         self._event("run_start", f"run started: {name}", {"procedure": str(name), "source": source})
         self._note_timing_limits()
 
@@ -734,14 +807,6 @@ class Supervisor:
             {"timing_limits": self.timing_limits, "relaxed": list(self.relaxed_limits)},
         )
 
-    def _start_running(self, reason: str) -> None:
-        run = self._run
-        assert run is not None
-        assert self._xc is not None
-        run.runner = ProcedureRunner(run.procedure, self.rate_Hz, Setpoint(self._fc, self._xc))
-        self._ramp_in = True
-        self._transition("run", reason)
-
     def _end_run_as(self, status: str, reason: str, error: BaseException | None = None) -> None:
         if self._run is not None:
             self._run.end_as(status, reason, error)
@@ -749,11 +814,24 @@ class Supervisor:
     def _finish_run(self) -> None:
         run = self._run
         assert run is not None
-        if run.runner is not None and not run.runner.finished:
-            run.runner.abort()
+        stream = self._setpoints
+        w = self._w
+        segments: tuple = ()
+        if stream is not None:
+            index = int(w[W_SEG])
+            if 0 <= index < len(stream.info) and index > len(stream.results) - 1:  # ended inside this segment
+                n = w[W_SEG_N]
+                rms = math.sqrt(w[W_SEG_SQ] / n) if n > 0 else math.nan
+                mx = float(w[W_SEG_MAX]) if n > 0 else math.nan
+                cycles = int(w[W_SEG_K])
+                stream.segment_ended(index, cycles, rms, mx, completed=cycles >= stream.info[index].cycles)
+            stream.abort()
+            segments = tuple(stream.results)
+        self._setpoints = None
+        self._sp.clear()
+        w[W_AUTORUN] = 0.0
         if not run.status:
             run.end_as("stopped", f"ended in state {self.state.label}")
-        segments = tuple(run.runner.results) if run.runner is not None else ()
         data = {
             "status": run.status,
             "reason": run.reason,
@@ -788,71 +866,61 @@ class Supervisor:
             if state in (State.TRIPPED, State.ESTOPPED):
                 self._safe_outputs()  # already off; the limit is on record
             elif state is not State.OFF:
-                self._trip(worst)
+                self._end_run_as("tripped", worst.message)
+                self._fire("trip", worst.message, worst)
         elif worst.action == "stop":
             if state in (State.ARMING, State.ARMED, State.RUNNING, State.HOLDING):
                 self._end_run_as("stopped", worst.message)
-                self._transition("stop", worst.message, worst)
+                self._fire("stop", worst.message, worst)
         elif worst.action == "hold":
             if state is State.RUNNING:
-                self._transition("hold", worst.message, worst)
+                self._fire("hold", worst.message, worst)
 
     def _safe_outputs(self) -> None:
-        self._reset_outputs()
-        self.law.reset()
-        self._ramp_in = False
-
-    def _trip(self, firing: Firing) -> None:
-        self._safe_outputs()
-        self._end_run_as("tripped", firing.message)
-        self._transition("trip", firing.message, firing)
-        self._disarm_after_write = True
+        w = self._w
+        w[W_FC] = w[W_VALVE] = w[W_SOL] = 0.0
+        self._law_z[:] = 0.0
 
     def _estop(self, reason: str) -> None:
-        self._safe_outputs()
         self._end_run_as("estopped", reason)
-        self._transition("estop", reason)
-        self._disarm_after_write = True
+        self._fire("estop", reason)
+        self._safe_outputs()
+        self._w[W_ACTIONS] = float(int(self._w[W_ACTIONS]) | _A_DISARM)
 
     # -- state changes ----------------------------------------------------------------------------------
-    def _enter_arming(self, reason: str) -> None:
-        self.lifecycle.target("arm")
-        self.backend.arm()
-        self.law.reset()
-        self._fc = 0.0
-        self._valve = 0.0
-        self._solenoid = True
-        self._transition("arm", reason)
+    def _fire(self, trigger: str, reason: str, firing: Firing | None = None) -> None:
+        """Fire ``trigger`` (TransitionError if the table refuses it), take the entry actions, record it."""
+        old = self.lifecycle.state
+        self.lifecycle.target(trigger)  # the refusal names what is allowed instead
+        new_code = apply_transition(self._w, self._k, self._law_z, self._trans, self._entry, _T[trigger])
+        new = State.from_code(int(new_code))
+        self.lifecycle.state = new
+        actions = int(self._w[W_ACTIONS])
+        if actions & _A_ARM:  # the backend's outputs are enabled before this cycle's command
+            self._w[W_ACTIONS] = float(actions & ~_A_ARM)
+            self.backend.arm()
+        self._state_event(old, new, trigger, reason, firing)
 
-    def _transition(self, trigger: str, reason: str, firing: Firing | None = None) -> None:
-        old, new = self.lifecycle.fire(trigger)
-        self._state_t = self.time_s
-        if new is State.STOPPING and old is not State.STOPPING:
-            if self._run is not None and self._run.runner is not None:
-                self._run.runner.abort()
-            self._ramp_in = False
-            self._phase, self._phase_t = (
-                ("ramp", self.time_s)
-                if self._solenoid and old is not State.ARMING
-                else ("settle", self.time_s - self.settings.disarm_settle_s)
-            )
-        elif new is State.ARMED:
-            self._fc = 0.0
-            self.law.reset()
-        elif new in (State.READY, State.OFF):
-            self._safe_outputs()
-            if old is State.STOPPING:
-                self._disarm_after_write = True
-        elif new in (State.TRIPPED, State.ESTOPPED):
-            if self._run is not None and self._run.runner is not None:
-                self._run.runner.abort()
+    def _sync_state(self) -> None:
+        code = int(self._w[W_STATE])
+        if code != self.lifecycle.state.code:
+            self.lifecycle.state = State.from_code(code)
+
+    def _state_event(self, old: State, new: State, trigger: str, reason: str, firing: Firing | None) -> None:
         data: dict[str, Any] = {"from": old.label, "to": new.label, "trigger": trigger, "reason": reason}
         if firing is not None:
             data["limit"] = firing.name
         text = f"{old.label} -> {new.label}: {reason}" if old is not new else f"still {new.label}: {reason}"
+        self.lifecycle.state = new
         self._event("state", text, data)
 
     def _event(self, kind: str, message: str, data: dict[str, Any]) -> None:
         ev = self._pub.event(self.time_s, kind, self.lifecycle.state.label, message, data)
         if self._run is not None:
             self._run.events.append(ev)
+
+
+def _trigger_name(code: int) -> str:
+    from rig.supervisor.lifecycle import TRIGGERS
+
+    return TRIGGERS[code] if 0 <= code < len(TRIGGERS) else f"trigger {code}"

@@ -38,6 +38,11 @@ class CommandQueue:
         self._q.put(req)
         return req.future
 
+    @property
+    def pending(self) -> bool:
+        """True when a request waits (a cheap check the loop makes every cycle)."""
+        return not self._q.empty()
+
     def drain(self) -> list[OperatorRequest]:
         if self._q.empty():
             return []

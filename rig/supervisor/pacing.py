@@ -79,15 +79,6 @@ def absolute_sleeper() -> tuple[SleepUntilNs, str]:
 
 
 @dataclass(frozen=True, slots=True)
-class CycleTiming:
-    """When one cycle started, against its deadline."""
-
-    start_ns: int
-    period_s: float  # start of this cycle minus start of the previous one
-    lateness_s: float  # start of this cycle minus its deadline
-
-
-@dataclass(frozen=True, slots=True)
 class PacerStats:
     cycles: int
     overruns: int  # cycles that ended after the next deadline, or started after it
@@ -120,6 +111,8 @@ class Pacer:
         self._last_start = 0
         self._start = 0
         self._started = False
+        self.period_s = 0.0  # of the last cycle started: its start minus the previous start
+        self.lateness_s = 0.0  # of the last cycle started: its start minus its deadline
         self.cycles = 0
         self.overruns = 0
         self.skipped_deadlines = 0
@@ -127,8 +120,9 @@ class Pacer:
         self.max_period_s = 0.0
         self.max_compute_s = 0.0
 
-    def wait(self) -> CycleTiming:
-        """Sleep to the next deadline and report how this cycle's start lines up with it."""
+    def wait(self) -> None:
+        """Sleep to the next deadline; this cycle's start, period and lateness are then in ``start_ns``,
+        ``period_s`` and ``lateness_s`` (attributes, so a cycle creates no object)."""
         clock = self._clock
         if not self._started:
             self._started = True
@@ -157,7 +151,13 @@ class Pacer:
             self.max_lateness_s = lat_s
         if per_s > self.max_period_s and self.cycles > 1:
             self.max_period_s = per_s
-        return CycleTiming(start, per_s, lat_s)
+        self.period_s = per_s
+        self.lateness_s = lat_s
+
+    @property
+    def start_ns(self) -> int:
+        """When the last cycle started (the pacer's clock, ns)."""
+        return self._start
 
     def cycle_done(self) -> float:
         """Mark the end of this cycle's work; returns its compute time in seconds."""
