@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from rig.errors import BackendError, ConfigError, LogError, ProcedureError, RigError
+from rig.errors import BackendError, ConfigError, LogError, ProcedureError, RigError, UsageError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -29,7 +29,6 @@ COMMANDS: dict[str, str] = {
     "log": "log",
     "report": "report",
     "design": "design",
-    "paper": "paper",
     "config": "config",
     "sim": "sim",
     "tui": "tui",
@@ -64,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INVALID
     try:
         return int(args.func(args))
-    except (ConfigError, ProcedureError) as exc:
+    except (ConfigError, ProcedureError, UsageError) as exc:
         print(f"rig: error: {exc}", file=sys.stderr)
         return EXIT_INVALID
     except LogError as exc:

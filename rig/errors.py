@@ -19,6 +19,11 @@ class ProcedureError(RigError, ValueError):
     """A procedure or campaign file is invalid or would leave the rig's envelope."""
 
 
+class UsageError(RigError, ValueError):
+    """A command was asked for something it cannot do as given: an output directory another run holds,
+    a path that is not a directory, conflicting options."""
+
+
 class TransitionError(RigError, RuntimeError):
     """The supervisor was asked for a state change its transition table does not allow."""
 

@@ -14,10 +14,10 @@ import pytest
 
 from rig.backend import BACKENDS, Backend, BackendHealth, Command, Sample
 from rig.cli import EXIT_ABORTED, EXIT_BACKEND, EXIT_FAILED, EXIT_INVALID, EXIT_OK, EXIT_TRIPPED, main
+from rig.commands.progress_bar import Progress
 from rig.config import default_config_text
 from rig.errors import BackendError
 from rig.logs import open_log
-from rig.procedure.progress import Progress
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = (
@@ -81,7 +81,7 @@ def test_failed_acceptance_exits_1_and_is_not_rerun(tmp_path: Path, capsys: pyte
     assert run_rig(str(campaign(tmp_path, "a", "b")), "--out", str(out)) == EXIT_FAILED
     text = capsys.readouterr().out
     assert "test 2/2 b: FAIL in" in text and "|F - Fc| =" in text and "> 0.001 N" in text
-    assert "campaign c: 1 passed, 1 failed, 0 skipped" in text
+    assert "campaign c: 0 passed, 1 failed, 1 ran with no criteria, 0 skipped" in text  # OK is not passed
     assert state_of(out)["b"]["verdict"] == "fail"
     assert run_rig(str(tmp_path / "campaign.toml"), "--out", str(out)) == EXIT_FAILED  # the verdict stands
     text = capsys.readouterr().out
@@ -169,7 +169,7 @@ def test_python_procedure_refused_at_run_time_stops_safely(tmp_path: Path, capsy
     assert "test 1/1 greedy: ERROR after" in line
     assert "segment[1].force_N = 90000.0: force command reaches 90000 N" in line
     log = open_log(out / "greedy.h5")
-    assert log.status == "aborted"
+    assert log.status == "error"
     assert log.channels["force_command"].values.max() <= 2000.0 + 1e-9
     assert log.channels["solenoid"].values[-1] == 0.0
 
@@ -304,7 +304,12 @@ def test_paper_campaign_runs_on_the_sim(tmp_path: Path, capsys: pytest.CaptureFi
     code = run_rig(str(REPO / "procedures/paper/campaign.toml"), "--out", str(out))
     text = capsys.readouterr().out
     assert code == EXIT_OK, text
-    assert "campaign paper: 11 passed, 0 failed, 0 skipped" in text
+    import re
+
+    m = re.search(r"campaign paper: (\d+) passed, 0 failed, (\d+) ran with no criteria, 0 skipped", text)
+    assert m is not None, text
+    assert int(m.group(1)) == sum("PASS in" in line for line in text.splitlines()) >= 5  # those with criteria
+    assert int(m.group(1)) + int(m.group(2)) == 11
     assert len(list(out.glob("*.h5"))) == 11
 
 

@@ -35,7 +35,7 @@ TIME_CHANNEL = "time"  # the column holding run time in seconds (monotonic)
 
 STATUS_RUNNING = "running"  # written at creation; still there after a crash or kill
 STATUS_RECOVERED = "incomplete (recovered)"
-FINAL_STATUSES = ("completed", "stopped", "tripped", "aborted")
+FINAL_STATUSES = ("completed", "stopped", "tripped", "aborted", "error", "failed")  # rig.session.status.RunStatus
 
 KIND_BYTES = 32  # fixed-length UTF-8 fields: SWMR appends need fixed-size records
 STATE_BYTES = 32

@@ -42,7 +42,7 @@ from rig.supervisor.lifecycle import (
     transition_array,
 )
 from rig.supervisor.limits import DetectorSpec, Firing, LimitChecker, limits_config, most_severe
-from rig.supervisor.operator import CommandQueue, Operator, OperatorRequest
+from rig.supervisor.operator import FRONT_END_REQUESTS, CommandQueue, Operator, OperatorRequest
 from rig.supervisor.outputs import (
     C_SEQ,
     C_SOL,
@@ -279,6 +279,8 @@ class Supervisor:
         self._run: RunRecord | None = None
         self._setpoints: SetpointStream | None = None
         self._runs = 0
+        self._run_done: threading.Event | None = None
+        self._thread_results: dict[int, RunResult] = {}
         self._seen_sample = False
         self.thread_error: BaseException | None = None
 
@@ -286,6 +288,11 @@ class Supervisor:
     @property
     def state(self) -> State:
         return self.lifecycle.state
+
+    @property
+    def runs_on_thread(self) -> bool:
+        """True while the loop runs on its own thread (start_thread): runs are queued to it."""
+        return self._thread is not None and self._thread.is_alive()
 
     @property
     def last_sample(self) -> Sample | None:
@@ -352,7 +359,10 @@ class Supervisor:
             self._loop_lock.release()
 
     def flush(self) -> None:
-        """Publish the partial sample block now."""
+        """Publish the partial sample block now. A loop on its own thread publishes its own blocks
+        (a run's last rows go out before its run_end event): from another thread this does nothing."""
+        if self.runs_on_thread and threading.current_thread() is not self._thread:
+            return
         self._pub.flush()
 
     def run(self, procedure: Iterable[Segment], *, max_cycles: int | None = None, name: str | None = None) -> RunResult:
@@ -362,6 +372,8 @@ class Supervisor:
         threads (hold, resume, stop, estop) still apply. ``max_cycles`` stops the run (status
         'stopped') after that many cycles, a guard for unattended scripts.
         """
+        if self.runs_on_thread:
+            return self._run_on_thread(procedure, name)
         if not self._loop_lock.acquire(blocking=False):
             raise RigError("the control loop is already running in another thread")
         session: RealtimeSession | None = None
@@ -405,6 +417,17 @@ class Supervisor:
         if result.status == "error" and result.error is not None:
             raise ProcedureError(f"procedure failed; the rig was stopped safely: {result.error}") from result.error
         return result
+
+    def start_run(self, procedure: Iterable[Segment], name: str | None = None, source: str = "script") -> PendingRun:
+        """The loop runs on its own thread: queue a run of ``procedure`` (arming first from ready, at
+        once from armed) and return at once; the run starts at the loop's next cycle. ``source`` names
+        who asked, in the run's events."""
+        done = threading.Event()
+        fut = self._commands.put("start_run", (procedure, name, done), source=source)
+        return PendingRun(self, fut, done)
+
+    def _run_on_thread(self, procedure: Iterable[Segment], name: str | None) -> RunResult:
+        return self.start_run(procedure, name).wait()
 
     def start_thread(self) -> threading.Thread:
         """Run the loop on its own thread until stop_thread(); drive it with ``self.operator``."""
@@ -733,13 +756,33 @@ class Supervisor:
             self._operator_event(cmd, True, "emergency stop", src)
             self._estop(f"emergency stop ({src})")
             return "emergency stop: solenoid de-energised, valve at zero"
-        lc.target(cmd)
+        if cmd not in FRONT_END_REQUESTS:
+            lc.target(cmd)
         sample = self.last_sample
         if cmd == "arm":
             self._check_can_arm()
             self._operator_event(cmd, True, "arm", src)
             self._fire("arm", "operator arm")
             return "arming: shutoff valve energised"
+        if cmd == "start_run":
+            procedure, name, done = req.procedure
+            if self.state is State.READY:
+                self._check_can_arm()
+                self._begin_run(procedure, auto_run=True, source=src, name=name)
+                self._run_done = done
+                self._operator_event("arm", True, "arm (run requested)", src)
+                self._fire("arm", "run requested")
+                return "arming, then running"
+            if self.state is State.ARMED:
+                self._begin_run(procedure, auto_run=False, source=src, name=name)
+                self._run_done = done
+                self._operator_event("run", True, "run", src)
+                self._fire("run", f"run by {src}")
+                return "running"
+            raise TransitionError(
+                f"run refused in state {self.state.label}: the rig must be ready or armed "
+                "(reset a trip or emergency stop first)"
+            )
         if cmd == "run":
             if req.procedure is None:
                 raise TransitionError("run refused: no procedure given")
@@ -841,7 +884,7 @@ class Supervisor:
         }
         self._event("run_end", f"run {run.status}: {run.reason}", data)
         self._run = None
-        self.last_result = RunResult(
+        result = RunResult(
             run.status,
             run.reason,
             run.start_time_s,
@@ -852,6 +895,11 @@ class Supervisor:
             tuple(run.events),
             run.error,
         )
+        self.last_result = result
+        done, self._run_done = self._run_done, None
+        if done is not None:  # Supervisor.run on another thread waits for this run
+            self._thread_results[id(done)] = result
+            done.set()
 
     # -- limits and trips -----------------------------------------------------------------------------
     def _act_on_limits(self, firings: list[Firing]) -> None:
@@ -918,6 +966,31 @@ class Supervisor:
         ev = self._pub.event(self.time_s, kind, self.lifecycle.state.label, message, data)
         if self._run is not None:
             self._run.events.append(ev)
+
+
+class PendingRun:
+    """A run queued on a loop that runs on its own thread: wait for its result."""
+
+    def __init__(self, supervisor: Supervisor, accepted: Any, done: threading.Event) -> None:
+        self._sup = supervisor
+        self.accepted = accepted  # Future: the loop's answer to the request (TransitionError if refused)
+        self.done = done
+
+    def wait(self, poll_s: float = 0.05) -> RunResult:
+        """The run's result once it ended (TransitionError if it was refused; ProcedureError, with the
+        rig stopped safely, if the procedure failed; RigError if the loop itself ended)."""
+        sup = self._sup
+        while not self.done.wait(poll_s):
+            if self.accepted.done() and self.accepted.exception() is not None:
+                raise self.accepted.exception()
+            if sup._thread is None or not sup._thread.is_alive():
+                if self.accepted.done() and self.accepted.exception() is not None:
+                    raise self.accepted.exception()
+                raise RigError(f"the control loop ended during the run: {sup.thread_error!r}")
+        result = sup._thread_results.pop(id(self.done))
+        if result.status == "error" and result.error is not None:
+            raise ProcedureError(f"procedure failed; the rig was stopped safely: {result.error}") from result.error
+        return result
 
 
 def _trigger_name(code: int) -> str:

@@ -16,6 +16,10 @@ from typing import Any
 from rig.errors import TransitionError
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS
 
+# Requests a front end (not an operator's button) sends the loop: "start_run" runs a procedure,
+# arming first if the rig is ready (what Supervisor.run asks of a loop on its own thread).
+FRONT_END_REQUESTS: tuple[str, ...] = ("start_run",)
+
 
 @dataclass(frozen=True, slots=True)
 class OperatorRequest:
@@ -32,7 +36,7 @@ class CommandQueue:
         self._q: queue.SimpleQueue[OperatorRequest] = queue.SimpleQueue()
 
     def put(self, command: str, procedure: Any = None, source: str = "operator") -> Future[str]:
-        if command not in OPERATOR_TRIGGERS:
+        if command not in OPERATOR_TRIGGERS and command not in FRONT_END_REQUESTS:
             raise TransitionError(f"unknown operator command {command!r} (known: {', '.join(OPERATOR_TRIGGERS)})")
         req = OperatorRequest(command, procedure, source)
         self._q.put(req)

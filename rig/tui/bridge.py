@@ -9,10 +9,11 @@ next poll, in the UI thread, so no callback ever runs UI code on the loop's thre
 bridge stops the rig safely (the supervisor's ``stop_thread``: ramp to zero, de-energise, or an
 emergency stop if that takes too long) and closes the backend.
 
-Every test a live bridge runs is logged as ``rig run`` logs it (:mod:`rig.procedure.recording`):
-one HDF5 log per test in ``log_dir``, subscribed just before the run command is sent and closed
-by its own reader thread at the run's end with the final status (completed, stopped, tripped,
-aborted), also when the UI is closed mid-run (then 'aborted').
+Every test a live bridge runs goes through the run engine (:mod:`rig.session`), as ``rig run``'s
+do: one HDF5 log per test in ``log_dir``, closed at the run's end with the final status
+(completed, stopped, tripped, aborted), also when the UI is closed mid-run (then 'aborted'); a
+campaign's tests run one after another (arming each), until one does not complete or the operator
+stops. The engine's thread waits for the runs; the UI thread only sends and reads.
 
 On the in-process simulator (a backend that is not paced: lockstep) the supervisor's timing
 limits only indicate (``Supervisor(timing_limits="indicate")``): paced to the wall clock on a
@@ -32,7 +33,7 @@ import os
 import sys
 from collections import deque
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,14 +43,16 @@ from rig.backend import Backend, make_backend
 from rig.channels import CONTROL_INDEX
 from rig.config import RigConfig, parse_config
 from rig.errors import LogError, RigError, TransitionError
-from rig.procedure.recording import RunRecording, result_line, run_info, run_log_path
+from rig.session.engine import CampaignRun, RunEngine
+from rig.session.listener import RunListener
+from rig.session.results import TestResult, result_line
 from rig.stream import Event, SampleBlock
 from rig.supervisor import Supervisor
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
 from rig.supervisor.limits import LimitChecker
 from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 from rig.tui.feed import PLOTS, READOUTS, Feed
-from rig.tui.queue import EMPTY_QUEUE, QueuedRun, QueueView, RunQueue
+from rig.tui.queue import EMPTY_QUEUE, QueueView, RunQueue
 from rig.tui.stepping import SteppedClock
 from rig.tui.view import PlotData, RigView, limit_views
 
@@ -67,18 +70,28 @@ class Message:
     ok: bool
 
 
-@dataclass
-class _Logged:
-    """A test this bridge is logging: its recording, the run command's future, how to name it."""
+class _BridgeListener(RunListener):
+    """The engine's news for the UI thread: logs as they open, results as they end (read at the next poll)."""
 
-    rec: RunRecording
-    future: Future[str]
-    number: int
-    total: int
-    name: str
-    said_start: bool = False
-    said_end: bool = False
-    refused: list[str] = field(default_factory=list)
+    def __init__(self) -> None:
+        self.logs: list[Path] = []
+        self.started: deque[tuple[int, int, str, str]] = deque()  # (number, total, name, log) not yet shown
+        self.finished: deque[tuple[TestResult, int]] = deque()
+
+    def test_started(self, job: Any, total: int, log: str) -> None:
+        if log:
+            self.logs.append(Path(log))
+            self.started.append((job.number, total, job.name, log))
+
+    def test_finished(self, result: TestResult, total: int) -> None:
+        if result.log is not None:
+            self.finished.append((result, total))
+
+
+def _accepted() -> Future[str]:
+    f: Future[str] = Future()
+    f.set_result("running")
+    return f
 
 
 def _refused(text: str) -> Future[str]:
@@ -139,7 +152,6 @@ class LiveBridge:
         self.clock = clock
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.operator = operator
-        self._logged: list[_Logged] = []
         pacer_factory = None
         if clock is not None:  # the thread runs only the cycles granted (headless tests, frozen snapshots)
             realtime, pacer_factory = True, clock.pacer
@@ -165,8 +177,18 @@ class LiveBridge:
         self.queue: RunQueue | None = None
         self._pending: list[tuple[str, Future[str]]] = []
         self.messages: deque[Message] = deque(maxlen=50)
-        self._campaign = False  # run the queue's tests one after another
-        self._auto = ""  # campaign sequencing: "arm" (next test) | "run" (armed for it) | ""
+        self._news = _BridgeListener()
+        self.engine = RunEngine(
+            self.supervisor,
+            config,
+            out_dir=self.log_dir,
+            operator=operator,
+            backend_name=self.source,
+            source=SOURCE,
+            listener=self._news,
+        )
+        self._campaign: CampaignRun | None = None  # the tests the engine runs now, one after another
+        self._started_shown = 0
         self._switch_interval: float | None = None
         self._view: RigView | None = None
         self._dirty = False
@@ -199,32 +221,23 @@ class LiveBridge:
         if self.closed:
             return
         self.closed = True
-        if self.supervisor.state not in SAFE_STATES:
-            for lg in self._logged:
-                lg.rec.interrupted = f"{SOURCE} closed during the run"
+        campaign = self._campaign
+        if campaign is not None and not campaign.done.is_set():
+            if self.supervisor.state not in SAFE_STATES:
+                self.engine.interrupt(f"{SOURCE} closed during the run", send=False)  # the shutdown stops it
+            self.engine.stop_after_this()
         if self.clock is not None:
             self.clock.release()  # let a stepped loop run its safe stop to the end
         try:
             self.supervisor.close()  # stop_thread: stop ramp, de-energise (estop if too slow); then off
         finally:
             try:
-                self._close_logs()
+                if campaign is not None:
+                    campaign.wait(LOG_CLOSE_TIMEOUT_S)  # the engine closes the test's log at its run's end
             finally:
                 self.supervisor.stream.unsubscribe(self._sub)
                 if self._switch_interval is not None:
                     sys.setswitchinterval(self._switch_interval)
-
-    def _close_logs(self) -> None:
-        """Wait for each open log's reader to close it at its run's end; close it here if that never came."""
-        for lg in self._logged:
-            rec = lg.rec
-            if rec.wait_closed(LOG_CLOSE_TIMEOUT_S):
-                continue
-            why = "; ".join(lg.refused) or f"{SOURCE} closed and the run's end never reached the log"
-            try:
-                rec.close("stopped", why, 0.0, interrupted=True)
-            except RigError:
-                pass  # on record in rec.error; nothing left to show it on
 
     @property
     def setup_notes(self) -> tuple[str, ...]:
@@ -239,11 +252,16 @@ class LiveBridge:
     @property
     def logs(self) -> tuple[Path, ...]:
         """The logs of the tests this bridge ran (or is running), in order."""
-        return tuple(lg.rec.path for lg in self._logged)
+        return tuple(self._news.logs)
 
     @property
     def state(self) -> State:
         return self.supervisor.state
+
+    @property
+    def _campaign_running(self) -> bool:
+        c = self._campaign
+        return c is not None and not c.done.is_set() and len(c.jobs) > 1
 
     @property
     def safe(self) -> bool:
@@ -261,91 +279,37 @@ class LiveBridge:
             return self._track(name, _refused(f"unknown command {name!r} (known: {', '.join(OPERATOR_TRIGGERS)})"))
         op = self.supervisor.operator
         if name in ("stop", "disarm", "estop"):
-            self._campaign, self._auto = False, ""
+            self.engine.stop_after_this()  # the test running ends as the operator asked; no next one
         if name == "run":
             q = self.queue
             run = q.next_run(self.config) if q is not None else None
-            if run is None and self.state is State.ARMED:  # otherwise the supervisor says why not
-                why = (
-                    "every test of the queue has run (load the file again to repeat it)"
-                    if q is not None
-                    else "no procedure loaded (choose and check a file on the setup screen, key 3)"
-                )
-                return self._track(name, _refused(f"run refused: {why}"))
-            self._campaign = q is not None and len(q.items) > 1
-            if run is None:
+            if self.state is not State.ARMED or run is None or q is None:
+                if run is None and self.state is State.ARMED:  # otherwise the supervisor says why not
+                    why = (
+                        "every test of the queue has run (load the file again to repeat it)"
+                        if q is not None
+                        else "no procedure loaded (choose and check a file on the setup screen, key 3)"
+                    )
+                    return self._track(name, _refused(f"run refused: {why}"))
                 return self._track(name, op.run(run))  # the supervisor says why not
-            return self._run(name, run)
+            if self._campaign is not None and not self._campaign.done.is_set():
+                return self._track(name, _refused("run refused: the queue's tests are running already"))
+            return self._run(name, q)
         return self._track(name, getattr(op, name)())
 
-    def _run(self, label: str, run: QueuedRun) -> Future[str]:
-        """Send 'run' for the queue's current test; armed, its log is opened first (it sees the run start)."""
-        if self.log_dir is None or self.state is not State.ARMED or self.queue is None:
-            return self._track(label, self.supervisor.operator.run(run))  # not logged, or refused anyway
+    def _run(self, label: str, q: RunQueue) -> Future[str]:
+        """Hand the queue's tests from the current one on to the run engine: the first runs now (armed),
+        each next one is armed and run when the one before it completed."""
+        jobs = q.jobs_from_cursor()
+        self.engine.operator = self.operator or q.operator or os.environ.get("USER", "")
         try:
-            lg = self._open_log(self.queue, run)
+            self._campaign = self.engine.start_jobs(
+                jobs, name=q.campaign or q.title, campaign=bool(q.campaign), source=q.source, resume=False
+            )
         except (RigError, OSError) as exc:
-            self._campaign, self._auto = False, ""
             return self._track(label, _refused(f"run refused: the test's log cannot be written: {exc}"))
-        fut = self._track(label, self.supervisor.operator.run(run))
-        lg.future = fut
-        return fut
-
-    def _open_log(self, q: RunQueue, run: QueuedRun) -> _Logged:
-        assert self.log_dir is not None
-        item = q.current
-        assert item is not None
-        number, total = q.cursor + 1, len(q.items)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        path = run_log_path(self.log_dir, run.name, number if q.campaign else None)
-        info = run_info(
-            run.procedure,
-            self.config,
-            test_name=run.name,
-            campaign=q.campaign,
-            operator=self.operator or q.operator or os.environ.get("USER", ""),
-            backend=self.source,
-            parameters=item.parameters,
-        )
-        rec = RunRecording(
-            self.supervisor.stream,
-            path,
-            info,
-            self.config,
-            run.procedure.acceptance,
-            run.yielded,
-            has_truth=getattr(self.backend, "truth_row", None) is not None,
-            source=SOURCE,
-            close_at_run_end=True,
-        )
-        lg = _Logged(rec, Future(), number, total, run.name)
-        self._logged.append(lg)
-        return lg
-
-    def _watch_logs(self) -> None:
-        """Say where a test's log is when it starts and how it was closed when it ends (UI thread)."""
-        for lg in self._logged:
-            rec = lg.rec
-            if lg.said_end:
-                continue
-            fut = lg.future
-            if not rec.closed and fut.done() and fut.exception() is not None and rec.reader.run_end is None:
-                lg.refused.append(f"run refused: {fut.exception()}")  # nothing ran: the log says why
-                try:
-                    rec.close("error", lg.refused[-1], 0.0)
-                except RigError:
-                    pass
-            if not rec.closed:
-                continue
-            lg.said_end = self._dirty = True
-            if rec.error is not None:
-                self.messages.append(
-                    Message(f"test {lg.number}/{lg.total} {lg.name}: the log failed: {rec.error}", False)
-                )
-            elif rec.outcome is not None and lg.said_start:
-                self.messages.append(
-                    Message(result_line(lg.number, lg.total, lg.name, rec.outcome, rec.path), rec.outcome.ok)
-                )
+        first = self._campaign.first
+        return self._track(label, first.pending.accepted if first is not None and first.pending else _accepted())
 
     def load(self, path: str | Path) -> RunQueue:
         """Load and check a procedure or campaign file (ProcedureError if refused); it becomes the queue."""
@@ -356,7 +320,6 @@ class LiveBridge:
         queue = RunQueue.load(path, self.config)
         self.queue = queue
         self._dirty = True
-        self._campaign, self._auto = False, ""
         return queue
 
     def _track(self, label: str, fut: Future[str]) -> Future[str]:
@@ -376,8 +339,6 @@ class LiveBridge:
                 self.messages.append(Message(f"{label}: {fut.result()}", True))
             else:
                 self.messages.append(Message(str(exc), False))
-                if self._auto or self._campaign:
-                    self._campaign, self._auto = False, ""
         self._pending = still
 
     # -- polling -----------------------------------------------------------------------------------------
@@ -396,8 +357,7 @@ class LiveBridge:
             else:
                 feed.add_event(item)
                 self._on_event(item)
-        self._watch_logs()
-        self._sequence()
+        self._news_of_tests()
         if items or self._view is None or self._dirty:  # nothing new: the same view, nothing to redraw
             self._view, self._dirty = self.view(), False
         return self._view
@@ -405,14 +365,9 @@ class LiveBridge:
     def _on_event(self, ev: Event) -> None:
         if ev.kind == "run_end":
             self.messages.append(Message(ev.message, ev.data.get("status") == "completed"))
-        elif ev.kind == "run_start":
-            for lg in self._logged:
-                if not lg.said_start and not lg.said_end:
-                    lg.said_start = True
-                    self.messages.append(
-                        Message(f"test {lg.number}/{lg.total} {lg.name} started; log {lg.rec.path}", True)
-                    )
-                    break
+        elif ev.kind == "run_start" and self._news.started:
+            number, total, name, log = self._news.started.popleft()
+            self.messages.append(Message(f"test {number}/{total} {name} started; log {log}", True))
         q = self.queue
         if q is None:
             return
@@ -420,28 +375,19 @@ class LiveBridge:
         if ev.kind == "run_start" and cur is not None and ev.data.get("procedure") == cur.name:
             q.started()
         elif ev.kind == "run_end" and cur is not None and cur.status == "running":
-            status = str(ev.data.get("status", ""))
-            moved = q.ended(status, str(ev.data.get("reason", "")))
-            if moved and self._campaign and not q.finished:
-                self._auto = "arm"
-            else:
-                self._campaign, self._auto = False, ""
+            q.ended(str(ev.data.get("status", "")), str(ev.data.get("reason", "")))
 
-    def _sequence(self) -> None:
-        """Campaign: after a completed test, arm again and run the next one (operator stop ends this)."""
-        if not self._auto or self.queue is None:
-            return
-        state = self.supervisor.state
-        if state in (State.TRIPPED, State.ESTOPPED):
-            self._campaign, self._auto = False, ""
-        elif self._auto == "arm" and state is State.READY:
-            self._auto = "run"
-            self._track("arm (next test)", self.supervisor.operator.arm())
-        elif self._auto == "run" and state is State.ARMED:
-            self._auto = ""
-            run = self.queue.next_run(self.config)
-            if run is not None:
-                self._run(f"run {run.name}", run)
+    def _news_of_tests(self) -> None:
+        """The engine's results, after the events that led to them (UI thread)."""
+        while self._news.finished:
+            result, total = self._news.finished.popleft()
+            self._dirty = True
+            self.messages.append(Message(result_line(result, total), result.ok))
+        c = self._campaign
+        if c is not None and c.done.is_set() and c.error is not None and not c.error_shown:
+            c.error_shown = True
+            self._dirty = True
+            self.messages.append(Message(f"the run engine stopped: {c.error}", False))
 
     def view(self) -> RigView:
         feed = self.feed
@@ -463,7 +409,7 @@ class LiveBridge:
             health=feed.health(),
             note="LOOP STOPPED"
             if self.supervisor.thread_error is not None
-            else ("campaign running" if self._campaign else ""),
+            else ("campaign running" if self._campaign_running else ""),
         )
 
     def _queue_view(self) -> QueueView:

@@ -19,6 +19,7 @@ from rig.config import RigConfig
 from rig.procedure import Campaign, CampaignPlan, Plan, Procedure, check, load, loads
 from rig.procedure.envelope import guarded
 from rig.procedure.protocol import Segment, SegmentResult
+from rig.session.jobs import Job
 
 PENDING = "pending"
 
@@ -124,6 +125,14 @@ class RunQueue:
         if item is None:
             return None
         return QueuedRun(item.name, item.plan.procedure, config, item.plan)
+
+    def jobs_from_cursor(self) -> list[Job]:
+        """The tests still to run, from the current one on, as the run engine's jobs."""
+        return [
+            Job(i + 1, item.name, item.plan.procedure, item.plan, dict(item.parameters))
+            for i, item in enumerate(self.items)
+            if i >= self.cursor
+        ]
 
     def started(self) -> None:
         item = self.current

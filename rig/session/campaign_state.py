@@ -2,31 +2,26 @@
 
 One JSON file per campaign in the output directory, rewritten atomically (temporary file,
 then rename) when a test starts and when it ends. A test whose run completed (whatever its
-acceptance verdict) is skipped next time, unless its procedure changed (its sha256 differs);
-a test that was running when the process died, or that tripped, was aborted or stopped, is
-run again, into a new log.
+acceptance verdict) may be skipped next time: the run engine skips it only if its log is there,
+opens, is complete, and records the same procedure and configuration (their sha256) as the run
+about to start; otherwise it runs it again and says why. A test that was running when the
+process died, or that tripped, was aborted or stopped, is run again, into a new log.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rig.errors import ProcedureError
+from rig.errors import LogError, ProcedureError
 
 STATE_FORMAT = "rig-campaign-state"
 STATE_VERSION = 1
 DONE = "completed"  # the run ran to its end: not run again
-
-
-def safe_name(name: str) -> str:
-    """A test or campaign name as a file name: letters, digits, '.', '-' and '_' only."""
-    s = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
-    return s[:80] or "test"
+MAX_STATE_BYTES = 16 << 20  # a state file larger than this is not one this program wrote
 
 
 @dataclass
@@ -35,6 +30,7 @@ class TestRecord:
 
     name: str
     sha256: str
+    config_sha256: str = ""
     status: str = "running"  # running | completed | stopped | tripped | aborted | error
     verdict: str = ""  # pass | fail | "" (no limits, or did not complete)
     reason: str = ""
@@ -56,13 +52,22 @@ class CampaignState:
         if not path.exists():
             return cls(path, campaign, source)
         try:
+            if not path.is_file():
+                raise ValueError("not a regular file")
+            if path.stat().st_size > MAX_STATE_BYTES:
+                raise ValueError(f"larger than {MAX_STATE_BYTES} bytes")
             data = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(data, dict):
+                raise ValueError(f"holds {type(data).__name__}, not a table")
             if data.get("format") != STATE_FORMAT or data.get("version") != STATE_VERSION:
                 raise ValueError("not a campaign state file of this version")
             if data.get("campaign") != campaign:
                 raise ValueError(f"belongs to campaign {data.get('campaign')!r}, not {campaign!r}")
-            tests = {name: TestRecord(**rec) for name, rec in data["tests"].items()}
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raw = data["tests"]
+            if not isinstance(raw, dict) or not all(isinstance(r, dict) for r in raw.values()):
+                raise ValueError("'tests' is not a table of tables")
+            tests = {str(name): TestRecord(**rec) for name, rec in raw.items()}
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise ProcedureError(
                 f"{path}: campaign state = '...': cannot be used to resume ({exc}); move it away or run with --restart"
             ) from exc
@@ -77,11 +82,22 @@ class CampaignState:
             "tests": {n: asdict(r) for n, r in self.tests.items()},
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding="utf-8")
-        os.replace(tmp, self.path)
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.write(json.dumps(data, indent=1, sort_keys=True))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            raise LogError(f"{self.path}: cannot save the campaign state: {exc.strerror or exc}") from exc
 
     def done(self, name: str, sha256: str) -> TestRecord | None:
-        """The record of a test that need not run again, or None."""
+        """The record of a test the state file says completed with this procedure, or None (the run
+        engine still checks its log before it skips it)."""
         rec = self.tests.get(name)
         if rec is not None and rec.status == DONE and rec.sha256 == sha256:
             return rec
@@ -92,11 +108,12 @@ class CampaignState:
         rec = self.tests.get(name)
         return rec is not None and rec.status == DONE and rec.sha256 != sha256
 
-    def start(self, name: str, sha256: str, log: Path) -> TestRecord:
+    def start(self, name: str, sha256: str, log: Path, config_sha256: str = "") -> TestRecord:
         prev = self.tests.get(name)
         rec = TestRecord(
             name=name,
             sha256=sha256,
+            config_sha256=config_sha256,
             status="running",
             log=str(log),
             attempts=(prev.attempts if prev else 0) + 1,
@@ -110,14 +127,3 @@ class CampaignState:
         rec = self.tests[name]
         rec.status, rec.verdict, rec.reason = status, verdict, reason
         self.save()
-
-
-def log_path(out_dir: Path, index: int | None, name: str) -> Path:
-    """A new log file name: ``NN-name.h5``, then ``NN-name-attempt2.h5`` ... if taken."""
-    stem = (f"{index:02d}-" if index is not None else "") + safe_name(name)
-    path = out_dir / f"{stem}.h5"
-    n = 2
-    while path.exists():
-        path = out_dir / f"{stem}-attempt{n}.h5"
-        n += 1
-    return path

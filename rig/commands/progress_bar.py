@@ -1,4 +1,4 @@
-"""Progress of a run on stderr: test n of m, the segment, and the time left.
+"""Progress of a run on stderr, for `rig run`: test n of m, the segment, and the time left.
 
 On a terminal, one line redrawn at most ten times a second; elsewhere (a pipe, a CI log), one
 line per segment, so an unattended run's output says what it was doing. Time left is the
@@ -11,7 +11,14 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
+
+from rig.session.listener import RunListener
+from rig.session.results import TestResult, result_line
+
+if TYPE_CHECKING:
+    from rig.session.campaign_state import TestRecord
+    from rig.session.jobs import Job
 
 BAR_WIDTH = 20
 REDRAW_S = 0.1
@@ -129,3 +136,46 @@ class Progress:
             self.out.write("\r\x1b[K")
             self.out.flush()
             self._drawn = False
+
+
+class ProgressListener(RunListener):
+    """The run engine's listener for `rig run`: the progress bar on stderr, result lines on stdout."""
+
+    def __init__(self, jobs: list[Job], bar: Progress | None, out: TextIO | None = None) -> None:
+        self.bar = bar
+        self.out = out if out is not None else sys.stdout
+        self._jobs = jobs
+
+    def say(self, line: str) -> None:
+        if self.bar is not None:
+            self.bar.clear()
+        print(line, file=self.out, flush=True)
+
+    def test_skipped(self, job: Job, record: TestRecord, total: int) -> None:
+        verdict = record.verdict.upper() or "OK"
+        self.say(
+            f"test {job.number}/{total} {job.name}: SKIPPED (completed in an earlier run: {verdict}; log {record.log})"
+        )
+
+    def test_rerun(self, job: Job, why: str, total: int) -> None:
+        self.say(f"test {job.number}/{total} {job.name}: {why}: running it again")
+
+    def test_started(self, job: Job, total: int, log: str) -> None:
+        if self.bar is not None:
+            self.bar.test_started(job.number, job.name, job.plan.duration_s, len(job.plan.segments))
+
+    def segment_started(self, index: int, name: str, time_s: float) -> None:
+        if self.bar is not None:
+            self.bar.segment_started(index, name, time_s)
+
+    def progress(self, time_s: float) -> None:
+        if self.bar is not None:
+            self.bar.update(time_s)
+
+    def test_finished(self, result: TestResult, total: int) -> None:
+        if self.bar is not None:
+            self.bar.test_finished()
+        self.say(result_line(result, total))
+
+    def message(self, text: str) -> None:
+        self.say(text)

@@ -1,0 +1,268 @@
+"""Recording one test: where its log goes, what the log says the test was, and the reader that feeds
+the log from the supervisor's stream until it is closed with how the test ended.
+
+Every test the run engine runs is recorded here, whoever asked for it (`rig run`, `rig tui`, the
+Python API), so a log looks the same: the same file name, the same provenance (configuration and
+procedure text, operator, backend, seed, campaign, parameters), the same acceptance verdicts in a
+closing ``result`` event, and the same final status (a rig.session.status.RunStatus value, with the
+reason).
+
+    rec = RunRecording(sup.stream, path, run_info(proc, config, ...), config, proc.acceptance, yielded,
+                       has_truth=...)
+    ... the supervisor runs the test ...
+    rec.stop_reading()                        # after sup.flush(): every row and event is in
+    verdicts = rec.close(RunStatus.COMPLETED, reason)
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
+from rig.errors import LogError
+from rig.procedure.acceptance import AcceptanceTracker, Criterion, Verdict
+from rig.procedure.protocol import Segment
+from rig.session.status import RunStatus, verdict_for
+from rig.stream import Event, SampleBlock, Stream, Subscription
+from rig.supervisor.lifecycle import State
+
+if TYPE_CHECKING:
+    from rig.config import RigConfig
+    from rig.logs import LogWriter, RunInfo
+    from rig.procedure.loader import Procedure
+    from rig.session.listener import RunListener
+
+I_TIME, I_FC, I_F, I_STATE = (CONTROL_INDEX[n] for n in ("time", "force_command", "force", "state"))
+IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
+SUBSCRIPTION_BLOCKS = 1_000_000  # the reader keeps up; this only bounds memory if it cannot
+
+
+def run_info(
+    proc: Procedure,
+    config: RigConfig,
+    *,
+    test_name: str,
+    campaign: str,
+    operator: str,
+    backend: str,
+    parameters: dict[str, Any],
+) -> RunInfo:
+    """The provenance a log stores for one test of ``proc`` on ``backend`` (a name in rig.backend.BACKENDS)."""
+    from rig.logs import RunInfo, config_as_dict
+
+    return RunInfo(
+        test_name=test_name,
+        campaign=campaign,
+        procedure_name=proc.name,
+        procedure_text=proc.text,
+        config_text=config.text,
+        config_parsed=config_as_dict(config),
+        operator=operator,
+        backend=backend,
+        seed=config.simulation.seed if backend == "sim" else None,
+        rate_Hz=config.control.rate_Hz,
+        parameters=dict(parameters),
+        notes=f"{proc.source}; sha256 {proc.sha256}",
+    )
+
+
+class StreamReader(threading.Thread):
+    """Drains the supervisor's stream for one test: to the log writer (decimated per segment's
+    acquisition rate), the acceptance tracker and the listener's progress."""
+
+    def __init__(
+        self,
+        sub: Subscription,
+        writer: LogWriter,
+        tracker: AcceptanceTracker,
+        listener: RunListener | None,
+        segments: list[Segment],
+        rate_Hz: float,
+        *,
+        source: str = "rig run",
+    ) -> None:
+        super().__init__(name=f"{source.replace(' ', '-')}-reader", daemon=True)
+        self.sub, self.writer, self.tracker, self.listener = sub, writer, tracker, listener
+        self.segments = segments
+        self.rate_Hz = rate_Hz
+        self.source = source
+        self._stop_flag = threading.Event()
+        self.segment = -1
+        self._seg_start = 0.0
+        self._ratio = 1
+        self.last_time = 0.0
+        self.run_end: Event | None = None
+        self.error: BaseException | None = None
+
+    def finish(self) -> None:
+        """Read what is queued (through the run's end), then stop (the supervisor flushed its partial
+        block before this)."""
+        self._stop_flag.set()
+        if threading.current_thread() is not self:
+            self.join()
+
+    def run(self) -> None:
+        try:
+            while True:
+                stopping = self._stop_flag.is_set()
+                items = self.sub.get_all(timeout=0.05)
+                for item in items:
+                    self._handle(item)
+                if stopping and (not items or self.run_end is not None):  # a loop on its own thread
+                    return  # goes on publishing after the run's end: what follows is no part of it
+        except BaseException as exc:  # noqa: BLE001 - reported by the caller after the run
+            self.error = exc
+
+    def _handle(self, item: Any) -> None:
+        if isinstance(item, SampleBlock):
+            self._block(item)
+            return
+        if item.kind == "segment":
+            data = item.data or {}
+            self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s)
+            self._seg_start = item.time_s
+            index = int(data.get("index", self.segment))
+            rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) else None
+            self._ratio = max(1, int(round(self.rate_Hz / rate))) if rate else 1
+            if self.listener is not None:
+                self.listener.segment_started(index, str(data.get("name", "")), item.time_s)
+        elif item.kind == "run_end":
+            self.run_end = item
+        self.writer.submit(item)
+
+    def _block(self, block: SampleBlock) -> None:
+        rows = block.rows
+        if rows.shape[0] == 0:
+            return
+        t = rows[:, I_TIME]
+        inside = np.isin(rows[:, I_STATE], IN_PROCEDURE)
+        if self.segment >= 0 and inside.any():
+            self.tracker.add(self.segment, t[inside], rows[inside, I_FC], rows[inside, I_F])
+        if self._ratio > 1 and self.segment >= 0:
+            k = (t - self._seg_start) * self.rate_Hz / self._ratio
+            keep = ~inside | (np.abs(k - np.round(k)) < 1e-6)
+            block = SampleBlock(rows[keep], None if block.truth is None else block.truth[keep])
+        self.writer.submit(block)
+        self.last_time = float(t[-1])
+        if self.listener is not None:
+            self.listener.progress(self.last_time)
+
+
+class RunRecording:
+    """One test's HDF5 log, fed from the supervisor's stream from now until it is closed.
+
+    Create it just before the supervisor starts the test (it subscribes at once); ``segments`` is
+    the list the checked plan fills as it hands segments over (rig.session.jobs.TestPlan.yielded),
+    for each segment's acquisition rate. Whatever ends the test, :meth:`close` stamps the log with
+    its final status and a ``result`` event with the acceptance verdicts.
+    """
+
+    def __init__(
+        self,
+        stream: Stream,
+        path: Path,
+        info: RunInfo,
+        config: RigConfig,
+        acceptance: Sequence[Criterion],
+        segments: list[Segment],
+        *,
+        has_truth: bool,
+        listener: RunListener | None = None,
+        source: str = "rig run",
+    ) -> None:
+        from rig.logs import LogWriter
+
+        self.path = path
+        self.info = info
+        self.source = source
+        self.stream = stream
+        self.verdicts: list[Verdict] | None = None  # set when closed
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self.writer = LogWriter(
+            path,
+            info,
+            channels=CONTROL_CHANNELS,
+            truth_channels=TRUTH_CHANNELS if has_truth else None,
+            settings=config.extra.get("logging"),
+            overwrite=path.exists() and path.stat().st_size == 0,  # the empty file reserved for it
+        )
+        self.writer.start()
+        self.tracker = AcceptanceTracker(tuple(acceptance))
+        self.sub = stream.subscribe(f"{source} {info.test_name}", maxsize=SUBSCRIPTION_BLOCKS)
+        self.reader = StreamReader(
+            self.sub, self.writer, self.tracker, listener, segments, config.control.rate_Hz, source=source
+        )
+        self.reader.start()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed.is_set()
+
+    def note(self, kind: str, message: str, data: dict[str, Any]) -> None:
+        """An event of the front end's own (a signal received), in the log at the latest row's time."""
+        self.writer.submit(Event(self.reader.last_time, kind, "", message, data))
+
+    def stop_reading(self) -> None:
+        """Read what the stream holds for this test, then stop reading it."""
+        self.reader.finish()
+        self.stream.unsubscribe(self.sub)
+
+    def close(self, status: RunStatus, reason: str) -> list[Verdict]:
+        """Stop reading, write the result event and close the log with the test's final status.
+
+        Returns the acceptance verdicts (none unless the test completed). Closing twice returns the
+        first verdicts. LogError if the log could not be written or the stream not read."""
+        with self._lock:
+            if self.verdicts is not None:
+                return self.verdicts
+            try:
+                self.stop_reading()
+                verdicts = self.tracker.verdicts() if status is RunStatus.COMPLETED else []
+                self.verdicts = verdicts
+                passed = all(v.passed for v in verdicts) if verdicts else None
+                verdict = verdict_for(status, passed)
+                self.writer.submit(
+                    Event(
+                        self.reader.last_time,
+                        "result",
+                        "",
+                        f"{self.source}: {verdict.value}: {reason}",
+                        {
+                            "verdict": verdict.value,
+                            "status": status.value,
+                            "acceptance": [
+                                {
+                                    "segment": v.segment,
+                                    "passed": v.passed,
+                                    "message": v.message,
+                                    "residual_force_N": v.residual_force_N,
+                                    "rms_force_error_N": v.rms_force_error_N,
+                                }
+                                for v in verdicts
+                            ],
+                        },
+                    )
+                )
+                try:
+                    self.writer.close(status.value, reason)
+                finally:
+                    if self.reader.error is not None:
+                        raise LogError(
+                            f"{self.path}: reading the stream failed: {self.reader.error!r}"
+                        ) from self.reader.error
+                return verdicts
+            except BaseException as exc:
+                self.error = exc
+                raise
+            finally:
+                self._closed.set()
+
+
+__all__ = ["TRUTH_CHANNELS", "RunRecording", "StreamReader", "run_info"]
