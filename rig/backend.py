@@ -1,7 +1,11 @@
 """The one interface every backend implements: simulator, CAN driver, serial driver.
 
 A fixed-rate controller's cycle (as ros2_control's read / update / write): ``read()`` returns
-the next :class:`Sample`, the supervisor computes, ``write()`` sends a :class:`Command`.
+the next :class:`Sample`, the supervisor computes, ``write()`` sends a :class:`Command`. The same
+cycle over flat float arrays (``read_into`` / ``write_array`` / ``truth_row_into``, fields in
+:data:`SAMPLE_FIELDS` / :data:`COMMAND_FIELDS` / rig.channels.TRUTH_CHANNELS order) lets a backend
+that can (the simulator) run a cycle without creating a Python object; by default they convert
+to and from the objects, so a backend need only implement ``read()`` and ``write()``.
 Backends are looked up by name in :data:`BACKENDS` and imported lazily, so the supervisor and
 the procedures never know which one they talk to.
 """
@@ -14,6 +18,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from rig.channels import TRUTH_CHANNELS
 from rig.errors import BackendError
 
 if TYPE_CHECKING:
@@ -55,6 +62,84 @@ class Command:
     valve_command: float  # normalised servovalve command, -1..1 (D/A full scale)
     solenoid_energise: bool  # shutoff valve solenoid
     position_setpoint_m: float  # driving-actuator position setpoint
+
+
+# A sample as a float array: these fields in this order. Booleans are 1.0 / 0.0, seq and status whole numbers.
+SAMPLE_FIELDS: tuple[str, ...] = (
+    "seq",
+    "t_s",
+    "p1_Pa",
+    "p2_Pa",
+    "velocity_m_s",
+    "position_m",
+    "supply_pressure_Pa",
+    "valve_command",
+    "solenoid_energised",
+    "bypass_open",
+    "status",
+)
+SAMPLE_INDEX: dict[str, int] = {name: i for i, name in enumerate(SAMPLE_FIELDS)}
+
+# A command as a float array. solenoid_energise is 1.0 to energise; anything not above 0.5 (NaN
+# included) leaves the solenoid de-energised, so a corrupt value fails safe.
+COMMAND_FIELDS: tuple[str, ...] = ("seq", "valve_command", "solenoid_energise", "position_setpoint_m")
+COMMAND_INDEX: dict[str, int] = {name: i for i, name in enumerate(COMMAND_FIELDS)}
+
+
+def sample_into(sample: Sample, out: np.ndarray) -> None:
+    """Write ``sample`` into ``out`` in SAMPLE_FIELDS order."""
+    out[0] = sample.seq
+    out[1] = sample.t_s
+    out[2] = sample.p1_Pa
+    out[3] = sample.p2_Pa
+    out[4] = sample.velocity_m_s
+    out[5] = sample.position_m
+    out[6] = sample.supply_pressure_Pa
+    out[7] = sample.valve_command
+    out[8] = 1.0 if sample.solenoid_energised else 0.0
+    out[9] = 1.0 if sample.bypass_open else 0.0
+    out[10] = sample.status
+
+
+def sample_from_array(a: np.ndarray) -> Sample:
+    """The Sample a SAMPLE_FIELDS array holds."""
+    return Sample(
+        seq=_whole(a[0], "sample", "seq"),
+        t_s=float(a[1]),
+        p1_Pa=float(a[2]),
+        p2_Pa=float(a[3]),
+        velocity_m_s=float(a[4]),
+        position_m=float(a[5]),
+        supply_pressure_Pa=float(a[6]),
+        valve_command=float(a[7]),
+        solenoid_energised=bool(a[8] > 0.5),
+        bypass_open=bool(a[9] > 0.5),
+        status=_whole(a[10], "sample", "status"),
+    )
+
+
+def command_into(command: Command, out: np.ndarray) -> None:
+    """Write ``command`` into ``out`` in COMMAND_FIELDS order."""
+    out[0] = command.seq
+    out[1] = command.valve_command
+    out[2] = 1.0 if command.solenoid_energise else 0.0
+    out[3] = command.position_setpoint_m
+
+
+def command_from_array(a: np.ndarray) -> Command:
+    """The Command a COMMAND_FIELDS array holds."""
+    return Command(
+        seq=_whole(a[0], "command", "seq"),
+        valve_command=float(a[1]),
+        solenoid_energise=bool(a[2] > 0.5),
+        position_setpoint_m=float(a[3]),
+    )
+
+
+def _whole(value: float, what: str, name: str) -> int:
+    if not np.isfinite(value):
+        raise BackendError(f"{what} array: {name} = {float(value)!r}: expected a whole number")
+    return int(value)
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +199,26 @@ class Backend(ABC):
     def truth(self) -> Mapping[str, float] | None:
         """True plant values (simulators only), never to be mistaken for measurements."""
         return None
+
+    # The cycle over arrays. These defaults go through read() / write() / truth(); a backend that can
+    # fill the arrays without building objects overrides them.
+    def read_into(self, out: np.ndarray) -> None:
+        """Read the next sample (as ``read()``) into ``out`` in SAMPLE_FIELDS order."""
+        sample_into(self.read(), out)
+
+    def write_array(self, cmd: np.ndarray) -> None:
+        """Send the command for this period (as ``write()``) from a COMMAND_FIELDS array."""
+        self.write(command_from_array(cmd))
+
+    def truth_row_into(self, out: np.ndarray) -> bool:
+        """Write the true plant values in TRUTH_CHANNELS order into ``out``; False (out untouched)
+        when the backend has no truth."""
+        truth = self.truth()
+        if truth is None:
+            return False
+        for i, channel in enumerate(TRUTH_CHANNELS):
+            out[i] = truth[channel.name]
+        return True
 
     def __enter__(self) -> Backend:
         self.open()

@@ -2,7 +2,8 @@
 
 ``read()`` returns the sample of the present instant; ``write()`` applies the command and advances
 the twin by one control period, so each cycle carries the one-period computation delay a real
-1 kHz controller has.
+1 kHz controller has. ``read_into`` / ``write_array`` / ``truth_row_into`` do the same over arrays
+with the compiled I/O node (sim_backend.io_node), creating no Python object per cycle.
 """
 
 from __future__ import annotations
@@ -62,6 +63,18 @@ class SimBackend(Backend):
         self._tx += 1
         self.rig.step(command)
 
+    def read_into(self, out: np.ndarray) -> None:
+        if not self._open:
+            self._check_open()
+        self._rx += 1
+        self.rig.copy_sample_into(out)
+
+    def write_array(self, cmd: np.ndarray) -> None:
+        if not self._open:
+            self._check_open()
+        self._tx += 1
+        self.rig.step_array(cmd)
+
     def arm(self) -> None:
         self._check_open()
         self.rig.outputs_enabled = True
@@ -80,10 +93,14 @@ class SimBackend(Backend):
         )
 
     def inject(self, fault: Fault) -> None:
-        self.rig.faults.append(fault)
+        self.rig.inject(fault)
 
     def truth(self) -> Mapping[str, float]:
         return self.rig.truth()
 
     def truth_row(self) -> np.ndarray:
         return self.rig.truth_row()
+
+    def truth_row_into(self, out: np.ndarray) -> bool:
+        self.rig.truth_into(out)
+        return True

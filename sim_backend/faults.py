@@ -2,15 +2,22 @@
 
 Faults wrap the physics from outside: they alter what the model is fed (a jammed spool, a stuck
 bypass, no supply) or what the sensors report (dropout, stuck value, noise), never the equations.
+The compiled I/O node (sim_backend.io_node) reads them as a table, one row per fault
+(:func:`fault_table`).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
 from dataclasses import dataclass
+
+import numpy as np
 
 from rig.errors import ConfigError
 
 SENSOR_CHANNELS = ("p1", "p2", "velocity", "position", "supply_pressure")
+_SENSOR_KINDS = ("sensor_dropout", "sensor_stuck", "noise_burst")
 
 FAULT_KINDS = {
     "sensor_dropout": "the channel reads NaN and the node flags a sensor fault",
@@ -36,7 +43,7 @@ class Fault:
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise ConfigError(f"fault kind = {self.kind!r}: expected one of {', '.join(FAULT_KINDS)}")
-        if self.kind in ("sensor_dropout", "sensor_stuck", "noise_burst") and self.channel not in SENSOR_CHANNELS:
+        if self.kind in _SENSOR_KINDS and self.channel not in SENSOR_CHANNELS:
             raise ConfigError(
                 f"fault {self.kind}: channel = {self.channel!r}: expected one of {', '.join(SENSOR_CHANNELS)}"
             )
@@ -50,3 +57,31 @@ class Fault:
 
     def active(self, t_s: float) -> bool:
         return t_s >= self.start_s and (self.duration_s is None or t_s < self.start_s + self.duration_s)
+
+
+# Kind codes of the fault table: the position in FAULT_KINDS. NO_FAULT pads a table to a fixed row count.
+NO_FAULT = -1
+FK_SENSOR_DROPOUT, FK_SENSOR_STUCK, FK_NOISE_BURST, FK_VALVE_JAMMED = 0, 1, 2, 3
+FK_BYPASS_STUCK_CLOSED, FK_BYPASS_STUCK_OPEN, FK_SUPPLY_LOSS, FK_SHUTOFF_STUCK, FK_COMM_LOSS = 4, 5, 6, 7, 8
+KIND_CODES: dict[str, int] = {kind: i for i, kind in enumerate(FAULT_KINDS)}
+
+# Columns of the fault table. No duration is +inf, no channel -1, no value NaN.
+F_KIND, F_START, F_DURATION, F_CHANNEL, F_VALUE = 0, 1, 2, 3, 4
+N_FAULT_COLUMNS = 5
+
+
+def fault_table(faults: Iterable[Fault], rows: int | None = None) -> np.ndarray:
+    """The faults as a float table (one row each, F_* columns), padded with NO_FAULT rows to ``rows``."""
+    faults = list(faults)
+    n = len(faults) if rows is None else rows
+    if n < len(faults):
+        raise ConfigError(f"fault table: {len(faults)} faults do not fit in {n} rows")
+    table = np.full((n, N_FAULT_COLUMNS), math.nan)
+    table[:, F_KIND] = NO_FAULT
+    for i, f in enumerate(faults):
+        table[i, F_KIND] = KIND_CODES[f.kind]
+        table[i, F_START] = f.start_s
+        table[i, F_DURATION] = math.inf if f.duration_s is None else f.duration_s
+        table[i, F_CHANNEL] = SENSOR_CHANNELS.index(f.channel) if f.kind in _SENSOR_KINDS else -1
+        table[i, F_VALUE] = math.nan if f.value is None else f.value
+    return table

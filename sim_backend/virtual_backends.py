@@ -80,7 +80,7 @@ class InProcessNode(LinkBackend[L, F]):
             self._stop_node()
 
     def inject(self, fault: Fault) -> None:
-        self.node.rig.faults.append(fault)
+        self.node.rig.inject(fault)
 
 
 class VirtualRigCanBackend(InProcessNode, CanBackend):
