@@ -1,10 +1,14 @@
 """Real-time factor of the digital twin with the full control law, on one core.
 
-    python bench/sim_speed.py [--quick] [--seconds 10]
+    python bench/sim_speed.py [--quick] [--json] [--seconds 10]
 
 Runs the paper's 0 N, +/-12.5 mm, 2 Hz test with speed compensation for 10 s of simulated time
-(2 s with --quick) through the simulator backend and the adaptive force law, exactly as the
-supervisor's lockstep loop calls them, and prints simulated seconds per wall second.
+(2 s with --quick) through the simulator backend and the adaptive force law, stepped by a plain
+loop (backend.read() -> law.step_array -> backend.write(Command)), and prints simulated seconds per
+wall second: ``realtime_factor``, the bare twin + law. Then the same run over the backend's array
+cycle (read_into -> law.step_array -> write_array), and the commands that run wrote replayed
+through the array path alone (write_array + read_into: one compiled I/O node and plant period), so
+the cost of the twin itself shows apart from the law and the object glue.
 """
 
 from __future__ import annotations
@@ -17,55 +21,131 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.backend import Command  # noqa: E402
-from rig.config import load_config  # noqa: E402
+from rig.backend import COMMAND_FIELDS, SAMPLE_FIELDS, SAMPLE_INDEX, Command  # noqa: E402
+from rig.config import RigConfig, load_config  # noqa: E402
 from rig.control.law import AdaptiveForceLaw  # noqa: E402
 from sim_backend.backend import SimBackend  # noqa: E402
 
+_P1, _P2, _VEL = SAMPLE_INDEX["p1_Pa"], SAMPLE_INDEX["p2_Pa"], SAMPLE_INDEX["velocity_m_s"]
 
-def run(seconds: float) -> tuple[float, float]:
-    cfg = load_config()
+
+def _setpoints(cfg: RigConfig, n: int) -> list[float]:
+    period = 1.0 / cfg.control.rate_Hz
+    w = 2 * math.pi * 2.0
+    return [0.0125 * math.sin(w * k * period) for k in range(n)]
+
+
+def _armed(cfg: RigConfig) -> SimBackend:
     backend = SimBackend(cfg)
     backend.open()
     backend.arm()
+    return backend
+
+
+def run_objects(cfg: RigConfig, n: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """The bare loop, as today: objects in, objects out. Returns wall seconds, the commands written
+    (COMMAND_FIELDS rows) and the last sample (SAMPLE_FIELDS)."""
+    backend = _armed(cfg)
     law = AdaptiveForceLaw.from_config(cfg)
-    n = int(seconds * cfg.control.rate_Hz)
-    period = 1.0 / cfg.control.rate_Hz
-    w = 2 * math.pi * 2.0
+    sp = _setpoints(cfg, n)
+    valves = np.empty(n)
     t0 = time.perf_counter()
     for k in range(n):
         s = backend.read()
         out = law.step_array(0.0, s.p1_Pa, s.p2_Pa, s.velocity_m_s, True)
-        backend.write(Command(k, float(out[0]), True, 0.0125 * math.sin(w * k * period)))
+        valve = float(out[0])
+        backend.write(Command(k, valve, True, sp[k]))
+        valves[k] = valve
     wall = time.perf_counter() - t0
-    return seconds, wall
+    cmds = np.empty((n, len(COMMAND_FIELDS)))
+    cmds[:, 0] = np.arange(n)
+    cmds[:, 1] = valves
+    cmds[:, 2] = 1.0
+    cmds[:, 3] = sp
+    last = np.zeros(len(SAMPLE_FIELDS))
+    backend.read_into(last)
+    return wall, cmds, last
+
+
+def run_arrays(cfg: RigConfig, n: int) -> float:
+    """The same loop over the array cycle: read_into -> law.step_array -> write_array."""
+    backend = _armed(cfg)
+    law = AdaptiveForceLaw.from_config(cfg)
+    sp = np.asarray(_setpoints(cfg, n))
+    s = np.zeros(len(SAMPLE_FIELDS))
+    cmd = np.zeros(len(COMMAND_FIELDS))
+    cmd[2] = 1.0
+    t0 = time.perf_counter()
+    for k in range(n):
+        backend.read_into(s)
+        out = law.step_array(0.0, s[_P1], s[_P2], s[_VEL], True)
+        cmd[0] = k
+        cmd[1] = out[0]
+        cmd[3] = sp[k]
+        backend.write_array(cmd)
+    return time.perf_counter() - t0
+
+
+def run_node_alone(cfg: RigConfig, cmds: np.ndarray) -> tuple[float, np.ndarray]:
+    """Replay recorded commands through read_into + write_array only. Returns wall seconds and the
+    last sample (the recorded run's, exactly: the twin is deterministic)."""
+    backend = _armed(cfg)
+    s = np.zeros(len(SAMPLE_FIELDS))
+    rows = list(cmds)  # one array per period, made before timing
+    t0 = time.perf_counter()
+    for cmd in rows:
+        backend.read_into(s)
+        backend.write_array(cmd)
+    wall = time.perf_counter() - t0
+    backend.read_into(s)
+    return wall, s
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="2 s of simulated time instead of 10 s")
+    ap.add_argument("--json", action="store_true", help="print only the JSON line")
     ap.add_argument("--seconds", type=float, default=None)
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core, as the figure asks
     seconds = args.seconds or (2.0 if args.quick else 10.0)
-    run(0.2)  # compile and warm the caches
-    sim_s, wall = run(seconds)
-    rtf = sim_s / wall
-    print(f"{sim_s:g} s simulated in {wall:.3f} s wall: {rtf:.1f} x real time (target >= 50)")
-    print(
-        json.dumps(
-            {
-                "simulated_s": sim_s,
-                "wall_s": round(wall, 4),
-                "realtime_factor": round(rtf, 2),
-                "per_cycle_us": round(wall / (sim_s * 1000) * 1e6, 2),
-                "target": 50,
-            }
+    cfg = load_config()
+    n = int(seconds * cfg.control.rate_Hz)
+    warm = int(0.2 * cfg.control.rate_Hz)  # compile and warm the caches
+    _, warm_cmds, _ = run_objects(cfg, warm)
+    run_arrays(cfg, warm)
+    run_node_alone(cfg, warm_cmds)
+    wall_obj, cmds, last_obj = run_objects(cfg, n)
+    wall_arr = run_arrays(cfg, n)
+    wall_node, last_node = run_node_alone(cfg, cmds)
+    rtf = seconds / wall_obj
+    figures = {
+        "simulated_s": seconds,
+        "wall_s": round(wall_obj, 4),
+        "realtime_factor": round(rtf, 2),
+        "per_cycle_us": round(wall_obj / n * 1e6, 2),
+        "array_loop_realtime_factor": round(seconds / wall_arr, 2),
+        "array_loop_per_cycle_us": round(wall_arr / n * 1e6, 2),
+        "node_step_realtime_factor": round(seconds / wall_node, 2),
+        "node_step_per_period_us": round(wall_node / n * 1e6, 2),
+        "replay_identical": bool(np.array_equal(last_obj, last_node, equal_nan=True)),
+        "target": 50,
+    }
+    if not args.json:
+        print(f"{seconds:g} s simulated in {wall_obj:.3f} s wall: {rtf:.1f} x real time (target >= 50)")
+        rows = (
+            ("bare loop, objects (read -> law -> write)", "per_cycle_us"),
+            ("array cycle (read_into -> law -> write_array)", "array_loop_per_cycle_us"),
+            ("array path alone (read_into + write_array)", "node_step_per_period_us"),
         )
-    )
+        for label, key in rows:
+            print(f"  {label:48s} {figures[key]:8.2f} us per period")
+    print(json.dumps(figures))
     return 0
 
 

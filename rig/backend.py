@@ -13,6 +13,7 @@ the procedures never know which one they talk to.
 from __future__ import annotations
 
 import importlib
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -103,18 +104,19 @@ def sample_into(sample: Sample, out: np.ndarray) -> None:
 
 def sample_from_array(a: np.ndarray) -> Sample:
     """The Sample a SAMPLE_FIELDS array holds."""
+    seq, t_s, p1, p2, vel, pos, supply, valve, solenoid, bypass, status = a.tolist()
     return Sample(
-        seq=_whole(a[0], "sample", "seq"),
-        t_s=float(a[1]),
-        p1_Pa=float(a[2]),
-        p2_Pa=float(a[3]),
-        velocity_m_s=float(a[4]),
-        position_m=float(a[5]),
-        supply_pressure_Pa=float(a[6]),
-        valve_command=float(a[7]),
-        solenoid_energised=bool(a[8] > 0.5),
-        bypass_open=bool(a[9] > 0.5),
-        status=_whole(a[10], "sample", "status"),
+        seq=_whole(seq, "sample", "seq"),
+        t_s=t_s,
+        p1_Pa=p1,
+        p2_Pa=p2,
+        velocity_m_s=vel,
+        position_m=pos,
+        supply_pressure_Pa=supply,
+        valve_command=valve,
+        solenoid_energised=solenoid > 0.5,
+        bypass_open=bypass > 0.5,
+        status=_whole(status, "sample", "status"),
     )
 
 
@@ -128,17 +130,18 @@ def command_into(command: Command, out: np.ndarray) -> None:
 
 def command_from_array(a: np.ndarray) -> Command:
     """The Command a COMMAND_FIELDS array holds."""
+    seq, valve, solenoid, setpoint = a.tolist()
     return Command(
-        seq=_whole(a[0], "command", "seq"),
-        valve_command=float(a[1]),
-        solenoid_energise=bool(a[2] > 0.5),
-        position_setpoint_m=float(a[3]),
+        seq=_whole(seq, "command", "seq"),
+        valve_command=valve,
+        solenoid_energise=solenoid > 0.5,
+        position_setpoint_m=setpoint,
     )
 
 
 def _whole(value: float, what: str, name: str) -> int:
-    if not np.isfinite(value):
-        raise BackendError(f"{what} array: {name} = {float(value)!r}: expected a whole number")
+    if not math.isfinite(value):
+        raise BackendError(f"{what} array: {name} = {value!r}: expected a whole number")
     return int(value)
 
 
