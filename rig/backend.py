@@ -19,12 +19,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from rig.channels import TRUTH_CHANNELS
 from rig.errors import BackendError
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from rig.config import RigConfig
 
 

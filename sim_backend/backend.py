@@ -64,14 +64,12 @@ class SimBackend(Backend):
         self.rig.step(command)
 
     def read_into(self, out: np.ndarray) -> None:
-        if not self._open:
-            self._check_open()
+        self._check_open()
         self._rx += 1
         self.rig.copy_sample_into(out)
 
     def write_array(self, cmd: np.ndarray) -> None:
-        if not self._open:
-            self._check_open()
+        self._check_open()
         self._tx += 1
         self.rig.step_array(cmd)
 

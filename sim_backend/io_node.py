@@ -20,7 +20,7 @@ The arrays of one closed loop (one *case*):
   cmd     (len(COMMAND_FIELDS),) the command, rig.backend.COMMAND_FIELDS order
   sample  (len(SAMPLE_FIELDS),)  the node's latest sample, rig.backend.SAMPLE_FIELDS order
 
-A batch of independent loops (issue 15) stacks each array on a leading case axis and calls the
+A batched twin (many independent loops at once) stacks each array on a leading case axis and calls the
 step per case from a parallel loop; nothing in it is shared between cases::
 
     @njit(parallel=True)

@@ -358,7 +358,7 @@ def _advance_cases(x, u, work, p, q, m, faults, noise, cmd, fresh, sample):  # t
 
 
 def test_the_step_runs_per_case_in_a_parallel_loop_and_each_case_is_its_own_rig(cfg):
-    """Issue 15's shape: the cases' slices of stacked arrays, in prange; each agrees with a SimulatedRig."""
+    """The batched twin's shape: the cases' slices of stacked arrays, in prange; each agrees with a SimulatedRig."""
     seeds = (1, 2, 3)
     faults = ((Fault("noise_burst", 0.1, 0.1, channel="p1", value=1e5),), (), FAULTS[5:7])
     n, cases = 300, len(seeds)
