@@ -23,6 +23,16 @@ class SimBackend(Backend):
     name = "sim"
     paced = False
 
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        """A subclass that changes read(), write() or truth() (a test's failing link, a recorder of
+        commands) keeps that change in the array cycle: unless it also overrides the matching array
+        method, that method goes through the objects, as Backend's default does."""
+        super().__init_subclass__(**kwargs)
+        pairs = (("read", "read_into"), ("write", "write_array"), ("truth", "truth_row_into"))
+        for obj, arr in pairs:
+            if getattr(cls, obj) is not getattr(SimBackend, obj) and getattr(cls, arr) is getattr(SimBackend, arr):
+                setattr(cls, arr, getattr(Backend, arr))
+
     def __init__(
         self,
         config: RigConfig,

@@ -217,6 +217,31 @@ def test_the_sim_backend_array_cycle_equals_its_object_cycle(cfg):
         b.write_array(cmd)
 
 
+class _RecordingBackend(SimBackend):
+    """A simulator subclass that changes write(): the array cycle must not bypass it."""
+
+    def __init__(self, config) -> None:
+        super().__init__(config)
+        self.written: list[Command] = []
+
+    def write(self, command: Command) -> None:
+        self.written.append(command)
+        super().write(command)
+
+
+def test_a_subclass_that_changes_read_or_write_keeps_them_in_the_array_cycle(cfg):
+    b = _RecordingBackend(cfg)
+    b.open()
+    cmd = np.array([3.0, 0.25, 1.0, 0.0])
+    b.write_array(cmd)
+    assert b.written == [Command(3, 0.25, True, 0.0)]
+    s = np.zeros(len(SAMPLE_FIELDS))
+    b.read_into(s)  # read() is SimBackend's own: the compiled copy, the same sample
+    assert sample_from_array(s) == b.read()
+    assert _RecordingBackend.read_into is SimBackend.read_into
+    assert _RecordingBackend.write_array is not SimBackend.write_array
+
+
 def test_the_default_array_methods_convert_through_read_and_write(cfg):
     """A backend with only read()/write() (the CAN driver on the virtual rig) runs the array cycle
     unchanged, and says it has no truth."""
