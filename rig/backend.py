@@ -170,6 +170,7 @@ class Backend(ABC):
     name: str = "backend"
     paced: bool = False
     rate_Hz: float = 1000.0
+    has_truth: bool = False  # a simulator: truth_row_into gives the true plant values
 
     @abstractmethod
     def open(self) -> None:
@@ -215,7 +216,7 @@ class Backend(ABC):
 
     def truth_row_into(self, out: np.ndarray) -> bool:
         """Write the true plant values in TRUTH_CHANNELS order into ``out``; False (out untouched)
-        when the backend has no truth."""
+        when the backend has no truth (``has_truth`` False: hardware has none)."""
         truth = self.truth()
         if truth is None:
             return False

@@ -22,6 +22,7 @@ from sim_backend.plant import SimulatedRig
 class SimBackend(Backend):
     name = "sim"
     paced = False
+    has_truth = True
 
     def __init_subclass__(cls, **kwargs: object) -> None:
         """A subclass that changes read(), write() or truth() (a test's failing link, a recorder of

@@ -177,7 +177,7 @@ class RunEngine:
                     self.config,
                     job.procedure.acceptance,
                     plan.yielded,
-                    has_truth=getattr(sup.backend, "truth_row", None) is not None,
+                    has_truth=sup.backend.has_truth,
                     listener=self.listener,
                     source=self.source,
                 )

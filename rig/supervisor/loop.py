@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.backend import Backend, Command, Sample
-from rig.channels import CONTROL_INDEX
+from rig.channels import CONTROL_INDEX, TRUTH_CHANNELS
 from rig.control.law import AdaptiveForceLaw
 from rig.errors import BackendError, ConfigError, ProcedureError, RigError, TransitionError
 from rig.procedure.protocol import Segment, Setpoint
@@ -169,43 +169,6 @@ def settings_array(config: RigConfig, s: SupervisorSettings) -> np.ndarray:
     return k
 
 
-def _sample_into(sample: Sample, out: np.ndarray) -> None:
-    out[M_SEQ] = sample.seq
-    out[M_T] = sample.t_s
-    out[M_P1] = sample.p1_Pa
-    out[M_P2] = sample.p2_Pa
-    out[M_VEL] = sample.velocity_m_s
-    out[M_POS] = sample.position_m
-    out[M_PS] = sample.supply_pressure_Pa
-    out[M_VALVE] = sample.valve_command
-    out[M_SOL] = 1.0 if sample.solenoid_energised else 0.0
-    out[M_BYPASS] = 1.0 if sample.bypass_open else 0.0
-    out[M_STATUS] = sample.status
-
-
-def _reader(backend: Backend) -> Callable[[np.ndarray], None]:
-    """The backend's array read (no object per cycle) where it has one, else read() into the array."""
-    read_into = getattr(backend, "read_into", None)
-    if read_into is not None:
-        return read_into  # type: ignore[no-any-return]
-
-    def read(out: np.ndarray) -> None:
-        _sample_into(backend.read(), out)
-
-    return read
-
-
-def _writer(backend: Backend) -> Callable[[np.ndarray], None]:
-    write_array = getattr(backend, "write_array", None)
-    if write_array is not None:
-        return write_array  # type: ignore[no-any-return]
-
-    def write(cmd: np.ndarray) -> None:
-        backend.write(Command(int(cmd[C_SEQ]), float(cmd[C_VALVE]), bool(cmd[C_SOL]), float(cmd[C_XC])))
-
-    return write
-
-
 class Supervisor:
     """Runs the rig through one backend; whatever happens it ends in the safe state and says why."""
 
@@ -262,10 +225,9 @@ class Supervisor:
         self._law_k, self._law_z, self._law_out = self.law.arrays()
         self._sp = SetpointRing(SETPOINT_RING_ROWS, SP_WIDTH)
         self._sp_row = np.zeros(SP_WIDTH)
-        self._read = _reader(backend)
-        self._write = _writer(backend)
-        self._truth_fn = getattr(backend, "truth_row", None)
-        self._pub = StreamPublisher(self.stream, self.settings.block_rows, self._truth_fn is not None)
+        self._has_truth = bool(backend.has_truth)
+        self._truth = np.zeros(len(TRUTH_CHANNELS))
+        self._pub = StreamPublisher(self.stream, self.settings.block_rows, self._has_truth)
         self._loop_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._shutdown = threading.Event()
@@ -554,9 +516,9 @@ class Supervisor:
         w[W_T] = t
         self.time_s = t
 
-        self._read(self._meas)
+        self.backend.read_into(self._meas)
         self._seen_sample = True
-        truth = self._truth_fn() if self._truth_fn is not None else None
+        truth = self._truth if self._has_truth and self.backend.truth_row_into(self._truth) else None
 
         if self._commands.pending:
             for req in self._commands.drain():
@@ -586,7 +548,7 @@ class Supervisor:
         cmd[C_VALVE] = w[W_VALVE]
         cmd[C_SOL] = w[W_SOL]
         cmd[C_XC] = w[W_XC]
-        self._write(cmd)
+        self.backend.write_array(cmd)
         if actions & _A_DISARM:
             self.backend.disarm()
 
