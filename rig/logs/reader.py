@@ -1,4 +1,5 @@
-"""Open a rig log: channels as numpy arrays with units, events, metadata, chunked reading.
+"""Open a rig log: channels as numpy arrays with units, events, metadata, chunked reading, and the
+run's segments with the rows of each (streamed in blocks, or as a pandas DataFrame).
 
 A log left open by a crash or kill (or still being written) carries status "running"; it is
 opened in HDF5's SWMR-read mode, which accepts a file whose writer never closed it, and is
@@ -10,19 +11,34 @@ raises :class:`rig.errors.LogFormatError` naming the file.
 from __future__ import annotations
 
 import json
+import math
+import re
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h5py
 import numpy as np
 
 from rig.channels import Channel as ChannelInfo
-from rig.errors import LogError, LogFormatError
+from rig.errors import LogError, LogFormatError, RigError
 from rig.logs import format as fmt
 from rig.logs.runinfo import RunInfo
 from rig.stream import Event
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+SEGMENT_COLUMN = "segment"  # in row blocks and frames: index of the segment a row belongs to, -1 outside any
+ROW_COLUMN = "row"  # in row blocks: the row's number in /control/data
+OUTSIDE = -1  # SEGMENT_COLUMN of a row that belongs to no segment
+RUNNING_STATES = ("running", "holding")  # a segment runs while the supervisor is in one of these
+BLOCK_ROWS = 65536  # default rows per block of iter_rows: about 14 MB for 26 float64 channels
+
+
+class SelectionError(RigError, ValueError):
+    """Rows asked for in a way no log can answer: decimation below 1, an empty or reversed time range."""
 
 
 @dataclass(frozen=True)
@@ -33,6 +49,134 @@ class Channel:
     values: np.ndarray
     unit: str
     description: str
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One procedure segment as it ran: its rows are those with time in [t_start_s, t_end_s).
+
+    Taken from the ``segment`` event the supervisor writes when the segment starts (index, name,
+    kind, planned duration, speed compensation, highest frequency and the segment's table). It ends
+    where the next segment starts or, for the last one, where the run left running/holding (a
+    ``state`` event, or ``run_end``), or at the end of the log when the log was cut short.
+    """
+
+    index: int
+    name: str
+    kind: str  # ramp, hold, sine_disturbance, sine_force, sweep, curve, ... or "unknown"
+    t_start_s: float
+    t_end_s: float
+    planned_duration_s: float | None  # as the procedure planned it; None when the event lost it
+    speed_compensation: bool | None  # as the supervisor applied it; None when unknown
+    parameters: dict[str, Any] = field(default_factory=dict, hash=False)  # the segment's table, SI units
+    max_frequency_Hz: float | None = None  # highest frequency the segment commands (0 for ramps, holds)
+    ended_by: str = ""  # "next segment", "state running -> stopping", "run_end", "end of log"
+    note: str = ""  # what was lost when the event's data could not be read in full
+
+    @property
+    def duration_s(self) -> float:
+        """How long the segment actually ran."""
+        return self.t_end_s - self.t_start_s
+
+    @property
+    def completed(self) -> bool:
+        """Ran its planned duration (to within a few control cycles at 1 kHz)."""
+        return self.planned_duration_s is None or self.duration_s >= self.planned_duration_s - 2.5e-3
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as plain JSON values, with the actual duration."""
+        out = asdict(self)
+        out["duration_s"] = self.duration_s
+        out["completed"] = self.completed
+        return out
+
+
+_SEGMENT_MESSAGE = re.compile(r"^segment (\d+): (.*) \(([^,()]+), ([-+0-9.eEinfa]+) s\)$")
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _run_stop(events: Sequence[Event], after_s: float) -> tuple[float, str] | None:
+    """When and how the run left running/holding at or after ``after_s``, if the events say so."""
+    for e in events:
+        if not math.isfinite(e.time_s) or e.time_s < after_s:
+            continue
+        if e.kind == "state":
+            src, dst = str(e.data.get("from", "")), str(e.data.get("to", e.state))
+            if src in RUNNING_STATES and dst not in RUNNING_STATES:
+                return e.time_s, f"state {src} -> {dst}"
+        elif e.kind == "run_end":
+            return e.time_s, "run_end"
+    return None
+
+
+def segments_from_events(events: Sequence[Event], log_end_s: float) -> list[Segment]:
+    """The segments recorded by ``segment`` events; ``log_end_s`` ends a last segment the run never ended.
+
+    An event whose data is damaged still gives a segment: its index, name, kind and planned
+    duration are read back from the event's message, and :attr:`Segment.note` says what was lost.
+    """
+    starts = [e for e in events if e.kind == "segment" and math.isfinite(e.time_s)]
+    out: list[Segment] = []
+    for k, e in enumerate(starts):
+        d = e.data if isinstance(e.data, dict) else {}
+        note = ""
+        if "_undecodable" in d or "_truncated" in d:
+            note = "event data " + ("undecodable" if "_undecodable" in d else "truncated when written")
+            m = _SEGMENT_MESSAGE.match(e.message)
+            d = (
+                {"index": int(m[1]), "name": m[2], "kind": m[3], "duration_s": float(m[4])}
+                if m
+                else {k2: v for k2, v in d.items() if k2 in ("index", "name", "kind", "duration_s")}
+            )
+            note += "; index, name, kind and duration read from the message, parameters lost" if m else ""
+        index = _number(d.get("index"))
+        if k + 1 < len(starts):
+            t_end, ended_by = starts[k + 1].time_s, "next segment"
+        else:
+            stop = _run_stop(events, e.time_s)
+            t_end, ended_by = stop if stop is not None else (log_end_s, "end of log")
+        comp = d.get("speed_compensation")
+        params = d.get("parameters")
+        out.append(
+            Segment(
+                index=int(index) if index is not None else k,
+                name=str(d.get("name", f"segment {k}")),
+                kind=str(d.get("kind", "unknown")),
+                t_start_s=float(e.time_s),
+                t_end_s=float(max(t_end, e.time_s)),
+                planned_duration_s=_number(d.get("duration_s")),
+                speed_compensation=comp if isinstance(comp, bool) else None,
+                parameters=dict(params) if isinstance(params, dict) else {},
+                max_frequency_Hz=_number(d.get("max_frequency_Hz")),
+                ended_by=ended_by,
+                note=note,
+            )
+        )
+    return out
+
+
+def segment_codes(time_s: np.ndarray, segments: Sequence[Segment], dt_s: float) -> np.ndarray:
+    """For each row time, the index of the segment holding it, or :data:`OUTSIDE` (-1).
+
+    Row boundaries sit half a control period before each segment's start and end: the row whose
+    time is a segment's start time is its first row, and rounding of the time column cannot move
+    a row across a boundary.
+    """
+    codes = np.full(np.shape(time_s), OUTSIDE, dtype=np.int32)
+    if not segments:
+        return codes
+    half = 0.5 * dt_s
+    ordered = sorted(segments, key=lambda s: s.t_start_s)
+    starts = np.array([s.t_start_s - half for s in ordered])
+    ends = np.array([s.t_end_s - half for s in ordered])
+    which = np.searchsorted(starts, time_s, side="right") - 1
+    inside = (which >= 0) & (time_s < ends[np.clip(which, 0, None)])
+    indices = np.array([s.index for s in ordered], dtype=np.int32)
+    codes[inside] = indices[which[inside]]
+    return codes
 
 
 def _open_h5(path: Path) -> tuple[h5py.File, bool]:
@@ -233,6 +377,253 @@ class Log:
             except OSError as exc:
                 raise LogFormatError(f"{self.path}: cannot read rows {lo}.. of /{group}/{fmt.DATA}: {exc}") from exc
             yield {n: block[:, c] for n, c in zip(wanted, cols, strict=True)}
+
+    # --- segments and rows by time ------------------------------------------------------------------------
+    @property
+    def dt_s(self) -> float:
+        """The nominal control period 1 / rate_Hz."""
+        return 1.0 / self.rate_Hz
+
+    def _time_col(self) -> int | None:
+        names = [c.name for c in self.channel_info]
+        return names.index(fmt.TIME_CHANNEL) if fmt.TIME_CHANNEL in names else None
+
+    def _end_time_s(self) -> float:
+        """Just after the last row: its time plus one period (the end of a segment the run never ended)."""
+        col = self._time_col()
+        if self.rows == 0 or col is None:
+            return 0.0
+        return float(self._dataset(fmt.CONTROL_GROUP)[self.rows - 1, col]) + self.dt_s
+
+    def segments(self) -> list[Segment]:
+        """The run's segments in the order they ran (see :class:`Segment`); [] when none was recorded.
+
+        Raises :class:`LogFormatError` when the events table cannot be read, since the segments are
+        then unknown (the rows still read: pass ``segments=()`` to :meth:`iter_rows` or :meth:`frame`).
+        """
+        if "segments" not in self._cache:
+            self._cache["segments"] = segments_from_events(self.events, self._end_time_s())
+        return list(self._cache["segments"])
+
+    def segment(self, key: int | str | Segment) -> Segment:
+        """One segment by its index, or by its name when the name is unique in the run."""
+        if isinstance(key, Segment):
+            return key
+        segs = self.segments()
+        listing = ", ".join(f"{s.index} {s.name!r}" for s in segs) or "none recorded"
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            found = [s for s in segs if s.index == int(key)]
+        else:
+            found = [s for s in segs if s.name == str(key)]
+            if len(found) > 1:
+                raise LogError(
+                    f"{self.path}: {len(found)} segments are named {str(key)!r} (indices "
+                    f"{', '.join(str(s.index) for s in found)}); give the index"
+                )
+        if not found:
+            raise LogError(f"{self.path}: no segment {key!r} in this log (segments: {listing})")
+        return found[0]
+
+    def _time_nonmonotonic(self) -> bool:
+        """True when the writer recorded that the time column went backwards somewhere."""
+        try:
+            return any(e.kind == "log" and e.message.startswith("time went backwards") for e in self.events)
+        except LogFormatError:
+            return False  # unknown: bisection may then miss rows only where time went backwards
+
+    def _time_block(self, k: int, step: int) -> np.ndarray:
+        cache = self._cache.setdefault("time_blocks", {})
+        if (k, step) not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            col = self._time_col()
+            lo = k * step
+            cache[(k, step)] = self._dataset(fmt.CONTROL_GROUP)[lo : min(self.rows, lo + step), col]
+        return cache[(k, step)]
+
+    def row_at(self, t_s: float) -> int:
+        """The first row whose time is at least ``t_s`` (``rows`` if none): a bisection that reads a
+        few chunks of the time column, not the whole log."""
+        if self._time_col() is None:
+            raise LogError(f"{self.path}: this log has no '{fmt.TIME_CHANNEL}' channel: rows cannot be found by time")
+        ds = self._dataset(fmt.CONTROL_GROUP)
+        step = ds.chunks[0] if ds.chunks else 4096
+        lo, hi = 0, -(-self.rows // step)
+        while lo < hi:  # first block whose first time is >= t_s
+            mid = (lo + hi) // 2
+            if self._time_block(mid, step)[0] < t_s:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo == 0:
+            return 0
+        block = self._time_block(lo - 1, step)
+        return (lo - 1) * step + int(np.searchsorted(block, t_s, side="left"))
+
+    def time_window(
+        self, segment: int | str | Segment | None, t_from_s: float | None, t_to_s: float | None
+    ) -> tuple[float, float] | None:
+        """The time window [a, b) in run time that a segment and a from/to range select together
+        (their intersection); None when neither is given (all rows)."""
+        if segment is None and t_from_s is None and t_to_s is None:
+            return None
+        a, b = -math.inf, math.inf
+        if segment is not None:
+            seg = self.segment(segment)
+            a, b = seg.t_start_s, seg.t_end_s
+        if t_from_s is not None:
+            a = max(a, float(t_from_s))
+        if t_to_s is not None:
+            b = min(b, float(t_to_s))
+        if math.isnan(a) or math.isnan(b):
+            raise SelectionError(f"{self.path}: time range {t_from_s!r} to {t_to_s!r} is not a number")
+        if t_from_s is not None and t_to_s is not None and float(t_to_s) <= float(t_from_s):
+            raise SelectionError(f"{self.path}: empty time range: from {t_from_s:g} s is not before to {t_to_s:g} s")
+        return a, b
+
+    def iter_rows(
+        self,
+        channels: Sequence[str] | None = None,
+        *,
+        segment: int | str | Segment | None = None,
+        t_from_s: float | None = None,
+        t_to_s: float | None = None,
+        decimate: int = 1,
+        rows: int = BLOCK_ROWS,
+        truth: bool = False,
+        segments: Sequence[Segment] | None = None,
+    ) -> Iterator[dict[str, np.ndarray]]:
+        """The rows asked for, in blocks of at most ``rows`` rows as {name: values}.
+
+        Each block holds ``time`` (from the control channels, also for truth), the channels asked
+        for, :data:`ROW_COLUMN` (row numbers in the log) and :data:`SEGMENT_COLUMN` (the segment
+        index of each row, -1 outside any segment). A segment and a time range select rows whose
+        time lies in [start, end) of both, with boundaries half a control period early (see
+        :func:`segment_codes`); ``decimate`` keeps every k-th selected row, counted from the first,
+        without filtering. Only the row range asked for is read, chunk by chunk. ``segments``
+        replaces the log's own segment table (``()`` for a log whose events cannot be read).
+        """
+        if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
+            raise SelectionError(f"{self.path}: decimate = {decimate!r}: must be a whole number >= 1")
+        group, infos = (fmt.TRUTH_GROUP, self.truth_info) if truth else (fmt.CONTROL_GROUP, self.channel_info)
+        if truth and not infos:
+            raise LogError(f"{self.path}: this log has no truth channels")
+        index = {c.name: i for i, c in enumerate(infos)}
+        wanted = [c.name for c in infos] if channels is None else list(dict.fromkeys(channels))
+        unknown = [n for n in wanted if n not in index]
+        if unknown:
+            raise LogError(f"{self.path}: no channel(s) {', '.join(unknown)} (known: {', '.join(index)})")
+        clash = [n for n in (SEGMENT_COLUMN, ROW_COLUMN) if n in index]
+        if clash:
+            raise LogError(f"{self.path}: channel name(s) {', '.join(clash)} clash with the row blocks' own columns")
+        tcol = self._time_col()
+        window = self.time_window(segment, t_from_s, t_to_s)
+        if tcol is None and window is not None:
+            raise LogError(f"{self.path}: this log has no '{fmt.TIME_CHANNEL}' channel: rows cannot be chosen by time")
+        segs = self.segments() if segments is None else list(segments)
+        half = 0.5 * self.dt_s
+        lo, hi = 0, self.rows
+        if window is not None and not self._time_nonmonotonic():  # else: scan every row, test each time
+            lo = self.row_at(window[0] - half) if math.isfinite(window[0]) else 0
+            hi = self.row_at(window[1] - half) if math.isfinite(window[1]) else self.rows
+        control, data = self._dataset(fmt.CONTROL_GROUP), self._dataset(group)
+        cols = [index[n] for n in wanted]
+        step = control.chunks[0] if control.chunks else 4096
+        span = max(step, (max(1, rows) // step) * step)  # blocks end on chunk boundaries: no chunk read twice
+        taken = 0  # rows selected so far, before decimation: every k-th of them is kept
+        a = lo
+        while a < hi:
+            b = min(hi, (a // span + 1) * span)
+            try:
+                block = data[a:b]
+                t = (block[:, tcol] if not truth else control[a:b, tcol]) if tcol is not None else None
+            except OSError as exc:
+                raise LogFormatError(f"{self.path}: cannot read rows {a}..{b} of /{group}/{fmt.DATA}: {exc}") from exc
+            keep = np.arange(b - a)
+            if window is not None and t is not None:
+                keep = np.flatnonzero((t >= window[0] - half) & (t < window[1] - half))
+            if decimate > 1:
+                selected = keep.size
+                keep = keep[(np.arange(selected) + taken) % decimate == 0]
+                taken += selected
+            first, a = a, b
+            if not keep.size:
+                continue
+            out: dict[str, np.ndarray] = {}
+            if t is not None:
+                out[fmt.TIME_CHANNEL] = t[keep]
+            for n, c in zip(wanted, cols, strict=True):
+                if n not in out:
+                    out[n] = block[keep, c]
+            out[ROW_COLUMN] = keep.astype(np.int64) + first
+            out[SEGMENT_COLUMN] = (
+                segment_codes(out[fmt.TIME_CHANNEL], segs, self.dt_s)
+                if t is not None
+                else np.full(keep.size, OUTSIDE, dtype=np.int32)
+            )
+            yield out
+
+    def frame(
+        self,
+        channels: Sequence[str] | None = None,
+        segment: int | str | Segment | None = None,
+        t_from_s: float | None = None,
+        t_to_s: float | None = None,
+        decimate: int = 1,
+        *,
+        truth: bool = False,
+        segments: Sequence[Segment] | None = None,
+    ) -> pd.DataFrame:
+        """The rows asked for (see :meth:`iter_rows`) as a pandas DataFrame.
+
+        Columns: ``time`` (s), ``segment`` (index, -1 outside any segment), then the channels
+        under their plain names; the index is the row number in the log. ``df.attrs`` holds
+        ``units`` and ``descriptions`` per column, ``source`` (the log's path), ``segments``
+        (the log's segment table as dicts) and ``selection`` (the arguments).
+        """
+        import pandas as pd
+
+        infos = self.truth_info if truth else self.channel_info
+        segs = self.segments() if segments is None else list(segments)
+        blocks = list(
+            self.iter_rows(
+                channels,
+                segment=segment,
+                t_from_s=t_from_s,
+                t_to_s=t_to_s,
+                decimate=decimate,
+                truth=truth,
+                segments=segs,
+            )
+        )
+        names = [c.name for c in infos] if channels is None else list(dict.fromkeys(channels))
+        order = [fmt.TIME_CHANNEL, SEGMENT_COLUMN] if self._time_col() is not None else [SEGMENT_COLUMN]
+        order += [n for n in names if n not in order]
+        empty = {n: np.empty(0, dtype=np.int32 if n == SEGMENT_COLUMN else np.float64) for n in order}
+        columns = {n: np.concatenate([b[n] for b in blocks]) if blocks else empty[n] for n in order}
+        rows = np.concatenate([b[ROW_COLUMN] for b in blocks]) if blocks else np.empty(0, dtype=np.int64)
+        df = pd.DataFrame(columns, index=pd.Index(rows, name=ROW_COLUMN))
+        units = {c.name: c.unit for c in infos}
+        described = {c.name: c.description for c in infos}
+        for c in self.channel_info:  # time comes from the control channels, also for truth
+            if c.name == fmt.TIME_CHANNEL:
+                units[c.name], described[c.name] = c.unit, c.description
+        units[SEGMENT_COLUMN] = "1"
+        described[SEGMENT_COLUMN] = "Index of the procedure segment the row belongs to, -1 outside any segment"
+        df.attrs.update(
+            units={n: units[n] for n in order},
+            descriptions={n: described[n] for n in order},
+            source=str(self.path),
+            segments=[sg.to_dict() for sg in segs],
+            selection={
+                "segment": None if segment is None else self.segment(segment).index,
+                "t_from_s": t_from_s,
+                "t_to_s": t_to_s,
+                "decimate": decimate,
+                "truth": truth,
+            },
+        )
+        return df
 
     @property
     def events(self) -> list[Event]:
