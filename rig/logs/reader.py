@@ -442,23 +442,50 @@ class Log:
         return cache[(k, step)]
 
     def row_at(self, t_s: float) -> int:
-        """The first row whose time is at least ``t_s`` (``rows`` if none): a bisection that reads a
-        few chunks of the time column, not the whole log."""
+        """The first row whose time is at least ``t_s`` (``rows`` if none), reading a few chunks of the
+        time column, not the whole log: first the chunk where the nominal rate puts ``t_s`` (rows
+        1 / rate_Hz apart from time 0), then a bisection over chunks if the time base has gaps."""
         if self._time_col() is None:
             raise LogError(f"{self.path}: this log has no '{fmt.TIME_CHANNEL}' channel: rows cannot be found by time")
+        if self.rows == 0:
+            return 0
         ds = self._dataset(fmt.CONTROL_GROUP)
         step = ds.chunks[0] if ds.chunks else 4096
-        lo, hi = 0, -(-self.rows // step)
-        while lo < hi:  # first block whose first time is >= t_s
-            mid = (lo + hi) // 2
-            if self._time_block(mid, step)[0] < t_s:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo == 0:
-            return 0
-        block = self._time_block(lo - 1, step)
+        blocks = -(-self.rows // step)
+        guess = min(max(math.floor(t_s * self.rate_Hz), 0), self.rows - 1) // step if math.isfinite(t_s) else 0
+        try:
+            found = self._row_in_block(t_s, guess, step, blocks)
+        except OSError:
+            found = None  # an unreadable chunk near the guess: the bisection may still get there
+        if found is not None:
+            return min(found, self.rows)
+        lo, hi = 0, blocks
+        try:
+            while lo < hi:  # the first block whose first time is >= t_s
+                mid = (lo + hi) // 2
+                if self._time_block(mid, step)[0] < t_s:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo == 0:
+                return 0
+            block = self._time_block(lo - 1, step)
+        except OSError as exc:
+            raise LogFormatError(
+                f"{self.path}: cannot read the time column near {t_s:g} s of /{fmt.CONTROL_GROUP}/{fmt.DATA}: {exc}"
+            ) from exc
         return (lo - 1) * step + int(np.searchsorted(block, t_s, side="left"))
+
+    def _row_in_block(self, t_s: float, k: int, step: int, blocks: int) -> int | None:
+        """The first row with time >= t_s if block k (or the edge with a neighbour) holds it, else None."""
+        block = self._time_block(k, step)
+        if block[0] < t_s <= block[-1]:
+            return k * step + int(np.searchsorted(block, t_s, side="left"))
+        if block[0] >= t_s and (k == 0 or self._time_block(k - 1, step)[-1] < t_s):
+            return k * step
+        if block[-1] < t_s and (k == blocks - 1 or self._time_block(k + 1, step)[0] >= t_s):
+            return (k + 1) * step
+        return None
 
     def time_window(
         self, segment: int | str | Segment | None, t_from_s: float | None, t_to_s: float | None
