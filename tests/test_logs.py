@@ -396,8 +396,8 @@ def test_cli_info_export_and_errors(tmp_path: Path, capsys: pytest.CaptureFixtur
     csv_path = tmp_path / "cli.csv"
     assert main(["log", "export", str(path), "--out", str(csv_path), "--channels", "time,force"]) == EXIT_OK
     lines = csv_path.read_text().splitlines()
-    assert lines[0] == "time [s],force [N]" and len(lines) == n + 1
-    assert [float(v) for v in lines[2].split(",")] == [0.001, 103.0]
+    assert lines[0] == "time [s],segment [1],force [N]" and len(lines) == n + 1  # no segment events: -1
+    assert [float(v) for v in lines[2].split(",")] == [0.001, -1.0, 103.0]
     assert main(["log", "export", str(path), "--out", str(csv_path), "--channels", "forse"]) == EXIT_LOG
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"\x00" * 100)

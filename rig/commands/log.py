@@ -1,22 +1,55 @@
 """``rig log``: inspect, recover and export HDF5 test logs.
 
-rig log info FILE             what was run, when, how it ended, the channels and the duration
+rig log info FILE             what was run, when, how it ended, the segments, channels and duration
 rig log recover FILE [--out]  a clean, closed copy of a log its writer never closed
-rig log export FILE [--out]   channels as CSV (header: name [unit])
+rig log export FILE [--format csv|parquet|mat|mdf4] [--out PATH|-] [--segment N|NAME] [--from S]
+               [--to S] [--decimate K] [--channels a,b] [--truth] [--digits N]
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import os
+import re
 import sys
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from rig.cli import EXIT_FAILED, EXIT_OK
-from rig.errors import LogError
+from rig.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK
+
+FORMATS = ("csv", "parquet", "mat", "mdf4")  # rig.logs.export.FORMATS, without importing it for --help
+
+
+def _decimation(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: keep every K-th row, K a whole number >= 1")
+    return k
+
+
+def _digits(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 17:
+        raise argparse.ArgumentTypeError(f"{text!r}: significant digits of CSV floats, 1 to 17")
+    return n
+
+
+def _seconds(text: str) -> float:
+    try:
+        t = float(text)
+    except ValueError:
+        t = float("nan")
+    if t != t:
+        raise argparse.ArgumentTypeError(f"{text!r}: a run time in seconds")
+    return t
 
 
 def register(subparsers: Any) -> None:
@@ -46,12 +79,32 @@ def register(subparsers: Any) -> None:
     rec.add_argument("--out", type=Path, help="output file (default: FILE.recovered.h5 beside it)")
     rec.add_argument("--force", action="store_true", help="overwrite the output file if it exists")
     exp = sub.add_parser(
-        "export", help="channels as CSV", description="Write channels as CSV, one row per sample, header 'name [unit]'."
+        "export",
+        help="rows as CSV, Parquet, MATLAB MAT or MDF4",
+        description="Write a log's rows, or one segment's, a time range's or every K-th, as CSV (header "
+        "'name [unit]', %%.9g floats), Parquet (units and provenance in the schema), MATLAB MAT v5 "
+        "(one variable per channel, struct 'rig' with units and segments) or ASAM MDF4 (one channel "
+        "group, units and descriptions per signal). Every format has the columns time, segment (the "
+        "segment index of each row, -1 outside any segment) and the channels. See docs/log-format.md.",
     )
     exp.add_argument("file", type=Path)
-    exp.add_argument("--out", type=Path, help="CSV file (default: FILE with .csv; '-' for standard output)")
-    exp.add_argument("--channels", help="comma-separated channel names (default: all)")
+    exp.add_argument("--format", choices=FORMATS, help="output format (default: from --out's suffix, else csv)")
+    exp.add_argument(
+        "--out",
+        help="output file or directory (default: FILE with the format's suffix, beside it); '-' writes CSV to "
+        "standard output",
+    )
+    exp.add_argument("--segment", metavar="N|NAME", help="only this segment, by index or name (see rig log info)")
+    exp.add_argument("--from", dest="t_from_s", type=_seconds, metavar="S", help="only rows from this run time (s)")
+    exp.add_argument("--to", dest="t_to_s", type=_seconds, metavar="S", help="only rows before this run time (s)")
+    exp.add_argument(
+        "--decimate", type=_decimation, default=1, metavar="K", help="keep every K-th selected row (no filtering)"
+    )
+    exp.add_argument("--channels", help="comma-separated channel names (default: all; time and segment always)")
     exp.add_argument("--truth", action="store_true", help="export the simulator truth channels instead")
+    exp.add_argument(
+        "--digits", type=_digits, default=9, metavar="N", help="significant digits of CSV floats (default 9; 17 exact)"
+    )
     p.set_defaults(func=run)
 
 
@@ -72,6 +125,7 @@ def _info(args: argparse.Namespace) -> int:
                 "swmr_opened": log.swmr,
                 "channels": [[c.name, c.unit, c.description] for c in log.channel_info],
                 "truth_channels": [[c.name, c.unit, c.description] for c in log.truth_info],
+                "segments": [seg.to_dict() for seg in log.segments()],
             }
             md.pop("config_text"), md.pop("procedure_text")
             print(json.dumps(md, indent=2, default=str))
@@ -95,6 +149,14 @@ def _info(args: argparse.Namespace) -> int:
             f"events     {len(events)}"
             + (f"   ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""),
         ]
+        segments = log.segments()
+        lines.append(f"segments   {len(segments)}" + ("   (rig log export --segment N|NAME)" if segments else ""))
+        for seg in segments:
+            cut = "" if seg.completed else f"   cut short ({seg.ended_by})"
+            lines.append(
+                f"  {seg.index:<3} {seg.t_start_s:9.3f} s to {seg.t_end_s:9.3f} s  {seg.kind:<17} {seg.name}{cut}"
+                + (f"   [{seg.note}]" if seg.note else "")
+            )
         if md.get("dropped_blocks"):
             lines.append(f"dropped    {md['dropped_blocks']} blocks ({md['dropped_rows']} rows): see overflow events")
         lines.append(f"channels   {len(log.channel_info)} at the control rate")
@@ -108,13 +170,17 @@ def _info(args: argparse.Namespace) -> int:
 
 def _recover(args: argparse.Namespace) -> int:
     from rig.logs import open_log
-    from rig.logs.recover import recover
+    from rig.logs.export import check_output
+    from rig.logs.recover import default_output, recover
 
     with open_log(args.file) as log:
         if log.complete:
             print(f"{args.file}: complete (status {log.status!r}); nothing to recover", file=sys.stderr)
             return EXIT_OK
-    result = recover(args.file, args.out, overwrite=args.force)
+    out = default_output(args.file) if args.out is None else args.out
+    if out.is_dir():
+        out = out / default_output(args.file).name
+    result = recover(args.file, check_output(out, args.file), overwrite=args.force)
     print(
         f"{result.path}: {result.rows} rows, {result.events} events recovered from {result.source} "
         f"(status was {result.original_status!r})"
@@ -122,27 +188,51 @@ def _recover(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _segment_key(text: str | None) -> int | str | None:
+    """--segment as an index when it is a whole number, else as a name."""
+    if text is None:
+        return None
+    return int(text) if re.fullmatch(r"[+-]?\d+", text.strip()) else text
+
+
 def _export(args: argparse.Namespace) -> int:
     from rig.logs import open_log
+    from rig.logs.export import SUFFIXES, Selection, check_output, export_log, format_for, output_path
+    from rig.logs.reader import SelectionError
 
+    to_stdout = args.out == "-"
+    out = None if args.out is None or to_stdout else Path(args.out)
+    format = format_for(out, args.format)
+    if to_stdout and format != "csv":
+        print(f"rig: error: --out -: {format} is a binary format; standard output takes csv only", file=sys.stderr)
+        return EXIT_INVALID
+    channels = tuple(n.strip() for n in args.channels.split(",") if n.strip()) if args.channels else None
+    sel = Selection(channels, _segment_key(args.segment), args.t_from_s, args.t_to_s, args.decimate, args.truth)
+    path = None if to_stdout else check_output(output_path(args.file, out, SUFFIXES[format]), args.file)
     with open_log(args.file) as log:
-        infos = log.truth_info if args.truth else log.channel_info
-        names = [n.strip() for n in args.channels.split(",")] if args.channels else [c.name for c in infos]
-        units = {c.name: c.unit for c in infos}
-        unknown = [n for n in names if n not in units]
-        if unknown:
-            raise LogError(f"{args.file}: no channel(s) {', '.join(unknown)} (known: {', '.join(units)})")
-        out_path = args.out or args.file.with_suffix(".csv")
-        stream = sys.stdout if str(out_path) == "-" else open(out_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
         try:
-            writer = csv.writer(stream)
-            writer.writerow([f"{n} [{units[n]}]" for n in names])
-            for block in log.iter_chunks(names, truth=args.truth):
-                cols = [block[n] for n in names]
-                writer.writerows(zip(*(c.tolist() for c in cols), strict=True))
-        finally:
-            if stream is not sys.stdout:
-                stream.close()
-        if not log.complete:
-            print(f"{args.file}: warning: incomplete log ({log.status}); exported {log.rows} rows", file=sys.stderr)
+            if to_stdout:
+                try:
+                    result = export_log(log, "csv", sys.stdout, sel, digits=args.digits)
+                    sys.stdout.flush()
+                except BrokenPipeError:  # the reader went away (| head): a normal end, not an error
+                    _silence_stdout()
+                    return EXIT_OK
+            else:
+                assert path is not None
+                result = export_log(log, format, path, sel, digits=args.digits)
+        except SelectionError as exc:
+            print(f"rig: error: {exc}", file=sys.stderr)
+            return EXIT_INVALID
+    for warning in result.warnings:
+        print(f"{args.file}: warning: {warning}", file=sys.stderr)
+    if result.path is not None:
+        print(f"{result.path}: {result.rows} rows x {len(result.columns)} columns ({result.format})")
     return EXIT_OK
+
+
+def _silence_stdout() -> None:
+    """Point standard output at /dev/null so that the interpreter's last flush cannot fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
