@@ -25,7 +25,7 @@ import numpy as np
 
 from rig.errors import LogError, LogFormatError
 from rig.logs import format as fmt
-from rig.logs.reader import ROW_COLUMN, SEGMENT_COLUMN, Log, Segment, SelectionError
+from rig.logs.reader import ROW_COLUMN, SEGMENT_COLUMN, SEGMENT_DESCRIPTION, Log, Segment, SelectionError
 
 FORMATS = ("csv", "parquet", "mat", "mdf4")
 SUFFIXES = {"csv": ".csv", "parquet": ".parquet", "mat": ".mat", "mdf4": ".mf4"}
@@ -103,18 +103,19 @@ def check_output(path: Path, source: Path) -> Path:
 
 
 def _columns(log: Log, sel: Selection) -> tuple[Column, ...]:
+    """time, segment, then the channels asked for (time may be named among them, also for truth)."""
     infos = log.truth_info if sel.truth else log.channel_info
     if sel.truth and not infos:
         raise LogError(f"{log.path}: this log has no truth channels")
     known = {c.name: c for c in infos}
     names = list(known) if sel.channels is None else list(dict.fromkeys(sel.channels))
-    unknown = [n for n in names if n not in known]
+    unknown = [n for n in names if n not in known and n != fmt.TIME_CHANNEL]
     if unknown:
         raise LogError(f"{log.path}: no channel(s) {', '.join(unknown)} (known: {', '.join(known)})")
     time = next((c for c in log.channel_info if c.name == fmt.TIME_CHANNEL), None)
     cols = [] if time is None else [Column(time.name, time.unit, time.description)]
-    cols.append(Column(SEGMENT_COLUMN, "1", "Index of the procedure segment the row belongs to, -1 outside any"))
-    cols += [Column(c.name, c.unit, c.description) for n in names if n != fmt.TIME_CHANNEL for c in (known[n],)]
+    cols.append(Column(SEGMENT_COLUMN, "1", SEGMENT_DESCRIPTION))
+    cols += [Column(n, known[n].unit, known[n].description) for n in names if n != fmt.TIME_CHANNEL]
     return tuple(cols)
 
 
@@ -161,7 +162,7 @@ def provenance(log: Log, sel: Selection, segments: Sequence[Segment]) -> dict[st
     }
 
 
-# --- the four writers: open(columns, meta), write(block), close() -> rows ----------------------------------
+# --- the four writers: write(block) for each block, then close(meta), or abort() ----------------------------------
 
 
 class _CsvSink:

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 SEGMENT_COLUMN = "segment"  # in row blocks and frames: index of the segment a row belongs to, -1 outside any
+SEGMENT_DESCRIPTION = "Index of the procedure segment the row belongs to, -1 outside any"
 ROW_COLUMN = "row"  # in row blocks: the row's number in /control/data
 OUTSIDE = -1  # SEGMENT_COLUMN of a row that belongs to no segment
 RUNNING_STATES = ("running", "holding")  # a segment runs while the supervisor is in one of these
@@ -537,6 +538,8 @@ class Log:
             raise LogError(f"{self.path}: this log has no truth channels")
         index = {c.name: i for i, c in enumerate(infos)}
         wanted = [c.name for c in infos] if channels is None else list(dict.fromkeys(channels))
+        if truth:  # time comes with every block; naming it among truth channels is not an error
+            wanted = [n for n in wanted if n != fmt.TIME_CHANNEL]
         unknown = [n for n in wanted if n not in index]
         if unknown:
             raise LogError(f"{self.path}: no channel(s) {', '.join(unknown)} (known: {', '.join(index)})")
@@ -636,7 +639,7 @@ class Log:
             if c.name == fmt.TIME_CHANNEL:
                 units[c.name], described[c.name] = c.unit, c.description
         units[SEGMENT_COLUMN] = "1"
-        described[SEGMENT_COLUMN] = "Index of the procedure segment the row belongs to, -1 outside any segment"
+        described[SEGMENT_COLUMN] = SEGMENT_DESCRIPTION
         df.attrs.update(
             units={n: units[n] for n in order},
             descriptions={n: described[n] for n in order},
