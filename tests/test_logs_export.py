@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -327,3 +328,21 @@ def test_a_real_supervisor_run_exports_each_segment(tmp_path: Path) -> None:
     np.testing.assert_array_equal(sine["time"].to_numpy(), t[rows])
     np.testing.assert_array_equal(sine["force_command"].to_numpy(), fc[rows])
     assert 3000.0 - 1e-6 <= sine["force_command"].min() < 5000.0 < sine["force_command"].max() <= 7000.0 + 1e-6
+
+
+@pytest.mark.skipif(shutil.which("octave-cli") is None, reason="GNU Octave (a MATLAB load stand-in) not installed")
+def test_mat_loads_in_octave_as_matlab_would(tmp_path: Path, seglog: Path) -> None:
+    """MATLAB's load is not here; GNU Octave's reads MAT v5 the same way: variables, int32, structs, cells."""
+    out = tmp_path / "run.mat"
+    assert main(["log", "export", str(seglog), "--segment", "1", "--decimate", "50", "--out", str(out)]) == EXIT_OK
+    script = (
+        f"load('{out}'); printf('%s|%s|%d|%s|%s|%.17g|%s\\n', class(force), class(segment), numel(force), "
+        "rig.units.p1, rig.segments.name{2}, time(2), rig.test_name);"
+        "printf('%.17g\\n', force); t = rig.segments.t_start_s; printf('%.17g\\n', t);"
+    )
+    run = subprocess.run(["octave-cli", "--no-gui", "--eval", script], capture_output=True, text=True, timeout=120)
+    lines = run.stdout.splitlines()
+    assert lines[0] == "double|int32|5|Pa|ramp to 5 kN|0.40000000000000002|segmented", run.stderr
+    rows = np.arange(350, 600)[::50]
+    np.testing.assert_array_equal([float(v) for v in lines[1:6]], h5_rows(seglog)[rows, 3])
+    assert [float(v) for v in lines[6:9]] == [0.1, 0.35, 0.6]
