@@ -82,7 +82,7 @@ def register(subparsers: Any) -> None:
         "export",
         help="rows as CSV, Parquet, MATLAB MAT or MDF4",
         description="Write a log's rows, or one segment's, a time range's or every K-th, as CSV (header "
-        "'name [unit]', %%.9g floats), Parquet (units and provenance in the schema), MATLAB MAT v5 "
+        "'name [unit]', %.9g floats), Parquet (units and provenance in the schema), MATLAB MAT v5 "
         "(one variable per channel, struct 'rig' with units and segments) or ASAM MDF4 (one channel "
         "group, units and descriptions per signal). Every format has the columns time, segment (the "
         "segment index of each row, -1 outside any segment) and the channels. See docs/log-format.md.",
@@ -91,6 +91,7 @@ def register(subparsers: Any) -> None:
     exp.add_argument("--format", choices=FORMATS, help="output format (default: from --out's suffix, else csv)")
     exp.add_argument(
         "--out",
+        metavar="PATH|DIR|-",
         help="output file or directory (default: FILE with the format's suffix, beside it); '-' writes CSV to "
         "standard output",
     )
