@@ -315,6 +315,8 @@ def test_a_real_supervisor_run_exports_each_segment(tmp_path: Path) -> None:
             seg = mdf.get("segment").samples
             fc = mdf.get("force_command").samples
         assert len(seg) == round(duration * RATE_HZ) and set(seg.tolist()) == {index}
+        with open_log(log) as lg:  # the supervisor counted the segment's cycles: one row each
+            assert lg.segment(index).results["cycles"] == len(seg) and lg.segment(index).ended_by == "segment_end"
         if index == 1:  # the hold after the ramp holds the ramp's end
             np.testing.assert_array_equal(fc, 5000.0)
     out = tmp_path / "sine.parquet"

@@ -63,10 +63,22 @@ def segment_event(row: int, index: int, name: str, kind: str, dur: float, comp: 
     return Event(row / RATE_HZ, "segment", "running", f"segment {index}: {name} ({kind}, {dur:g} s)", data)
 
 
+def segment_end_event(row: int, index: int, name: str, cycles: int) -> Event:
+    """A segment_end event as the supervisor writes it, with the segment's last row."""
+    data = {"index": index, "name": name, "completed": True, "cycles": cycles, "force_error_rms_N": 1.5}
+    return Event(row / RATE_HZ, "segment_end", "running", f"segment {index} ended: {name}, {cycles} cycles", data)
+
+
 def write_segmented_log(
-    path: Path, rows: int = ROWS, block: int = 50, stop: bool = True, time_shift: tuple[int, float] | None = None
+    path: Path,
+    rows: int = ROWS,
+    block: int = 50,
+    stop: bool = True,
+    time_shift: tuple[int, float] | None = None,
+    segment_ends: bool = True,
 ) -> Path:
-    """A log written by the real writer, with state, segment and run_end events as a supervisor run has them."""
+    """A log written by the real writer, with state, segment, segment_end and run_end events as a
+    supervisor run has them (segment_end only for segments that ran to their end)."""
     w = LogWriter(
         path,
         RunInfo(test_name="segmented", procedure_name="plan", rate_Hz=RATE_HZ, operator="ana"),
@@ -81,6 +93,9 @@ def write_segmented_log(
     }
     for p in PLAN:
         events.setdefault(p[3], []).append(segment_event(p[3], p[0], p[1], p[2], p[4], p[5], p[6], p[7]))
+        a, b = SEGMENT_ROWS[p[0]]
+        if segment_ends and b <= rows and (stop or p[0] < 2):
+            events.setdefault(b - 1, []).append(segment_end_event(b - 1, p[0], p[1], b - a))
     if stop:
         t = STOP_ROW / RATE_HZ
         events.setdefault(STOP_ROW, []).append(
@@ -122,9 +137,22 @@ def test_segments_come_from_the_segment_events_with_their_table(seglog: Path) ->
         assert (s.t_start_s, s.t_end_s) == (a / RATE_HZ, b / RATE_HZ)
         assert s.duration_s == pytest.approx((b - a) / RATE_HZ)
         assert s.completed and not s.note
-    assert [s.ended_by for s in segs] == ["next segment", "next segment", "state running -> stopping"]
+        assert s.results == {"completed": True, "cycles": b - a, "force_error_rms_N": 1.5}
+    assert [s.ended_by for s in segs] == ["segment_end"] * 3
     d = segs[2].to_dict()
     assert json.loads(json.dumps(d)) == d and d["duration_s"] == pytest.approx(0.4)
+
+
+def test_without_segment_ends_a_segment_ends_at_the_next_or_where_the_run_stopped(tmp_path: Path) -> None:
+    """Logs from before segment_end events, and segments cut short, end at the next start or the stop."""
+    path = write_segmented_log(tmp_path / "old.h5", segment_ends=False)
+    with open_log(path) as log:
+        segs = log.segments()
+        df = log.frame(["force"])
+    assert [s.ended_by for s in segs] == ["next segment", "next segment", "state running -> stopping"]
+    assert [(s.t_start_s, s.t_end_s) for s in segs] == [(a / RATE_HZ, b / RATE_HZ) for a, b in SEGMENT_ROWS.values()]
+    assert all(s.results == {} and s.completed for s in segs)
+    np.testing.assert_array_equal(df["segment"].to_numpy(), expected_codes())
 
 
 def test_segment_by_index_or_name_and_errors_that_list_the_segments(seglog: Path) -> None:

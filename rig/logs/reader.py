@@ -57,9 +57,11 @@ class Segment:
     """One procedure segment as it ran: its rows are those with time in [t_start_s, t_end_s).
 
     Taken from the ``segment`` event the supervisor writes when the segment starts (index, name,
-    kind, planned duration, speed compensation, highest frequency and the segment's table). It ends
-    where the next segment starts or, for the last one, where the run left running/holding (a
-    ``state`` event, or ``run_end``), or at the end of the log when the log was cut short.
+    kind, planned duration, speed compensation, highest frequency and the segment's table) and
+    the ``segment_end`` event it writes with the segment's last row (cycles run, whether it
+    completed, force error figures). Without a ``segment_end`` (a trip, a stop, an older log) it
+    ends where the next segment starts or, for the last one, where the run left running/holding
+    (a ``state`` event, or ``run_end``), or at the end of the log when the log was cut short.
     """
 
     index: int
@@ -71,7 +73,8 @@ class Segment:
     speed_compensation: bool | None  # as the supervisor applied it; None when unknown
     parameters: dict[str, Any] = field(default_factory=dict, hash=False)  # the segment's table, SI units
     max_frequency_Hz: float | None = None  # highest frequency the segment commands (0 for ramps, holds)
-    ended_by: str = ""  # "next segment", "state running -> stopping", "run_end", "end of log"
+    ended_by: str = ""  # "segment_end", "next segment", "state running -> stopping", "run_end", "end of log"
+    results: dict[str, Any] = field(default_factory=dict, hash=False)  # the segment_end event's figures
     note: str = ""  # what was lost when the event's data could not be read in full
 
     @property
@@ -81,7 +84,10 @@ class Segment:
 
     @property
     def completed(self) -> bool:
-        """Ran its planned duration (to within a few control cycles at 1 kHz)."""
+        """Ran to its end: as the supervisor's segment_end says, else its planned duration to within
+        a few control cycles at 1 kHz."""
+        if isinstance(self.results.get("completed"), bool):
+            return bool(self.results["completed"])
         return self.planned_duration_s is None or self.duration_s >= self.planned_duration_s - 2.5e-3
 
     def to_dict(self) -> dict[str, Any]:
@@ -113,8 +119,20 @@ def _run_stop(events: Sequence[Event], after_s: float) -> tuple[float, str] | No
     return None
 
 
-def segments_from_events(events: Sequence[Event], log_end_s: float) -> list[Segment]:
-    """The segments recorded by ``segment`` events; ``log_end_s`` ends a last segment the run never ended.
+def _segment_end(events: Sequence[Event], index: int, after_s: float, before_s: float) -> Event | None:
+    """The ``segment_end`` event of segment ``index`` between its start and the next segment's, if any."""
+    for e in events:
+        if e.kind != "segment_end" or not math.isfinite(e.time_s) or not after_s <= e.time_s < before_s:
+            continue
+        if isinstance(e.data, dict) and e.data.get("index") == index:
+            return e
+    return None
+
+
+def segments_from_events(events: Sequence[Event], log_end_s: float, dt_s: float = 1e-3) -> list[Segment]:
+    """The segments recorded by ``segment`` and ``segment_end`` events; ``dt_s`` is the control period
+    (a segment_end is written with the segment's last row) and ``log_end_s`` ends a last segment
+    the run never ended.
 
     An event whose data is damaged still gives a segment: its index, name, kind and planned
     duration are read back from the event's message, and :attr:`Segment.note` says what was lost.
@@ -134,8 +152,15 @@ def segments_from_events(events: Sequence[Event], log_end_s: float) -> list[Segm
             )
             note += "; index, name, kind and duration read from the message, parameters lost" if m else ""
         index = _number(d.get("index"))
-        if k + 1 < len(starts):
-            t_end, ended_by = starts[k + 1].time_s, "next segment"
+        seg_index = int(index) if index is not None else k
+        next_start = starts[k + 1].time_s if k + 1 < len(starts) else math.inf
+        end = _segment_end(events, seg_index, e.time_s, next_start)
+        results: dict[str, Any] = {}
+        if end is not None:
+            t_end, ended_by = end.time_s + dt_s, "segment_end"
+            results = {key: v for key, v in end.data.items() if key not in ("index", "name")}
+        elif k + 1 < len(starts):
+            t_end, ended_by = next_start, "next segment"
         else:
             stop = _run_stop(events, e.time_s)
             t_end, ended_by = stop if stop is not None else (log_end_s, "end of log")
@@ -143,7 +168,7 @@ def segments_from_events(events: Sequence[Event], log_end_s: float) -> list[Segm
         params = d.get("parameters")
         out.append(
             Segment(
-                index=int(index) if index is not None else k,
+                index=seg_index,
                 name=str(d.get("name", f"segment {k}")),
                 kind=str(d.get("kind", "unknown")),
                 t_start_s=float(e.time_s),
@@ -153,6 +178,7 @@ def segments_from_events(events: Sequence[Event], log_end_s: float) -> list[Segm
                 parameters=dict(params) if isinstance(params, dict) else {},
                 max_frequency_Hz=_number(d.get("max_frequency_Hz")),
                 ended_by=ended_by,
+                results=results,
                 note=note,
             )
         )
@@ -403,7 +429,7 @@ class Log:
         then unknown (the rows still read: pass ``segments=()`` to :meth:`iter_rows` or :meth:`frame`).
         """
         if "segments" not in self._cache:
-            self._cache["segments"] = segments_from_events(self.events, self._end_time_s())
+            self._cache["segments"] = segments_from_events(self.events, self._end_time_s(), self.dt_s)
         return list(self._cache["segments"])
 
     def segment(self, key: int | str | Segment) -> Segment:
