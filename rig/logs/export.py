@@ -174,10 +174,13 @@ class _CsvSink:
         self.line = ",".join("%d" if c.name == SEGMENT_COLUMN else f"%.{digits}g" for c in columns) + "\n"
         stream.write(",".join(f"{c.name} [{c.unit}]" for c in columns) + "\n")
 
+    LINES = 4096  # rows formatted at a time: their Python floats and text stay a few MB
+
     def write(self, block: dict[str, np.ndarray]) -> None:
-        cols = [block[n].tolist() for n in self.names]
-        line = self.line
-        self.stream.write("".join(line % row for row in zip(*cols, strict=True)))
+        line, n = self.line, len(block[SEGMENT_COLUMN])
+        for a in range(0, n, self.LINES):
+            cols = [block[name][a : a + self.LINES].tolist() for name in self.names]
+            self.stream.write("".join(line % row for row in zip(*cols, strict=True)))
 
     def close(self, meta: dict[str, Any]) -> None:
         self.stream.flush()
