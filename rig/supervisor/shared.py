@@ -22,6 +22,7 @@ import re
 import secrets
 import sys
 import time
+import weakref
 from collections.abc import Iterator
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
@@ -114,7 +115,23 @@ def decode_name(raw: np.ndarray) -> str:
 
 
 class _SharedMemory(SharedMemory):
-    """SharedMemory whose finaliser tolerates numpy views still alive (they keep the mapping)."""
+    """SharedMemory that never unmaps under a live numpy view.
+
+    numpy takes the mmap itself as an array's base and does not hold a buffer export, so
+    ``SharedMemory.close`` (``mmap.close``) would unmap memory that views still point to and a later
+    access would crash the process. Here ``close`` only drops this object's references (and the
+    descriptor): the mapping goes when its last view does. Uses the base class's ``_buf``, ``_mmap``
+    and ``_fd``, unchanged from Python 3.8 to 3.13.
+    """
+
+    def close(self) -> None:
+        if self._buf is not None:  # type: ignore[has-type]
+            self._buf.release()  # type: ignore[has-type]
+            self._buf = None
+        self._mmap = None
+        if getattr(self, "_fd", -1) >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
     def __del__(self) -> None:
         with contextlib.suppress(OSError, BufferError):
@@ -244,17 +261,16 @@ class Segment:
 
     # -- end of life ---------------------------------------------------------------------------
     def close(self) -> bool:
-        """Unmap from this process. False if views are still alive elsewhere: the mapping then
-        lasts until the last one is dropped (nothing is freed under a live view)."""
+        """Let go of the mapping. True if it is unmapped now; False if views (numpy arrays taken
+        from ``array``, memoryviews from ``counters``) are still alive: it lasts until the last goes."""
         shm, self._shm = self._shm, None
         self.words = np.zeros(COMMON_WORDS, np.int64)  # our own view goes first
         if shm is None:
             return True
-        try:
-            shm.close()
-        except BufferError:
-            return False
-        return True
+        mapping = weakref.ref(shm._mmap)  # type: ignore[attr-defined]
+        shm.close()
+        del shm
+        return mapping() is None
 
     def unlink(self) -> None:
         """Remove the name (mappings stay valid until closed). Only the owner should call this."""
