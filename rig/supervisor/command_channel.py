@@ -173,7 +173,8 @@ class CommandClient:
             limit = self._channel.requests.record_bytes
             if len(raw) > limit:
                 raise RecordTooLargeError(f"command {command!r}: request of {len(raw)} B exceeds the {limit} B record")
-            if self._writer.room() < 1:
+            requests = self._channel.requests
+            if requests.written - requests._ctr[SLOT0 + S_READ] >= requests.capacity:  # the loop's slot is 0
                 raise ChannelFullError(
                     f"command channel {self._channel.requests.name!r}: {self._channel.requests.capacity} requests "
                     f"unread; the loop is not draining it"
