@@ -31,7 +31,8 @@ from rig.stream import Event  # noqa: E402
 from rig.supervisor.command_channel import CommandChannel  # noqa: E402
 from rig.supervisor.event_ring import EventRing  # noqa: E402
 from rig.supervisor.heartbeats import Heartbeats  # noqa: E402
-from rig.supervisor.rings import RowRing, ring_pop, ring_push, ring_room  # noqa: E402
+from rig.supervisor.ring_kernels import ring_pop, ring_push, ring_room  # noqa: E402
+from rig.supervisor.rings import RowRing  # noqa: E402
 
 WIDTH = len(CONTROL_CHANNELS)
 

@@ -13,7 +13,8 @@ import numpy as np
 from numba import njit
 
 from rig.supervisor.channel_set import ChannelSet
-from rig.supervisor.rings import RowRing, ring_push
+from rig.supervisor.ring_kernels import ring_push
+from rig.supervisor.rings import RowRing
 
 
 def attach_and_read(name: str) -> None:

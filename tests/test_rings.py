@@ -17,20 +17,19 @@ from hypothesis import strategies as st
 from numba import njit
 
 from rig.supervisor.heartbeats import Heartbeats
-from rig.supervisor.rings import (
+from rig.supervisor.record_ring import RecordRing, read_records
+from rig.supervisor.ring_kernels import (
     S_PID,
     S_STAMP_NS,
     SLOT0,
     SLOT_WORDS,
     W_BEGUN,
     W_WRITTEN,
-    RecordRing,
-    RowRing,
-    read_records,
     ring_pop,
     ring_push,
     ring_room,
 )
+from rig.supervisor.rings import RowRing
 from rig.supervisor.shared import (
     H_VERSION,
     SHM_DIR,

@@ -2,7 +2,7 @@
 
 A request is ``{"id", "command", "payload"}`` (UTF-8 JSON), a reply ``{"id", "accepted", "message"}``.
 The loop (:class:`CommandServer`) checks for requests at the start of every cycle without blocking:
-``pending`` compares two counters in the header, so an empty check costs a few hundred nanoseconds.
+``pending`` compares two counters in the header, so an empty check costs about 0.1 us.
 The front end (:class:`CommandClient`) gets a :class:`concurrent.futures.Future` per request; it is
 resolved by whichever front-end thread calls ``poll``: its result is the acceptance message, or it
 raises :class:`~rig.errors.TransitionError` with the loop's refusal, as the in-process operator does.
@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.errors import TransitionError
-from rig.supervisor.rings import S_READ, SLOT0, SLOT_WORDS, W_WRITTEN, RecordRing, read_records
+from rig.supervisor.record_ring import RecordRing, read_records
+from rig.supervisor.ring_kernels import S_READ, SLOT0, SLOT_WORDS, W_WRITTEN
 from rig.supervisor.shared import ChannelFullError, RecordTooLargeError
 
 DEFAULT_CAPACITY = 64  # requests in flight; an operator sends a handful a second at most

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from rig.stream import Event
-from rig.supervisor.rings import RecordRing, RecordWriter, RingReader, Start, read_records
+from rig.supervisor.record_ring import RecordRing, RecordWriter, read_records
+from rig.supervisor.rings import RingReader, Start
 from rig.supervisor.shared import RecordTooLargeError
 
 DEFAULT_CAPACITY = 1024  # events held for a late or slow reader; a run has tens to hundreds

@@ -14,7 +14,8 @@ is dropped and counted lost. Memory ordering: on x86-64 (TSO) stores are seen in
 loads are not reordered with loads, so the order above suffices once the compiler keeps it; the
 kernels put an LLVM ``acq_rel`` fence between the steps, which is a compiler barrier on x86-64 and
 the ``dmb`` barriers a weakly ordered CPU (aarch64) needs. Counters are aligned 8-byte words, which
-both architectures load and store whole. Python-level calls go through the same kernels.
+both architectures load and store whole. Python-level calls go through the same kernels
+(rig.supervisor.ring_kernels).
 """
 
 from __future__ import annotations
@@ -25,14 +26,33 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numba import njit, types
-from numba.extending import intrinsic
 
+from rig.supervisor.ring_kernels import (
+    DTYPE_CODES,
+    R_CAPACITY,
+    R_DTYPE,
+    R_RECORD_BYTES,
+    R_SLOTS,
+    R_WIDTH,
+    S_BLOCKING,
+    S_CLAIMS,
+    S_IN_USE,
+    S_LOST,
+    S_PID,
+    S_READ,
+    S_STAMP_NS,
+    SLOT0,
+    SLOT_WORDS,
+    W_CLOSED,
+    W_PID,
+    W_WRITTEN,
+    ring_copy,
+    ring_read,
+    ring_write,
+)
 from rig.supervisor.shared import (
-    KIND_RECORD_RING,
     KIND_ROW_RING,
     NAME_BYTES,
-    RecordTooLargeError,
     RingSlotError,
     Segment,
     SegmentLayoutError,
@@ -42,152 +62,10 @@ from rig.supervisor.shared import (
     pid_alive,
 )
 
-# -- header layout (int64 words; words 0..7 are rig.supervisor.shared's common header) ---------------
-R_WIDTH, R_CAPACITY, R_SLOTS, R_DTYPE, R_RECORD_BYTES = 8, 9, 10, 11, 12  # line 1: sizes
-W_BEGUN, W_WRITTEN, W_PID, W_CLOSED = 16, 17, 18, 19  # line 2: the writer's words
-SLOT0, SLOT_WORDS = 24, 8  # then one cache line per reader slot:
-S_READ, S_LOST, S_STAMP_NS, S_PID, S_BLOCKING, S_IN_USE, S_CLAIMS = range(7)
-DTYPE_CODES = {np.dtype(np.float64): 1, np.dtype(np.uint8): 2}
 DEFAULT_POLL_S = 0.0005  # sleep between polls of wait_readable / write_with_room
-LENGTH_BYTES = 8  # a record ring's row: little-endian int64 payload length, then the payload
-
 Start = Literal["next", "oldest"]
 
 
-@intrinsic
-def _fence(typingctx):  # type: ignore[no-untyped-def]
-    """LLVM ``fence acq_rel``: no instruction on x86-64, a barrier on weakly ordered CPUs; never moved."""
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        builder.fence("acq_rel")
-        return context.get_dummy_value()
-
-    return types.void(), codegen
-
-
-# -- compiled kernels: the hot path, callable from other njit code with the ring's numpy views --------
-@njit(cache=True, nogil=True)
-def ring_push(hdr: np.ndarray, data: np.ndarray, row: np.ndarray) -> int:
-    """Append one row (``row.shape == (width,)``); returns the new write count. Never waits."""
-    k = hdr[W_WRITTEN]
-    if hdr[W_BEGUN] < k + 1:
-        hdr[W_BEGUN] = k + 1
-    _fence()
-    j = k % data.shape[0]
-    for c in range(data.shape[1]):
-        data[j, c] = row[c]
-    _fence()
-    hdr[W_WRITTEN] = k + 1
-    return k + 1
-
-
-@njit(cache=True, nogil=True)
-def ring_write(hdr: np.ndarray, data: np.ndarray, block: np.ndarray) -> int:
-    """Append a block of rows (``block.shape == (n, width)``); returns the new write count."""
-    n = block.shape[0]
-    cap = data.shape[0]
-    k = hdr[W_WRITTEN]
-    if hdr[W_BEGUN] < k + n:
-        hdr[W_BEGUN] = k + n
-    _fence()
-    first = max(0, n - cap)  # of a block longer than the ring only the last ``cap`` rows survive
-    for i in range(first, n):
-        j = (k + i) % cap
-        for c in range(data.shape[1]):
-            data[j, c] = block[i, c]
-    _fence()
-    hdr[W_WRITTEN] = k + n
-    return k + n
-
-
-@njit(cache=True, nogil=True)
-def ring_copy(hdr: np.ndarray, data: np.ndarray, r: int, out: np.ndarray) -> tuple[int, int, int, int]:
-    """Copy up to ``len(out)`` rows from read count ``r``; returns (new read count, rows lost,
-    index of the first valid row in ``out``, rows copied). Rows before that index were overwritten."""
-    cap = data.shape[0]
-    w = hdr[W_WRITTEN]
-    _fence()
-    lost = 0
-    if w - r > cap:
-        lost = w - cap - r
-        r = w - cap
-    n = min(w - r, out.shape[0])
-    for i in range(n):
-        j = (r + i) % cap
-        for c in range(data.shape[1]):
-            out[i, c] = data[j, c]
-    _fence()
-    oldest_valid = hdr[W_BEGUN] - cap
-    start = 0
-    if oldest_valid > r:
-        start = min(oldest_valid - r, n)
-        lost += start
-    return r + n, lost, start, n
-
-
-@njit(cache=True, nogil=True)
-def ring_read(hdr: np.ndarray, data: np.ndarray, slot: int, out: np.ndarray, now_ns: int) -> tuple[int, int, int]:
-    """:func:`ring_copy` for reader slot ``slot``, publishing its read count, lost count and stamp;
-    returns (first valid row in ``out``, rows copied, rows lost)."""
-    b = SLOT0 + slot * SLOT_WORDS
-    r, lost, start, n = ring_copy(hdr, data, hdr[b + S_READ], out)
-    hdr[b + S_LOST] += lost
-    hdr[b + S_STAMP_NS] = now_ns
-    _fence()  # the copy's loads complete before the writer may reuse their places
-    hdr[b + S_READ] = r
-    return start, n, lost
-
-
-@njit(cache=True, nogil=True)
-def ring_pop(hdr: np.ndarray, data: np.ndarray, slot: int, out_row: np.ndarray, now_ns: int) -> int:
-    """Take the next row for reader slot ``slot`` into ``out_row``: 1 if a row was taken, 0 if the
-    ring is empty (the caller holds its last value). Never waits. Losses go to the slot's lost count."""
-    b = SLOT0 + slot * SLOT_WORDS
-    cap = data.shape[0]
-    hdr[b + S_STAMP_NS] = now_ns
-    r = hdr[b + S_READ]
-    got = 0
-    for _attempt in range(4):  # a row overwritten while copied is lost; try the next one
-        w = hdr[W_WRITTEN]
-        _fence()
-        if w == r:
-            break
-        if w - r > cap:
-            hdr[b + S_LOST] += w - cap - r
-            r = w - cap
-        j = r % cap
-        for c in range(data.shape[1]):
-            out_row[c] = data[j, c]
-        _fence()
-        valid = r >= hdr[W_BEGUN] - cap
-        r += 1
-        if valid:
-            got = 1
-            break
-        hdr[b + S_LOST] += 1
-    _fence()
-    hdr[b + S_READ] = r
-    return got
-
-
-@njit(cache=True, nogil=True)
-def ring_room(hdr: np.ndarray, now_ns: int, stale_ns: int) -> int:
-    """Rows the writer can append without overwriting unread rows of a blocking reader whose last
-    read is at most ``stale_ns`` old (``stale_ns <= 0``: however old). Pids are not checked here."""
-    cap = hdr[R_CAPACITY]
-    w = hdr[W_WRITTEN]
-    room = cap
-    for k in range(hdr[R_SLOTS]):
-        b = SLOT0 + k * SLOT_WORDS
-        if hdr[b + S_IN_USE] != 1 or hdr[b + S_BLOCKING] != 1:
-            continue
-        if stale_ns > 0 and now_ns - hdr[b + S_STAMP_NS] > stale_ns:
-            continue
-        room = min(room, hdr[b + S_READ] + cap - w)
-    return max(room, 0)
-
-
-# -- Python level --------------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class ReaderSlot:
     """A reader slot as the header shows it (for monitoring and the loop's log of who fell behind)."""
@@ -532,76 +410,3 @@ class RingReader:
             if int(h[b + S_PID]) == os.getpid():
                 h[b + S_IN_USE] = 0
                 h[b + S_PID] = 0
-
-
-class RecordRing(RowRing):
-    """A ring of variable-length byte records, each in a fixed slot of ``record_bytes`` at most.
-
-    Fixed slots keep the row ring's rules (jump to the oldest, count losses in records) exact. A
-    record longer than ``record_bytes`` is refused with :class:`RecordTooLargeError`.
-    """
-
-    KIND = KIND_RECORD_RING
-    DTYPE = np.dtype(np.uint8)
-
-    def __init__(self, seg: Segment) -> None:
-        super().__init__(seg)
-        self.record_bytes = int(self.header[R_RECORD_BYTES])
-        seg.expect("row bytes", self.width, LENGTH_BYTES + self.record_bytes)
-
-    @classmethod
-    def create(cls, capacity: int, record_bytes: int = 4096, slots: int = 0, name: str | None = None) -> RecordRing:  # type: ignore[override]
-        if int(record_bytes) != record_bytes or record_bytes < 1:
-            raise ValueError(f"{cls.__name__}: record_bytes = {record_bytes!r}: an integer >= 1")
-        return cls(cls._create_segment(LENGTH_BYTES + record_bytes, capacity, slots, name, record_bytes))
-
-    def record_writer(self) -> RecordWriter:
-        return RecordWriter(self)
-
-
-class RecordWriter:
-    """The one writer of a record ring."""
-
-    def __init__(self, ring: RecordRing) -> None:
-        self.ring = ring
-        self._w = RingWriter(ring)
-        self._row = np.zeros((1, ring.width), np.uint8)
-
-    def room(self, stale_s: float | None = None) -> int:
-        return self.ring.room(stale_s)
-
-    def put(self, payload: bytes) -> int:
-        """Append one record; returns the write count. Never waits."""
-        n = len(payload)
-        if n > self.ring.record_bytes:
-            raise RecordTooLargeError(
-                f"ring {self.ring.name!r}: record of {n} B exceeds the {self.ring.record_bytes} B record size"
-            )
-        row = self._row
-        row[0, :LENGTH_BYTES] = np.frombuffer(n.to_bytes(LENGTH_BYTES, "little"), np.uint8)
-        row[0, LENGTH_BYTES : LENGTH_BYTES + n] = np.frombuffer(payload, np.uint8)
-        return int(ring_write(self.ring.header, self.ring.data, row))
-
-    def close(self) -> None:
-        self._w.close()
-
-
-def decode_records(rows: np.ndarray, record_bytes: int) -> tuple[list[bytes], int]:
-    """Payloads of record rows; a row whose length word is out of range is skipped and counted."""
-    out, bad = [], 0
-    for row in rows:
-        n = int.from_bytes(row[:LENGTH_BYTES].tobytes(), "little")
-        if 0 <= n <= record_bytes:
-            out.append(row[LENGTH_BYTES : LENGTH_BYTES + n].tobytes())
-        else:
-            bad += 1
-    return out, bad
-
-
-def read_records(reader: RingReader, max_records: int | None = None) -> tuple[list[bytes], int]:
-    """Read a record ring: (payloads in order, records lost just before them)."""
-    rows, lost = reader.read(max_records)
-    ring = reader.ring
-    assert isinstance(ring, RecordRing)
-    payloads, bad = decode_records(rows, ring.record_bytes)
-    return payloads, lost + bad
