@@ -151,3 +151,14 @@ def ring_room(hdr: np.ndarray, now_ns: int, stale_ns: int) -> int:
             continue
         room = min(room, hdr[b + S_READ] + cap - w)
     return max(room, 0)
+
+
+@njit(cache=True, nogil=True)
+def ring_drop(hdr: np.ndarray, slot: int) -> int:
+    """Skip every unread row of reader slot ``slot`` (on purpose: not counted lost); returns how many."""
+    b = SLOT0 + slot * SLOT_WORDS
+    w = hdr[W_WRITTEN]
+    n = w - hdr[b + S_READ]
+    _fence()
+    hdr[b + S_READ] = w
+    return n

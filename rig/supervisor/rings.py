@@ -47,6 +47,7 @@ from rig.supervisor.ring_kernels import (
     W_PID,
     W_WRITTEN,
     ring_copy,
+    ring_drop,
     ring_read,
     ring_write,
 )
@@ -382,6 +383,13 @@ class RingReader:
             start, got, lost = (int(v) for v in ring_read(r.header, r.data, self.slot, out, time.monotonic_ns()))
         return out[start:got], lost
 
+    def drop(self) -> int:
+        """Skip every unread row (deliberately, so not counted lost): a new run's start, say."""
+        if self.slot is None:
+            n, self._r = self.ring.written - self._r, self.ring.written
+            return n
+        return int(ring_drop(self.ring.header, self.slot))
+
     def stamp(self) -> None:
         """Tell the writer this reader is alive without reading (e.g. while idle)."""
         if self.slot is not None:
@@ -410,3 +418,42 @@ class RingReader:
             if int(h[b + S_PID]) == os.getpid():
                 h[b + S_IN_USE] = 0
                 h[b + S_PID] = 0
+
+
+class SetpointWriter:
+    """The front end's side of a setpoint ring, in the interface rig.supervisor.setpoint_stream fills
+    (``room``, ``queued``, ``write``). Rows are never written over unread ones: the cycle's reader
+    slot (slot 0; before it is claimed, a reader at row 0) bounds the room. Never waits; the cycle's
+    side drops leftovers with ``RingReader.drop`` (or the compiled ``ring_drop``)."""
+
+    def __init__(self, ring: RowRing) -> None:
+        if ring.slots < 1:
+            raise RingSlotError(f"ring {ring.name!r}: a setpoint ring needs a reader slot for the cycle")
+        self.ring = ring
+        self._w = ring.writer()
+        self._read_word = SLOT0 + S_READ
+
+    @property
+    def capacity(self) -> int:
+        return self.ring.capacity
+
+    @property
+    def queued(self) -> int:
+        """Rows written that the cycle has not taken yet."""
+        ctr = self.ring._ctr
+        return ctr[W_WRITTEN] - ctr[self._read_word]
+
+    @property
+    def room(self) -> int:
+        return max(0, self.ring.capacity - self.queued)
+
+    def write(self, rows: np.ndarray) -> int:
+        """Append as many of ``rows`` as fit; returns how many were written."""
+        n = min(int(rows.shape[0]), self.room)
+        if n <= 0:
+            return 0
+        self._w.write_rows(rows[:n])
+        return n
+
+    def close(self) -> None:
+        self._w.close()
