@@ -115,6 +115,48 @@ def test_requests_reach_the_loop_and_replies_resolve_futures(channel):
         run.result(timeout=0)
 
 
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**53), 2**53) | st.text(max_size=10),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=8,
+)
+
+
+@given(st.text(min_size=1, max_size=20), st.dictionaries(st.text(max_size=8), json_values, max_size=4))
+def test_any_command_and_json_payload_arrive_as_sent(command, payload):
+    ch = CommandChannel.create(capacity=2, record_bytes=4096)
+    try:
+        loop, front = ch.server(), ch.client()
+        fut = front.send(command, payload)
+        (req,) = loop.drain()
+        assert (req.command, req.payload) == (command, payload)
+        loop.reply(req.id, True, command)
+        front.poll()
+        assert fut.result(timeout=0) == command
+    finally:
+        ch.close()
+        ch.unlink()
+
+
+@given(st.binary(max_size=64))
+def test_garbage_records_are_counted_and_skipped_not_raised(garbage):
+    ch = CommandChannel.create(capacity=4, record_bytes=128)
+    ev = EventRing.create(capacity=4, record_bytes=128)
+    try:
+        loop = ch.server()
+        ch.requests.record_writer().put(garbage)
+        events = ev.reader("r")
+        ev.ring.record_writer().put(garbage)
+        got = loop.drain()
+        evs, _ = events.read()
+        assert len(got) + loop.undecodable == 1
+        assert len(evs) + events.undecodable == 1
+    finally:
+        for x in (ch, ev):
+            x.close()
+            x.unlink()
+
+
 def test_a_full_channel_refuses_to_send_and_never_overwrites_requests(channel):
     loop, front = channel.server(), channel.client()
     for i in range(4):

@@ -28,6 +28,7 @@ from rig.supervisor.ring_kernels import (
     SLOT0,
     SLOT_WORDS,
     W_BEGUN,
+    W_PID,
     W_WRITTEN,
     ring_pop,
     ring_push,
@@ -186,6 +187,17 @@ def test_closed_reader_frees_its_slot_and_writer_close_is_seen(ring):
     w.close()
     assert ring.writer_closed
     assert not ring.local_reader("late").wait_readable(timeout_s=60.0)  # returns at once: writer closed
+
+
+def test_one_writer_at_a_time_and_a_dead_writer_is_replaced(ring):
+    ring.header[W_PID] = os.getppid()  # another live process writes
+    with pytest.raises(RingSlotError, match="already has a writer"):
+        ring.writer()
+    ring.header[W_PID] = dead_pid()
+    w = ring.writer()
+    assert int(ring.header[W_PID]) == os.getpid()
+    w.close()
+    assert int(ring.header[W_PID]) == 0 and ring.writer_closed
 
 
 def test_write_rejects_wrong_width(ring):
