@@ -10,7 +10,7 @@ import threading
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from rig.errors import TransitionError
@@ -139,6 +139,11 @@ def test_any_command_and_json_payload_arrive_as_sent(command, payload):
 
 
 @given(st.binary(max_size=64))
+@example(b"[]")
+@example(b'"text"')
+@example(b'{"id": 1}')
+@example(b'{"id": 1, "command": "arm", "payload": "notadict"}')
+@example(b"\xff\xfe")
 def test_garbage_records_are_counted_and_skipped_not_raised(garbage):
     ch = CommandChannel.create(capacity=4, record_bytes=128)
     ev = EventRing.create(capacity=4, record_bytes=128)

@@ -127,6 +127,8 @@ class CommandServer:
         for raw in payloads:
             try:
                 obj = json.loads(raw.decode("utf-8"))
+                if not isinstance(obj, dict):
+                    raise TypeError("a request is a JSON object")
                 out.append(CommandRequest(int(obj["id"]), str(obj["command"]), dict(obj.get("payload") or {})))
             except (ValueError, TypeError, KeyError):
                 self.undecodable += 1
@@ -203,6 +205,8 @@ class CommandClient:
             for raw in payloads:
                 try:
                     obj = json.loads(raw.decode("utf-8"))
+                    if not isinstance(obj, dict):
+                        raise TypeError("a reply is a JSON object")
                     reply = CommandReply(int(obj["id"]), bool(obj["accepted"]), str(obj["message"]))
                 except (ValueError, TypeError, KeyError):
                     self.undecodable += 1

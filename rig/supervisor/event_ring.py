@@ -65,6 +65,8 @@ def encode_event(ev: Event, limit: int, truncate: bool = False) -> bytes:
 
 def decode_event(raw: bytes) -> Event:
     obj = json.loads(raw.decode("utf-8"))
+    if not isinstance(obj, dict):
+        raise ValueError(f"an event record is a JSON object, not {type(obj).__name__}")
     t = obj.get("time_s")
     return Event(
         float("nan") if t is None else float(t),
