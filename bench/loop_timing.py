@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.no_stall_trip:
         lim = limits_config(cfg)
         dets = tuple(dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d for d in lim.detector)
-        cfg = dataclasses.replace(cfg, extra={**cfg.extra, "limits": LimitsConfig(dets)})
+        cfg = cfg.replace(limits=LimitsConfig(dets))
 
     sup = Supervisor(cfg, SimBackend(cfg), realtime=True, settings=s)
     sub = sup.stream.subscribe("bench", maxsize=100_000)

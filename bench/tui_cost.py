@@ -49,7 +49,7 @@ def indicate_overruns(config: RigConfig) -> RigConfig:
     dets = tuple(
         dataclasses.replace(d, action="indicate") if d.kind == "overrun" else d for d in limits_config(config).detector
     )
-    return dataclasses.replace(config, extra={**config.extra, "limits": LimitsConfig(dets)})
+    return config.replace(limits=LimitsConfig(dets))
 
 
 async def measure(seconds: float, rate_Hz: float, ui: bool = True) -> dict:

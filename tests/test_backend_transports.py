@@ -8,7 +8,6 @@ repeatable as the in-process simulator, and the suite compares them with it.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import subprocess
@@ -36,13 +35,9 @@ BASE = load_config()
 def _with_timeouts(sync_timeout_s: float):
     # Generous: the suite must not depend on how loaded the machine is (a late answer to a SYNC
     # would shift the comparison with the in-process run).
-    return dataclasses.replace(
-        BASE,
-        extra={
-            **BASE.extra,
-            "can": dataclasses.replace(BASE.extra["can"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
-            "serial": dataclasses.replace(BASE.extra["serial"], sync_timeout_s=sync_timeout_s, open_timeout_s=5.0),
-        },
+    return BASE.replace(
+        can={"sync_timeout_s": sync_timeout_s, "open_timeout_s": 5.0},
+        serial={"sync_timeout_s": sync_timeout_s, "open_timeout_s": 5.0},
     )
 
 
@@ -204,7 +199,7 @@ def test_the_node_drops_the_shutoff_valve_when_commands_stop(make):
         for k in range(1, 30):
             s = _cycle(b, k)
         assert s.solenoid_energised and not s.status & STATUS_WATCHDOG
-        periods = math.ceil(CFG.extra["can"].watchdog_ms * 1e-3 * CFG.control.rate_Hz)
+        periods = math.ceil(CFG.can.watchdog_ms * 1e-3 * CFG.control.rate_Hz)
         for _ in range(periods + 2):  # SYNC without commands: time passes, nothing commanded
             s = b.read()
         assert s.status & STATUS_WATCHDOG and not s.solenoid_energised
@@ -277,9 +272,7 @@ def test_ports_that_do_not_exist_raise_transport_errors_naming_them():
         CanBackend(CFG, interface="slcan", channel="/dev/rig-no-such-port").open()
     with pytest.raises(TransportError, match="/dev/rig-no-such-tty"):
         SerialBackend(CFG, url="/dev/rig-no-such-tty").open()
-    quiet = dataclasses.replace(
-        CFG, extra={**CFG.extra, "can": dataclasses.replace(CFG.extra["can"], open_timeout_s=0.05)}
-    )
+    quiet = CFG.replace(can={"open_timeout_s": 0.05})
     with pytest.raises(TransportError, match="no heartbeat"):
         CanBackend(quiet, interface="virtual", channel="rig-test-nobody-here").open()
     with pytest.raises(BackendError, match="udp_multicast"):

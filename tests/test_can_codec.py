@@ -324,7 +324,7 @@ def test_bus_load_at_1_kHz_matches_the_hand_count():
 
 def test_can_and_serial_settings_load_from_the_demonstrator():
     cfg = load_config()
-    can, serial = cfg.extra["can"], cfg.extra["serial"]
+    can, serial = cfg.can, cfg.serial
     assert can.bitrate_bit_s == 1_000_000 and can.io_node_id == 1 and not can.lockstep
     assert serial.baudrate == 921_600 and serial.watchdog_ms > 0
 

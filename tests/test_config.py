@@ -37,9 +37,9 @@ def test_default_configuration_loads(cfg):
         (
             "actuator.dead_volume_per_line_m3",
             "-1e-4",
-            "demo.toml: actuator.dead_volume_per_line_m3 = -0.0001: allowed > 0 m^3",
+            "demo.toml: actuator.dead_volume_per_line_m3 = -0.0001: allowed > 0 m^3 and <= 1 m^3",
         ),
-        ("actuator.area_m2", "0.0", "demo.toml: actuator.area_m2 = 0.0: allowed > 0 m^2"),
+        ("actuator.area_m2", "0.0", "demo.toml: actuator.area_m2 = 0.0: allowed > 0 m^2 and <= 1 m^2"),
         (
             "servovalve.natural_frequency_Hz",
             "nan",
@@ -48,7 +48,7 @@ def test_default_configuration_loads(cfg):
         ("actuator.area_m2", '"big"', "demo.toml: actuator.area_m2 = 'big': expected a number (m^2)"),
         ("rig.mode", '"train"', "demo.toml: rig.mode = 'train': expected one of rig, vehicle"),
         ("sensors.adc_bits", "16.5", "demo.toml: sensors.adc_bits = 16.5: expected an integer"),
-        ("control.x_load_coefficient", "1.5", "demo.toml: control.x_load_coefficient = 1.5: allowed <= 1"),
+        ("control.x_load_coefficient", "1.5", "demo.toml: control.x_load_coefficient = 1.5: allowed >= 0 and <= 1"),
     ],
 )
 def test_out_of_range_and_mistyped_values_are_refused(key, value, message):
@@ -59,7 +59,7 @@ def test_out_of_range_and_mistyped_values_are_refused(key, value, message):
 
 def test_unknown_key_is_refused():
     text = default_config_text().replace("[actuator]\n", "[actuator]\narea_mm2 = 2800.0\n")
-    with pytest.raises(ConfigError, match=r"^demo.toml: actuator.area_mm2: unknown key \(known: "):
+    with pytest.raises(ConfigError, match=r"^demo.toml: actuator.area_mm2 = 2800.0: unknown key \(known: "):
         parse_config(text, source="demo.toml")
 
 
@@ -75,7 +75,7 @@ def test_missing_table_and_unknown_table_are_refused():
     end = text.index("\n[", start + 1)
     with pytest.raises(ConfigError, match=r"^x.toml: \[shutoff_valve\]: missing table"):
         parse_config(text[:start] + text[end + 1 :], source="x.toml")
-    with pytest.raises(ConfigError, match=r"^x.toml: turbo: unknown table"):
+    with pytest.raises(ConfigError, match=r"^x.toml: turbo = \{'boost': 1\}: unknown table"):
         parse_config(text + "\n[turbo]\nboost = 1\n", source="x.toml")
 
 

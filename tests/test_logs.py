@@ -416,8 +416,8 @@ def test_recover_refuses_complete_logs(tmp_path: Path) -> None:
 
 def test_logging_section_in_the_default_config() -> None:
     cfg = load_config()
-    s = cfg.extra["logging"]
-    assert isinstance(s, LoggingSettings) and s.flush_interval_s <= 1.0
+    s = cfg.logging
+    assert s.flush_interval_s <= 1.0
     assert s == LoggingSettings()
     parsed = config_as_dict(cfg)
     assert parsed["logging"]["queue_blocks"] == 4096 and parsed["actuator"]["max_force_N"] == 78000.0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 from collections.abc import Iterator
 
@@ -19,7 +18,7 @@ from rig.supervisor import Supervisor
 from rig.supervisor.lifecycle import State
 from rig.supervisor.limits import DetectorSpec, LimitsConfig, limits_config
 from rig.supervisor.pacing import Pacer
-from rig.supervisor.settings import SupervisorSettings, supervisor_settings
+from rig.supervisor.settings import SupervisorSettings
 from sim_backend.backend import SimBackend
 
 C = CONTROL_INDEX
@@ -51,12 +50,11 @@ def collect(sub: Subscription) -> tuple[np.ndarray, np.ndarray | None, list[Even
 
 def with_limits(config: RigConfig, *extra: DetectorSpec, drop: tuple[str, ...] = ()) -> RigConfig:
     dets = tuple(d for d in limits_config(config).detector if d.name not in drop) + extra
-    return dataclasses.replace(config, extra={**config.extra, "limits": LimitsConfig(dets)})
+    return config.replace(limits=LimitsConfig(dets))
 
 
 def with_settings(config: RigConfig, **values) -> RigConfig:
-    s = dataclasses.replace(supervisor_settings(config), **values)
-    return dataclasses.replace(config, extra={**config.extra, "supervisor": s})
+    return config.replace(supervisor=values)
 
 
 def step_until(sup: Supervisor, state: State, max_cycles: int = 5000) -> None:

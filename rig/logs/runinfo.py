@@ -8,7 +8,6 @@ scalars plain numbers), so what is stored is exactly what the caller's object ho
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -73,13 +72,4 @@ class RunInfo:
 
 def config_as_dict(cfg: RigConfig) -> dict[str, Any]:
     """A loaded configuration as plain nested dicts (for ``RunInfo.config_parsed``)."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(cfg):
-        if f.name in ("source", "text"):
-            continue
-        value = getattr(cfg, f.name)
-        if f.name == "extra":
-            out.update({k: dataclasses.asdict(v) for k, v in value.items()})
-        else:
-            out[f.name] = dataclasses.asdict(value)
-    return json_value(out)
+    return json_value(cfg.as_dict())

@@ -326,7 +326,7 @@ class RunRecording:
             info,
             channels=CONTROL_CHANNELS,
             truth_channels=TRUTH_CHANNELS if has_truth else None,
-            settings=config.extra.get("logging"),
+            settings=config.logging,
         )
         self.writer.start()
         self.tracker = AcceptanceTracker(tuple(acceptance))

@@ -25,7 +25,6 @@ some supervisor states (empty: every state the loop runs in).
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -33,117 +32,43 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
-from rig.config import q, register_section
-from rig.errors import ConfigError
+from rig.config.limits import (
+    ACTIONS,
+    FORCE_ERROR,
+    KINDS,
+    SEVERITY,
+    STATE_LABELS,
+    DetectorSpec,
+    LimitsConfig,
+)
 from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
 
-KINDS: tuple[str, ...] = ("level", "validity", "stale", "tracking", "overrun", "status")
-ACTIONS: tuple[str, ...] = ("indicate", "hold", "stop", "trip")  # in rising severity
-SEVERITY: dict[str, int] = {a: i for i, a in enumerate(ACTIONS)}
-STATE_LABELS: tuple[str, ...] = tuple(s.label for s in State)
+# The schema of [[limits.detector]] (DetectorSpec, LimitsConfig, KINDS, ACTIONS) is declared with the
+# rest of the configuration, in rig/config/limits.py; it is re-exported here for the checker's users.
+__all__ = [
+    "ACTIONS",
+    "FORCE_ERROR",
+    "INF",
+    "KINDS",
+    "SEVERITY",
+    "STATE_LABELS",
+    "DetectorSpec",
+    "Firing",
+    "LimitChecker",
+    "LimitsConfig",
+    "limits_config",
+    "most_severe",
+]
 
-# The tracking detector looks at a channel the row does not hold: force_command - force.
-FORCE_ERROR = "force_error"
-_DEFAULT_CHANNEL = {"stale": "seq", "tracking": FORCE_ERROR, "overrun": "period", "status": ""}
-_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 INF = math.inf
 
 
-@dataclass(frozen=True)
-class DetectorSpec:
-    """One limit detector: what it watches, when it fires and what then happens."""
-
-    name: str = q("", "Detector name, given in every event it raises (letters, digits, _)")
-    action: str = q(
-        "",
-        "What firing does: indicate (event only), hold (freeze the procedure), "
-        "stop (ramp force to zero and disarm), trip (hydraulics off now)",
-        choices=ACTIONS,
-    )
-    kind: str = q(
-        "", "level, validity, stale, tracking, overrun or status (see the module)", choices=KINDS, default="level"
-    )
-    channel: str = q("", "Control channel watched (rig.channels); thresholds are in its unit", default="")
-    low: float = q("channel unit", "Fires below this (validity: low end of the transducer range)", default=-INF)
-    high: float = q("channel unit", "Fires above this (validity: high end of the transducer range)", default=INF)
-    abs_max: float = q("channel unit", "Fires when |value| exceeds this", lo=0.0, lo_open=True, default=INF)
-    persistence_cycles: int = q("cycles", "Consecutive violating cycles before it fires", 1, 1_000_000, default=1)
-    stuck_cycles: int = q(
-        "cycles", "validity: value unchanged this many cycles counts as stuck (0 off)", 0, 1_000_000, default=0
-    )
-    max_step: float = q(
-        "channel unit",
-        "validity: a change beyond this in one cycle, reversed beyond it "
-        "in the next, is a spike (noise), not a real change",
-        lo=0.0,
-        lo_open=True,
-        default=INF,
-    )
-    status_mask: int = q("", "status: Sample.status bits that fire it (rig.backend STATUS_*)", 0, 2**31 - 1, default=0)
-    states: tuple[str, ...] = q(
-        "", "Supervisor states in which it is checked (empty: all)", choices=STATE_LABELS, default=()
-    )
-
-    def __post_init__(self) -> None:
-        where = f"limits.detector {self.name!r}"
-        if not _NAME_RE.match(self.name):
-            raise ConfigError(f"{where}: name = {self.name!r}: expected letters, digits and _ starting with a letter")
-        if not self.channel and self.kind in _DEFAULT_CHANNEL:
-            object.__setattr__(self, "channel", _DEFAULT_CHANNEL[self.kind])
-        known = (*CONTROL_INDEX, FORCE_ERROR)
-        if self.kind != "status" and self.channel not in known:
-            raise ConfigError(f"{where}: channel = {self.channel!r}: expected one of {', '.join(known)}")
-        if self.kind == "tracking" and self.channel != FORCE_ERROR:
-            raise ConfigError(
-                f"{where}: channel = {self.channel!r}: a tracking detector watches "
-                f"{FORCE_ERROR} (force_command - force); leave channel out"
-            )
-        if self.low >= self.high:
-            raise ConfigError(f"{where}: low = {self.low!r}: must be below high = {self.high!r}")
-        thresholds = any(math.isfinite(x) for x in (self.low, self.high, self.abs_max))
-        if self.kind in ("level", "tracking", "overrun") and not thresholds:
-            need = {"level": "low, high or abs_max", "tracking": "abs_max", "overrun": "high"}[self.kind]
-            raise ConfigError(f"{where}: a {self.kind} detector needs {need}")
-        if self.kind == "tracking" and not math.isfinite(self.abs_max):
-            raise ConfigError(f"{where}: a tracking detector needs abs_max (N)")
-        if self.kind == "overrun" and not math.isfinite(self.high):
-            raise ConfigError(f"{where}: an overrun detector needs high (s)")
-        if self.kind == "status" and self.status_mask == 0:
-            raise ConfigError(f"{where}: a status detector needs status_mask (bits of Sample.status)")
-        if self.kind != "validity" and (self.stuck_cycles or math.isfinite(self.max_step)):
-            raise ConfigError(f"{where}: stuck_cycles and max_step only apply to validity detectors")
-
-    @property
-    def threshold(self) -> float:
-        """The figure events quote as the threshold (the first finite one)."""
-        for x in (self.abs_max, self.high, self.low):
-            if math.isfinite(x):
-                return x
-        return math.nan
-
-
-@register_section("limits")
-@dataclass(frozen=True)
-class LimitsConfig:
-    """All limit detectors of a rig, in the order their events are reported."""
-
-    detector: tuple[DetectorSpec, ...] = q("", "Limit detectors ([[limits.detector]] tables)", default=())
-
-    def __post_init__(self) -> None:
-        seen: set[str] = set()
-        for d in self.detector:
-            if d.name in seen:
-                raise ConfigError(f"limits.detector {d.name!r}: name used twice (names must be unique)")
-            seen.add(d.name)
-
-
 def limits_config(config: RigConfig) -> LimitsConfig:
-    """The [limits] section of ``config`` (empty when the configuration was built in code)."""
-    section = config.extra.get("limits")
-    return section if isinstance(section, LimitsConfig) else LimitsConfig()
+    """The [limits] section of ``config``."""
+    return config.limits
 
 
 @dataclass(frozen=True, slots=True)
