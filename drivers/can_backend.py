@@ -1,19 +1,27 @@
 """The CAN backend: the rig protocol (drivers/rig.dbc) over any python-can interface.
 
 Interface, channel and bit rate come from the [can] table, so socketcan, PCAN, Kvaser, Vector,
-slcan or the virtual bus work by configuration. The driver turns frames into Samples and
-Commands into frames, checks identifiers, lengths, checksums and counters (a bad frame is
-dropped and counted), and raises TransportError when the bus reports error frames or bus-off
-or the port fails. It does not decide what a missing sample means: ``read()`` returns the
-previous sample, same ``seq``, and the supervisor's stale-data limit judges. The read cycle,
-heartbeats, arming and health are LinkBackend's (drivers/link_backend.py); this module keeps the
-bus: opening it, sending and receiving frames, and its counters.
+slcan or the virtual bus work by configuration. The bit rate is passed to python-can where it can
+set it; a SocketCAN interface's bit rate is set outside the rig (``ip link``), so it is read back at
+open and a mismatch refused (``bitrate_note`` says what was done; docs/hardware.md).
+
+The driver turns frames into Samples and Commands into frames, checks identifiers, lengths,
+checksums and counters (a bad frame is dropped and counted), and raises TransportError when the
+bus reports error frames or bus-off or the port fails. It does not decide what a missing sample
+means: ``read()`` returns the previous sample, same ``seq``, and the supervisor's stale-data
+limit judges. The read cycle, heartbeats, arming and health are LinkBackend's
+(drivers/link_backend.py); this module keeps the bus: opening it, sending and receiving frames,
+and its counters.
 
 The virtual rig on a private virtual bus channel is sim_backend's (sim_backend/virtual_backends.py).
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
 from collections.abc import Mapping
 from itertools import count
 from typing import Any
@@ -30,7 +38,7 @@ from drivers.can_codec import (
     SampleAssembler,
 )
 from drivers.link_backend import LinkBackend
-from drivers.settings import CanSettings, can_settings
+from drivers.settings import CanSettings, bitrate_applied, bitrate_rule, can_settings
 from rig.config import RigConfig
 from rig.errors import BackendError, ProtocolError, TransportError
 
@@ -46,6 +54,69 @@ _ERROR_CLASSES = (
     (0x002, "arbitration lost"),
     (0x100, "controller restarted"),
 )
+
+
+def parse_ip_link(text: str) -> tuple[str, int | None]:
+    """(link kind, bit rate) from ``ip -details -json link show DEV``: kind 'can', 'vcan', ... ('' if none)."""
+    data = json.loads(text)
+    link = data[0] if isinstance(data, list) and data else {}
+    info = link.get("linkinfo", {}) if isinstance(link, dict) else {}
+    kind = str(info.get("info_kind", ""))
+    details = info.get("info_data", {}) or {}
+    timing = details.get("bittiming", {}) or {}
+    rate = timing.get("bitrate", details.get("bitrate"))
+    return kind, int(rate) if isinstance(rate, int | float) and not isinstance(rate, bool) else None
+
+
+def socketcan_bitrate(channel: str, timeout_s: float = 2.0) -> tuple[str, int | None, str]:
+    """(kind, bit rate, problem) of a SocketCAN interface, read with iproute2's ``ip``; problem '' when read."""
+    ip = shutil.which("ip") or next((p for p in ("/usr/sbin/ip", "/sbin/ip") if os.path.exists(p)), None)
+    if ip is None:
+        return "", None, "iproute2's ip is not installed"
+    try:
+        done = subprocess.run(
+            [ip, "-details", "-json", "link", "show", "dev", channel],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError) as exc:
+        return "", None, f"ip failed: {exc}"
+    if done.returncode != 0:
+        return "", None, (done.stderr.strip() or f"ip exited with {done.returncode}")
+    try:
+        kind, rate = parse_ip_link(done.stdout)
+    except (ValueError, AttributeError, TypeError) as exc:
+        return "", None, f"cannot read ip's answer: {exc}"
+    return kind, rate, ""
+
+
+def bitrate_verdict(interface: str, channel: str, want_bit_s: int, reading: tuple[str, int | None, str] | None) -> str:
+    """What the configured bit rate comes to on ``interface``; raises TransportError for a SocketCAN
+    interface ``reading`` (from :func:`socketcan_bitrate`) shows at another rate: a log must not say
+    1 Mbit/s for a bus that ran at 500 kbit/s, and the I/O node would not answer anyway."""
+    if bitrate_applied(interface):
+        return f"{want_bit_s} bit/s passed to python-can's {interface} interface"
+    if interface != "socketcan" or reading is None:
+        return f"{want_bit_s} bit/s not applied: {bitrate_rule(interface)}"
+    kind, rate, problem = reading
+    if problem:
+        return f"{want_bit_s} bit/s not checked on {channel}: {problem}"
+    if kind in ("vcan", "vxcan"):
+        return f"{channel} is a virtual SocketCAN interface ({kind}): it has no bit rate"
+    if not kind:
+        return f"{want_bit_s} bit/s not checked: {channel} is not a CAN interface (ip link shows no CAN link kind)"
+    if rate is None:
+        return f"{want_bit_s} bit/s not checked: {channel} ({kind}) reports no bit rate"
+    if rate != want_bit_s:
+        raise TransportError(
+            f"CAN socketcan channel {channel!r}: runs at {rate} bit/s, configured {want_bit_s} bit/s "
+            f"([can] bitrate_bit_s): set the interface (sudo ip link set {channel} down; sudo ip link set "
+            f"{channel} type can bitrate {want_bit_s}; sudo ip link set {channel} up) or the configuration "
+            f"(--can-bitrate {rate})"
+        )
+    return f"{channel} runs at {rate} bit/s (set with ip link), as configured"
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -77,6 +148,7 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
         self.channel = channel or s.channel
         self.bitrate_bit_s = bitrate_bit_s or s.bitrate_bit_s
         self.bus_options = dict(bus_options or {})
+        self.bitrate_note = bitrate_rule(self.interface)  # what became of the configured bit rate (at open)
         self.codec = RigCodec(s.io_node_id, s.supervisor_node_id)
         self._io_ids = {self.codec.ids[n]: n for n in IO_MESSAGES}
         super().__init__(config, s, lockstep)
@@ -107,9 +179,15 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
 
     # -- transport -------------------------------------------------------------------------
 
+    def _check_bitrate(self) -> str:
+        """What becomes of the configured bit rate here (a SocketCAN interface at another rate is refused)."""
+        reading = socketcan_bitrate(self.channel) if self.interface == "socketcan" else None
+        return bitrate_verdict(self.interface, self.channel, self.bitrate_bit_s, reading)
+
     def _connect(self) -> can.BusABC:
+        self.bitrate_note = self._check_bitrate()
         kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
-        if self.interface not in ("virtual", "socketcan"):
+        if bitrate_applied(self.interface):
             kwargs["bitrate"] = self.bitrate_bit_s
         if self.interface == "slcan":
             kwargs["sleep_after_open"] = 0.0
@@ -117,7 +195,7 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
         try:
             return can.Bus(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise TransportError(f"{self._where()}: cannot open: {exc}") from exc
+            raise TransportError(f"{self._where()}: cannot open: {exc} (bit rate: {self.bitrate_note})") from exc
 
     def _disconnect(self, bus: can.BusABC, last: Frame | None) -> None:
         try:

@@ -121,9 +121,24 @@ def loads_toml(text: str, refuse: Callable[[str], Exception]) -> dict[str, Any]:
     return data
 
 
+_CONTROL_NAMES = {
+    "\x00": "NUL",
+    "\x07": "BELL",
+    "\x08": "BACKSPACE",
+    "\t": "CHARACTER TABULATION",
+    "\n": "LINE FEED",
+    "\x0b": "LINE TABULATION",
+    "\x0c": "FORM FEED",
+    "\r": "CARRIAGE RETURN",
+    "\x1b": "ESCAPE",
+    "\x7f": "DELETE",
+    "\x9b": "CONTROL SEQUENCE INTRODUCER",
+}
+
+
 def describe_char(c: str) -> str:
     """'U+001B (ESCAPE)' for a message that must not print the character itself."""
-    name = unicodedata.name(c, "") or {"\x00": "NUL", "\x1b": "ESCAPE", "\x7f": "DELETE"}.get(c, "control")
+    name = unicodedata.name(c, "") or _CONTROL_NAMES.get(c, "control character")
     return f"U+{ord(c):04X} ({name})"
 
 

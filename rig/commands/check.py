@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from rig.cli import EXIT_OK
+from rig.commands.config import add_config_options, add_procedure_dir_option
 from rig.config import load_config
 from rig.procedure import check, load
 from rig.procedure.plan import CampaignPlan
@@ -25,14 +26,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         epilog="example: rig check procedures/paper/campaign.toml --segments",
     )
     p.add_argument("file", help="procedure or campaign file (.toml, or .py defining procedure(config))")
-    p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
+    add_config_options(p)
+    add_procedure_dir_option(p)
     p.add_argument("--segments", action="store_true", help="for a campaign, also print every test's segments")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    target = load(args.file, config)
+    target = load(args.file, config, procedure_dirs=args.procedure_dir)
     plan = check(target, config)
     if isinstance(plan, CampaignPlan):
         print(plan.table(segments=args.segments))

@@ -33,6 +33,7 @@ from rig.cli import (
     EXIT_OK,
     EXIT_TRIPPED,
 )
+from rig.commands.config import add_config_options, add_procedure_dir_option, operator_name
 from rig.config import RigConfig, load_config
 from rig.errors import BackendError, LogError, ProcedureError, RigError
 from rig.procedure import Campaign, Envelope, Procedure, check, load
@@ -58,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", help="procedure or campaign file (.toml or .py)")
     p.add_argument("--backend", default="sim", choices=backend_names(), help="backend to run on (default: sim)")
-    p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
+    add_config_options(p)
+    add_procedure_dir_option(p)
     p.add_argument(
         "--out",
         metavar="DIR",
@@ -67,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--operator",
         metavar="NAME",
+        type=operator_name,
         help="operator recorded in the logs (default: the campaign's operator, else $USER)",
     )
     p.add_argument(
@@ -235,7 +238,7 @@ def run_job(
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    target = load(args.file, config)
+    target = load(args.file, config, procedure_dirs=args.procedure_dir)
     env = Envelope.from_config(config)
     plan = check(target, config, env)  # refused: ProcedureError -> exit 2, nothing moved
     if isinstance(target, Campaign):

@@ -14,6 +14,7 @@ import signal
 
 from rig.backend import backend_names
 from rig.cli import EXIT_ABORTED, EXIT_OK
+from rig.commands.config import add_config_options, operator_name
 from rig.config import load_config
 
 
@@ -37,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=backend_names(),
         help="backend to open (default: sim, the in-process simulated demonstrator)",
     )
-    p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
+    add_config_options(p)
     p.add_argument("--watch", metavar="LOG", help="watch the run logging to LOG (read-only; commands refused)")
     p.add_argument(
         "--out",
@@ -48,6 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--operator",
         metavar="NAME",
+        type=operator_name,
         help="live: operator recorded in the logs (default: the campaign's operator, else $USER)",
     )
     p.add_argument(

@@ -1,9 +1,10 @@
 """The force law's tables: [control] (section 5, equations (1)-(3)) and [speed_compensation]
 (equations (4)-(6)).
 
-The control rate is bounded above at 10 kHz: the servovalve's 85 Hz bandwidth needs nothing
-near it, and beyond it the supervisor's loop could not keep pace nor ``rig check`` evaluate a
-procedure's setpoints in reasonable time. Gains are bounded a thousand times beyond the
+The control rate is bounded above at 5 kHz, five times the paper's 1 kHz: the servovalve's 85 Hz
+bandwidth needs nothing near it, the CAN link is saturated well before it (docs/protocol.md), and
+``rig check`` evaluates a procedure's setpoints at this rate (a day-long test at 5 kHz takes about
+a minute to check; at 1e9 Hz it would never end). Gains are bounded a thousand times beyond the
 designed values, where a loop is unstable by any margin.
 """
 
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 
 from rig.config.schema import POS, q
 
-MAX_CONTROL_RATE_HZ = 10_000.0
+MAX_CONTROL_RATE_HZ = 5_000.0
 
 
 @dataclass(frozen=True)

@@ -39,12 +39,12 @@ CAN_INTERFACES: tuple[str, ...] = (
 # What becomes of [can] bitrate_bit_s on each interface (docs/hardware.md repeats this table).
 BITRATE_PASSED = "passed to python-can as bitrate=, which sets it on the adapter when the bus opens"
 BITRATE_RULES: dict[str, str] = {
-    "virtual": "not applicable: python-can's in-process virtual bus has no bit timing",
-    "socketcan": "not set by the rig: python-can's socketcan interface cannot set it; set it with "
+    "virtual": "python-can's in-process virtual bus has no bit timing",
+    "socketcan": "python-can's socketcan interface cannot set it: set it with "
     "'ip link set <channel> type can bitrate <bit/s>' (root); at open the rig reads it back "
     "with 'ip -details link show' and refuses a mismatch",
-    "socketcand": "not set by the rig: configure it on the socketcand daemon's host",
-    "serial": "not set by the rig: python-can's serial interface has no bit rate; set it on the adapter",
+    "socketcand": "python-can's socketcand interface does not pass it: configure it on the daemon's host",
+    "serial": "python-can's serial interface has no bit rate: set it on the adapter",
     "slcan": "passed to python-can, which sends the adapter's S command; only the SLCAN standard rates "
     "(10k, 20k, 50k, 83.3k, 100k, 125k, 250k, 500k, 750k, 1M bit/s)",
 }

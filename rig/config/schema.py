@@ -84,16 +84,23 @@ def shown(value: Any, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _num(x: float) -> str:
+    """An integer bound exactly (2147483647), a float one short (1e+08)."""
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
 def describe_range(md: Mapping[str, Any]) -> str:
-    """'(0, 1e4] Hz', '[0, 5e6] Pa', 'rig|vehicle' for the schema table."""
+    """'(0, 1e+04]', '[0, 5e+06]', 'rig|vehicle', 'finite' for the schema table."""
     if md.get("choices"):
         return "|".join(md["choices"])
     lo, hi = md.get("lo"), md.get("hi")
+    if lo is None and hi is None:
+        return "finite"
     return (
         ("(" if md.get("lo_open") else "[")
-        + (f"{lo:g}" if lo is not None else "-inf")
+        + (_num(lo) if lo is not None else "-inf")
         + ", "
-        + (f"{hi:g}" if hi is not None else "inf")
+        + (_num(hi) if hi is not None else "inf")
         + "]"
     )
 
@@ -104,9 +111,9 @@ def _range_message(md: Mapping[str, Any]) -> str:
     lo, hi = md.get("lo"), md.get("hi")
     parts = []
     if lo is not None:
-        parts.append(f"{'>' if md.get('lo_open') else '>='} {lo:g}{unit_s}")
+        parts.append(f"{'>' if md.get('lo_open') else '>='} {_num(lo)}{unit_s}")
     if hi is not None:
-        parts.append(f"<= {hi:g}{unit_s}")
+        parts.append(f"<= {_num(hi)}{unit_s}")
     return "allowed " + " and ".join(parts)
 
 
@@ -197,8 +204,9 @@ def build(locate: Locator, path: str, table: Any, cls: type) -> Any:
     try:
         return cls(**kwargs)
     except ConfigError as exc:  # a section's own cross-checks: make sure the message names the file
-        source, _ = locate(path)
         msg = str(exc)
+        named = [k for k in known if msg.startswith(f"{path}.{k} ")]  # "can.bitrate_bit_s = ...": its file
+        source, _ = locate(f"{path}.{max(named, key=len)}" if named else path)
         if msg.startswith(f"{source}:"):
             raise
         raise ConfigError(f"{source}: {msg}") from exc

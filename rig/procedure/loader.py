@@ -8,7 +8,10 @@ expands it into one test per combination. A ``.py`` file defines ``procedure(con
 returning or yielding segments. docs/procedures.md is the reference.
 
 Everything is checked against the schema here; whether it fits the rig is
-:mod:`rig.procedure.envelope`'s job.
+:mod:`rig.procedure.envelope`'s job. Files are read only when they are regular files of at most
+1 MB (rig.inputs), TOML nested at most 16 deep; names and descriptions may not hold control
+characters; a campaign names procedure files inside its own folder (or a folder given with
+``procedure_dirs``, ``--procedure-dir`` on the command line), never elsewhere.
 """
 
 from __future__ import annotations
@@ -22,13 +25,14 @@ import re
 import sys
 import tomllib
 import traceback
-from collections.abc import Callable, Generator, Iterable, Mapping
+from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from rig.config import RigConfig, load_config
 from rig.errors import ProcedureError
+from rig.inputs import loads_toml, read_text_file
 from rig.procedure import schema
 from rig.procedure.acceptance import Criterion
 from rig.procedure.protocol import Segment, SegmentResult
@@ -114,14 +118,19 @@ def sha256_text(text: str, parameters: Mapping[str, Any] | None = None) -> str:
 # --- entry points ----------------------------------------------------------------------------
 
 
-def load(path: str | Path, config: RigConfig | None = None) -> Procedure | Campaign:
-    """Load a procedure or campaign file (``.toml`` or ``.py``)."""
+def load(
+    path: str | Path, config: RigConfig | None = None, procedure_dirs: Sequence[str | Path] = ()
+) -> Procedure | Campaign:
+    """Load a procedure or campaign file (``.toml`` or ``.py``).
+
+    A campaign's procedure files must lie in its folder (or below), or in one of ``procedure_dirs``.
+    """
     config = config if config is not None else load_config()
     p = Path(path)
     if p.suffix == ".py":
         return load_python(p, config)
     text = _read(p)
-    return loads(text, source=str(p), config=config, base_dir=p.parent)
+    return loads(text, source=str(p), config=config, base_dir=p.parent, procedure_dirs=procedure_dirs)
 
 
 def load_procedure(
@@ -141,30 +150,28 @@ def load_procedure(
 
 
 def loads(
-    text: str, source: str = "<string>", config: RigConfig | None = None, base_dir: str | Path = "."
+    text: str,
+    source: str = "<string>",
+    config: RigConfig | None = None,
+    base_dir: str | Path = ".",
+    procedure_dirs: Sequence[str | Path] = (),
 ) -> Procedure | Campaign:
     """Parse procedure or campaign text; ``source`` names it in every error."""
     config = config if config is not None else load_config()
     data = _parse_toml(text, source)
     if "campaign" in data or "test" in data:
-        return campaign_from_data(data, source, text, config, Path(base_dir))
+        return campaign_from_data(data, source, text, config, Path(base_dir), procedure_dirs)
     return procedure_from_data(data, source, text, config)
 
 
 def _read(p: Path) -> str:
-    try:
-        return p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise fail(str(p), "file", str(p), "not found") from None
-    except IsADirectoryError:
-        raise fail(str(p), "file", str(p), "is a directory, not a procedure file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise fail(str(p), "file", str(p), f"cannot be read ({exc})") from exc
+    """A procedure or campaign file's text: a regular file of at most 1 MB, never a FIFO or device."""
+    return read_text_file(p, lambda reason: fail(str(p), "file", str(p), reason))
 
 
 def _parse_toml(text: str, source: str) -> dict[str, Any]:
     try:
-        return tomllib.loads(text)
+        return loads_toml(text, lambda reason: fail(source, "file", "...", f"not valid TOML: {reason}"))
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc)
         m = re.search(r"\(at line (\d+), column \d+\)", msg)
@@ -174,8 +181,10 @@ def _parse_toml(text: str, source: str) -> dict[str, Any]:
             line = lines[n - 1] if 0 < n <= len(lines) else ""
             raise fail(source, f"line {n}", line, f"not valid TOML: {msg}") from exc
         raise fail(source, "file", "...", f"not valid TOML: {msg}") from exc
-    except (RecursionError, ValueError) as exc:  # pathological nesting
-        raise fail(source, "file", "...", f"not valid TOML: {type(exc).__name__}") from exc
+    except ProcedureError:
+        raise
+    except ValueError as exc:  # tomllib's own limits (a huge number, a bad date)
+        raise fail(source, "file", "...", f"not valid TOML: {type(exc).__name__}: {exc}") from exc
 
 
 # --- procedures ------------------------------------------------------------------------------
@@ -200,6 +209,8 @@ def _check_parameter_values(source: str, path: str, table: Any) -> dict[str, Any
             raise fail(source, f"{path}.{schema.key_part(k)}", v, "a parameter name is letters, digits and _")
         if isinstance(v, (dict, list)) or not isinstance(v, (bool, int, float, str)):
             raise fail(source, f"{path}.{k}", v, "expected a number, true/false or a string")
+        if isinstance(v, str):
+            schema.check_value(source, f"{path}.{k}", v, str, schema.MULTILINE)
     return dict(table)
 
 
@@ -274,7 +285,7 @@ def procedure_from_data(
     name = head.get("name", default_name or Path(source).stem)
     description = head.get("description", "")
     schema.check_value(source, hp("name"), name, str, {})
-    schema.check_value(source, hp("description"), description, str, {})
+    schema.check_value(source, hp("description"), description, str, schema.MULTILINE)
     rate = head.get("acquisition_rate_Hz")
     schema.check_value(
         source, hp("acquisition_rate_Hz"), rate, float | None, {"unit": "Hz", "lo": 0.0, "lo_open": True}
@@ -410,7 +421,7 @@ def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | N
     doc_line = (module.__doc__ or "").strip().split("\n\n")[0]
     description = getattr(module, "DESCRIPTION", " ".join(doc_line.split()))
     schema.check_value(source, "NAME", name, str, {})
-    schema.check_value(source, "DESCRIPTION", description, str, {})
+    schema.check_value(source, "DESCRIPTION", description, str, schema.MULTILINE)
     raw_acc = getattr(module, "ACCEPTANCE", [])
     criteria = tuple(
         schema.build(Criterion, source, f"ACCEPTANCE[{i}]", t, "ACCEPTANCE entries")
@@ -459,7 +470,14 @@ TEST_KEYS = (
 )
 
 
-def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: RigConfig, base_dir: Path) -> Campaign:
+def campaign_from_data(
+    data: Mapping[str, Any],
+    source: str,
+    text: str,
+    config: RigConfig,
+    base_dir: Path,
+    procedure_dirs: Sequence[str | Path] = (),
+) -> Campaign:
     schema.check_keys(source, "", dict(data), ("campaign", "test"), "a campaign file")
     head = data.get("campaign", {})
     if not isinstance(head, dict):
@@ -469,7 +487,7 @@ def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: 
     operator = head.get("operator", "")
     description = head.get("description", "")
     for key, value in (("name", name), ("operator", operator), ("description", description)):
-        schema.check_value(source, f"campaign.{key}", value, str, {})
+        schema.check_value(source, f"campaign.{key}", value, str, schema.MULTILINE if key == "description" else {})
     raw_tests = data.get("test", MISSING_VALUE)
     if raw_tests is MISSING_VALUE:
         raise fail(source, "test", MISSING_VALUE, "a campaign needs at least one [[test]]")
@@ -477,10 +495,11 @@ def campaign_from_data(data: Mapping[str, Any], source: str, text: str, config: 
     if not raw_tests:
         raise fail(source, "test", [], "a campaign needs at least one [[test]]")
     cache: dict[Path, tuple[str, dict[str, Any]]] = {}
+    roots = Folders(base_dir, procedure_dirs)
     tests: list[Test] = []
     seen: dict[str, str] = {}
     for i, table in enumerate(raw_tests):
-        for test in _tests_from_table(source, f"test[{i}]", table, config, base_dir, cache):
+        for test in _tests_from_table(source, f"test[{i}]", table, config, roots, cache):
             if test.name in seen:
                 raise fail(
                     source,
@@ -522,6 +541,8 @@ def _grid(source: str, path: str, table: Mapping[str, Any]) -> list[dict[str, An
         for j, v in enumerate(values):
             if isinstance(v, (dict, list)) or not isinstance(v, (bool, int, float, str)):
                 raise fail(source, f"{kp}[{j}]", v, "expected a number, true/false or a string")
+            if isinstance(v, str):
+                schema.check_value(source, f"{kp}[{j}]", v, str, schema.MULTILINE)
         axes[k] = values
     size = 1
     for values in axes.values():
@@ -580,7 +601,7 @@ def _tests_from_table(
     path: str,
     table: dict[str, Any],
     config: RigConfig,
-    base_dir: Path,
+    roots: Folders,
     cache: dict[Path, tuple[str, dict[str, Any]]],
 ) -> list[Test]:
     schema.check_keys(source, path, table, TEST_KEYS, "[[test]]")
@@ -608,7 +629,7 @@ def _tests_from_table(
     for combo in combos:
         try:
             if ref is not None:
-                proc = _referenced(base_dir, ref, config, combo, cache, source, path)
+                proc = _referenced(roots, ref, config, combo, cache, source, path)
                 origin = ref
                 default = proc.name
             else:
@@ -632,6 +653,8 @@ def _tests_from_table(
                 raise
             raise ProcedureError(f"{exc} (in {path} of {source}, grid values {combo!r})") from exc
         name = _test_name(source, path, name_template if name_template is not None else default, combo)
+        if combo:  # a name filled in from grid values: checked as a name the file gave would be
+            schema.check_value(source, f"{path}.name", name, str, {})
         if combo and proc.name != name:
             proc = _renamed(proc, name)
         tests.append(Test(name=name, procedure=proc, origin=origin, key_path=path, parameters=combo))
@@ -644,8 +667,28 @@ def _renamed(proc: Procedure, name: str) -> Procedure:
     return dataclasses.replace(proc, name=name)
 
 
+@dataclass(frozen=True)
+class Folders:
+    """Where a campaign's procedure files may be: its own folder (and below), and the folders given."""
+
+    base: Path
+    extra: Sequence[str | Path] = ()
+
+    def allows(self, file: Path) -> bool:
+        try:
+            real = file.resolve()
+            roots = [Path(d).resolve() for d in (self.base, *self.extra)]
+        except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL in the path
+            return False
+        return any(real.is_relative_to(r) for r in roots)
+
+    def describe(self) -> str:
+        shown = [str(self.base), *(str(d) for d in self.extra)]
+        return " or ".join(shown)
+
+
 def _referenced(
-    base_dir: Path,
+    roots: Folders,
     ref: str,
     config: RigConfig,
     combo: Mapping[str, Any],
@@ -653,8 +696,19 @@ def _referenced(
     source: str,
     path: str,
 ) -> Procedure:
-    """The procedure file a test names (relative to the campaign file), with grid values."""
-    file = base_dir / ref
+    """The procedure file a test names (relative to the campaign file), with grid values.
+
+    A file outside the campaign's folder (after symbolic links) is refused before it is read,
+    so the message says nothing of what it holds."""
+    file = roots.base / ref
+    if not roots.allows(file):
+        raise fail(
+            source,
+            f"{path}.procedure",
+            ref,
+            f"outside the campaign's folder ({roots.describe()}): a campaign names procedure files in its own "
+            "folder or below it (rig check/run --procedure-dir DIR allows another)",
+        )
     if not file.is_file():
         raise fail(
             source,

@@ -21,6 +21,7 @@ from dataclasses import MISSING, Field, field, fields
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 from rig.errors import ProcedureError, field_error
+from rig.inputs import printable, text_problem
 
 
 class _Missing:
@@ -31,6 +32,10 @@ class _Missing:
 
 
 MISSING_VALUE = _Missing()
+
+# Metadata for a text value that may run over several lines (a description): tabs and line breaks
+# allowed, other control characters still refused. Any other text is one line (a name).
+MULTILINE: Mapping[str, Any] = {"multiline": True}
 
 
 def spec(
@@ -122,6 +127,9 @@ def check_value(source: str, key: str, value: Any, ftype: Any, md: Mapping[str, 
     if inner is str:
         if not isinstance(value, str):
             raise fail(source, key, value, "expected a string")
+        problem = text_problem(value, multiline=bool(md.get("multiline")))
+        if problem:  # NUL breaks the HDF5 log, an escape sequence the operator's terminal
+            raise fail(source, key, value, problem)
         choices = md.get("choices")
         if choices and value not in choices:
             raise fail(source, key, value, "expected one of " + ", ".join(choices))
@@ -174,7 +182,7 @@ def key_part(key: str) -> str:
     """A key as TOML writes it in a dotted path: bare when it can be, quoted otherwise."""
     if key and all(c.isascii() and (c.isalnum() or c in "_-") for c in key):
         return key
-    return '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return '"' + printable(key.replace("\\", "\\\\")).replace('"', '\\"') + '"'
 
 
 def check_keys(
