@@ -165,3 +165,21 @@ def test_an_operator_with_control_characters_is_refused_before_anything_runs(tmp
     assert proc.returncode == EXIT_INVALID
     assert "argument --operator: --operator = 'eve\\x1b[2J': holds U+001B (ESCAPE)" in proc.stderr
     assert not out.exists()
+
+
+def test_a_log_says_exactly_which_configuration_ran(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rig.logs import open_log
+
+    proc = _file(tmp_path, "p.toml", '[[segment]]\nkind = "hold"\nduration_s = 0.2\n')
+    lab = _file(tmp_path, "lab.toml", "[control]\ndead_band_N = 120.0\n")
+    out = tmp_path / "runs"
+    assert main(["run", str(proc), "--config", str(lab), "--can-channel", "can9", "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    (log,) = out.glob("*.h5")
+    with open_log(log) as lg:
+        info = lg.run_info
+    ran = parse_config(info.config_text, "log")
+    assert ran == load_config(ConfigSelection([str(lab)], {"can": {"channel": "can9"}}))
+    assert ran.control.dead_band_N == 120.0 and ran.can.channel == "can9"
+    assert f"layer 2: {lab}" in info.config_text and "layer 3: command line (--can-channel)" in info.config_text
+    assert info.config_parsed["control"]["dead_band_N"] == 120.0

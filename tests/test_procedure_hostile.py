@@ -197,3 +197,11 @@ def test_a_campaign_names_procedures_only_in_its_own_folder(tmp_path: Path, caps
     camp = _file(folder / "c.toml", '[[test]]\nprocedure = "../elsewhere/p.toml"\n')
     assert main(["check", str(camp), "--procedure-dir", str(outside.parent)]) == EXIT_OK  # given on the command line
     assert main(["check", str(outside)]) == EXIT_OK  # a procedure given on the command line is read where it is
+
+
+def test_a_deeply_nested_python_procedure_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = _file(tmp_path / "p.py", "x = " + "[" * 1000 + "]" * 1000 + "\ndef procedure(config):\n    return []\n")
+    err = _refused(capsys, tmp_path, target)
+    assert err.startswith(f"rig: error: {target}: line 1 = 'x = [[[[")
+    assert "...': cannot load the procedure: SyntaxError: too many nested parentheses" in err
+    assert len(err) < 500  # the 2000-character line is cut

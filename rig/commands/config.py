@@ -15,7 +15,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from rig.cli import EXIT_OK
+from rig.cli import EXIT_INVALID, EXIT_OK
 from rig.config import CAN_INTERFACES, SECTIONS, ConfigSelection, load_config, merged_text, schema_keys
 from rig.config.links import bitrate_rule
 from rig.inputs import text_problem
@@ -117,7 +117,7 @@ def operator_name(value: str) -> str:
 # --- rig config ---------------------------------------------------------------------------------
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "config",
         help="show the merged configuration with each value's source, or the schema of every key",
@@ -147,7 +147,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     schema.add_argument("--json", action="store_true", help="print a JSON list of keys")
     schema.set_defaults(func=run_schema)
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+    def usage(args: argparse.Namespace) -> int:
+        p.print_help()
+        return EXIT_INVALID
+
+    p.set_defaults(func=usage)
 
 
 def _json_safe(value: Any) -> Any:
@@ -164,7 +169,7 @@ def _json_safe(value: Any) -> Any:
 def _all_paths(values: dict[str, Any]) -> list[str]:
     from rig.config.schema import input_fields
 
-    paths = []
+    paths: list[str] = []
     for name, cls in SECTIONS.items():
         for f in input_fields(cls):
             ident = f.metadata.get("key")

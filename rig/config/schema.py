@@ -157,7 +157,7 @@ def check_value(locate: Locator, path: str, value: Any, ftype: Any, md: Mapping[
         if len(value) > MAX_ITEMS:
             raise refuse(f"{len(value)} entries: allowed <= {MAX_ITEMS}")
         (inner, *_) = get_args(ftype) or (Any,)
-        if is_dataclass(inner):
+        if isinstance(inner, type) and is_dataclass(inner):
             name_key = md.get("key")
             items = []
             for i, v in enumerate(value):

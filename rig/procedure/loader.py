@@ -169,6 +169,11 @@ def _read(p: Path) -> str:
     return read_text_file(p, lambda reason: fail(str(p), "file", str(p), reason))
 
 
+def _cut(line: str, limit: int = 200) -> str:
+    """A line of the file as a message quotes it: at most ``limit`` characters."""
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
 def _parse_toml(text: str, source: str) -> dict[str, Any]:
     try:
         return loads_toml(text, lambda reason: fail(source, "file", "...", f"not valid TOML: {reason}"))
@@ -178,7 +183,7 @@ def _parse_toml(text: str, source: str) -> dict[str, Any]:
         if m:
             n = int(m.group(1))
             lines = text.splitlines()
-            line = lines[n - 1] if 0 < n <= len(lines) else ""
+            line = _cut(lines[n - 1]) if 0 < n <= len(lines) else ""
             raise fail(source, f"line {n}", line, f"not valid TOML: {msg}") from exc
         raise fail(source, "file", "...", f"not valid TOML: {msg}") from exc
     except ProcedureError:
@@ -450,7 +455,7 @@ def _python_error(source: str, text: str, exc: BaseException, what: str) -> Proc
                 break
     lines = text.splitlines()
     if lineno and 0 < lineno <= len(lines):
-        return fail(source, f"line {lineno}", lines[lineno - 1].strip(), f"{what}: {type(exc).__name__}: {exc}")
+        return fail(source, f"line {lineno}", _cut(lines[lineno - 1].strip()), f"{what}: {type(exc).__name__}: {exc}")
     return fail(source, "procedure", "...", f"{what}: {type(exc).__name__}: {exc}")
 
 
