@@ -160,6 +160,6 @@ def test_any_series_fits_the_grid(values, width, rows_):
 
 def test_rig_tui_is_a_subcommand_with_its_options():
     args = build_parser().parse_args(["tui", "p.toml", "--backend", "sim", "--config", "c.toml"])
-    assert args.file == "p.toml" and args.backend == "sim" and args.config == "c.toml" and args.watch is None
+    assert args.file == "p.toml" and args.backend == "sim" and args.config.paths == ["c.toml"] and args.watch is None
     args = build_parser().parse_args(["tui", "--watch", "run.h5"])
     assert args.watch == "run.h5" and args.file is None
