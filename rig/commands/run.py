@@ -25,6 +25,7 @@ from typing import Any
 
 from rig.backend import backend_names, make_backend
 from rig.cli import EXIT_ABORTED, EXIT_BACKEND, EXIT_FAILED, EXIT_INVALID, EXIT_LOG, EXIT_OK, EXIT_TRIPPED
+from rig.commands.config import add_config_options, add_procedure_dir_option, operator_name
 from rig.config import load_config
 from rig.procedure import Campaign, Envelope, check, load
 from rig.session.outdir import safe_name
@@ -46,7 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", help="procedure or campaign file (.toml or .py)")
     p.add_argument("--backend", default="sim", choices=backend_names(), help="backend to run on (default: sim)")
-    p.add_argument("--config", metavar="FILE", help="rig configuration (default: the paper's demonstrator)")
+    add_config_options(p)
+    add_procedure_dir_option(p)
     p.add_argument(
         "--out",
         metavar="DIR",
@@ -55,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--operator",
         metavar="NAME",
+        type=operator_name,
         help="operator recorded in the logs (default: the campaign's operator, else $USER)",
     )
     p.add_argument(
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.supervisor import Supervisor
 
     config = load_config(args.config)
-    target = load(args.file, config)
+    target = load(args.file, config, procedure_dirs=args.procedure_dir)
     env = Envelope.from_config(config)
     plan = check(target, config, env)  # refused: ProcedureError -> exit 2, nothing moved
     jobs = jobs_for(target, plan)

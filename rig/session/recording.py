@@ -190,7 +190,7 @@ class RunRecording:
             info,
             channels=CONTROL_CHANNELS,
             truth_channels=TRUTH_CHANNELS if has_truth else None,
-            settings=config.extra.get("logging"),
+            settings=config.logging,
             overwrite=path.exists() and path.stat().st_size == 0,  # the empty file reserved for it
         )
         self.writer.start()
