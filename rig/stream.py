@@ -26,6 +26,7 @@ class Event:
     state: str  # supervisor state when it happened
     message: str
     data: dict[str, Any] = field(default_factory=dict)
+    row: int = -1  # rows the loop had published before it (-1: not from the loop's ring)
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,7 @@ with the compiled I/O node (sim_backend.io_node), creating no Python object per 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -101,7 +102,7 @@ class SimBackend(Backend):
             details={"substeps": float(self.rig.last_substeps), "sim_time_s": self.rig.t_s},
         )
 
-    def inject(self, fault: Fault) -> None:
+    def inject(self, fault: Fault | Mapping[str, Any]) -> None:
         self.rig.inject(fault)
 
     def truth(self) -> Mapping[str, float]:

@@ -9,7 +9,8 @@ deterministic for a given seed.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -109,8 +110,11 @@ class SimulatedRig:
     def faults(self) -> tuple[Fault, ...]:
         return tuple(self._faults)
 
-    def inject(self, fault: Fault) -> None:
-        """Schedule one more fault (it acts from its start time on)."""
+    def inject(self, fault: Fault | Mapping[str, Any]) -> None:
+        """Schedule one more fault (it acts from its start time on); a mapping is a Fault's fields
+        (as a front end sends it to a loop in another process)."""
+        if not isinstance(fault, Fault):
+            fault = Fault(**dict(fault))
         self._faults.append(fault)
         self._fault_table = fault_table(self._faults)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import time
 from abc import abstractmethod
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any, Protocol, TypeVar
 
 import can
@@ -79,7 +79,7 @@ class InProcessNode(LinkBackend[L, F]):
             time.sleep(0.002)  # let the node take the disarm frame before it stops
             self._stop_node()
 
-    def inject(self, fault: Fault) -> None:
+    def inject(self, fault: Fault | Mapping[str, Any]) -> None:
         self.node.rig.inject(fault)
 
 

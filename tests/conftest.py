@@ -22,3 +22,13 @@ def cfg() -> RigConfig:
 def quiet_cfg(cfg: RigConfig) -> RigConfig:
     """The demonstrator without transducer noise, for exact physical checks."""
     return cfg.replace(sensors={"pressure_noise_Pa": 0.0, "velocity_noise_m_s": 0.0, "position_noise_m": 0.0})
+
+
+@pytest.fixture(autouse=True)
+def _close_supervisors():
+    """A supervisor a test left open is closed after it: its loop and pump threads end, its shared
+    memory is removed, and no thread of one test runs on into the next."""
+    yield
+    from rig.supervisor.frontend import close_all
+
+    close_all()

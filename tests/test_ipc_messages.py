@@ -277,7 +277,7 @@ def test_a_party_whose_process_exited_is_not_alive_however_recent_its_beat():
 def test_channel_set_is_attached_by_base_name_or_json():
     spec = ChannelSetSpec(sample_width=26, setpoint_width=3, truth_width=10, sample_capacity_rows=64)
     with ChannelSet.create(spec) as owner:
-        names = list(owner.description()["segments"].values())
+        names = [n for n in owner.description()["segments"].values() if n is not None]
         assert all(n.startswith(owner.base + "-") and (SHM_DIR / n).exists() for n in names)
         by_name = ChannelSet.attach(owner.base)
         by_json = ChannelSet.attach(owner.to_json())

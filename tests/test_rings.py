@@ -16,11 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
-from rig.procedure.protocol import Setpoint
-from rig.procedure.segments import Hold, Ramp, SineForce
-from rig.supervisor import setpoint_ring
 from rig.supervisor.heartbeats import Heartbeats
-from rig.supervisor.outputs import SP_WIDTH
 from rig.supervisor.record_ring import RecordRing, read_records
 from rig.supervisor.ring_kernels import (
     S_PID,
@@ -34,8 +30,7 @@ from rig.supervisor.ring_kernels import (
     ring_push,
     ring_room,
 )
-from rig.supervisor.rings import RowRing, SetpointWriter
-from rig.supervisor.setpoint_stream import SetpointStream
+from rig.supervisor.rings import RowRing
 from rig.supervisor.shared import (
     H_VERSION,
     SHM_DIR,
@@ -226,39 +221,6 @@ def test_setpoint_ring_empty_and_full():
     finally:
         sp.close()
         sp.unlink()
-
-
-def test_a_procedure_streams_the_same_rows_through_the_shared_ring_as_through_the_in_process_one():
-    procedure = [
-        Ramp(force_N=2000.0, duration_s=0.3),
-        Hold(duration_s=0.2),
-        SineForce(amplitude_N=500.0, frequency_Hz=5.0, cycles=2),
-    ]
-    shared = RowRing.create(width=SP_WIDTH, capacity=64, slots=1)
-    try:
-        cycle = shared.reader("cycle", blocking=True, start="oldest")
-        front = SetpointWriter(shared)
-        local = setpoint_ring.SetpointRing(64, SP_WIDTH)
-        streams = [SetpointStream(procedure, 1000.0, Setpoint(0.0, 0.0), 1) for _ in range(2)]
-        got: list[list[np.ndarray]] = [[], []]
-        out = np.zeros(SP_WIDTH)
-        while not all(s.finished for s in streams) or front.queued or local.queued:
-            assert streams[0].fill(front) == streams[1].fill(local)
-            assert front.queued == local.queued and front.room == local.room
-            for _ in range(37):  # the cycle takes some; the front end tops up again
-                if ring_pop(shared.header, shared.data, cycle.slot, out, 0):
-                    got[0].append(out.copy())
-                if setpoint_ring.ring_pop(local.hdr, local.data, out):
-                    got[1].append(out.copy())
-        cycles = round(1000.0 * (0.3 + 0.2 + 2 / 5.0))  # at 1 kHz, then the end row
-        assert (
-            len(got[0]) == cycles + 1
-            and np.array_equal(np.array(got[0]), np.array(got[1]), equal_nan=True)
-            and cycle.lost == 0
-        )
-    finally:
-        shared.close()
-        shared.unlink()
 
 
 def test_a_reader_drops_leftovers_without_counting_them_lost(ring):

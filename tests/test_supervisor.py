@@ -86,8 +86,14 @@ def test_a_run_goes_through_the_lifecycle_and_ends_safe(config):
     states = [e.data["to"] for e in events if e.kind == "state"]
     assert states == ["ready", "arming", "armed", "running", "stopping", "ready"]
     kinds = [e.kind for e in events]
-    assert kinds[1] == "run_start" and kinds[-1] == "run_end"
-    assert events[-1].data["status"] == "completed"
+    assert kinds[1] == "run_start" and kinds[-2:] == ["run_end", "tail_end"]
+    end = events[-2]
+    assert end.data["status"] == "completed"
+    # the run's rows, then its tail (trip_tail_s of the way to the safe state, on record)
+    tail = rows[rows[:, C["time"]] > end.time_s + 1e-9]
+    assert tail.shape[0] == round(config.supervisor.trip_tail_s * config.control.rate_Hz)
+    during = (rows[:, C["time"]] >= result.start_time_s) & (rows[:, C["time"]] <= end.time_s)
+    rows, truth = rows[during], truth[during]
     assert [e.data["name"] for e in events if e.kind == "segment"] == [s.name for s in SHORT]
     # every column filled, every cycle, time in order; truth alongside
     assert rows.shape[0] == result.cycles
@@ -222,7 +228,7 @@ def test_hold_freezes_and_resume_continues(config):
     assert np.ptp(held[:, C["force_command"]]) == 0 and np.ptp(held[:, C["position_command"]]) == 0
     running = rows[rows[:, C["state"]] == State.RUNNING.code]
     assert len(running) == 300  # exactly the procedure's 0.3 s: holding did not consume it
-    assert events[-1].kind == "run_end" and events[-1].data["status"] == "completed"
+    assert [e.data["status"] for e in events if e.kind == "run_end"] == ["completed"]
 
 
 def test_operator_stop_ends_the_run_as_stopped(config):
@@ -241,6 +247,7 @@ def test_operator_stop_ends_the_run_as_stopped(config):
 
 def test_trip_needs_a_reset(config):
     cfg = with_limits(config, DetectorSpec("test_trip", "trip", channel="force_command", high=5_000.0))
+    cfg = with_settings(cfg, trip_tail_s=0.0)  # no recorded tail: the rig is still pressurised after the run
     sup, _, sub = make(cfg)
     result = sup.run([Ramp(force_N=10_000.0, duration_s=0.5)])
     assert result.status == "tripped" and "test_trip" in result.reason
@@ -365,7 +372,7 @@ def test_a_failing_procedure_stops_the_rig_safely_and_raises(config):
     assert sup.last_result.status == "error"
     rows, _, events = collect(sub)
     assert rows[-1, C["solenoid"]] == 0
-    assert events[-1].data["status"] == "error"
+    assert [e.data["status"] for e in events if e.kind == "run_end"] == ["error"]
 
 
 def test_a_non_segment_in_a_procedure_is_an_error(config):
@@ -605,7 +612,8 @@ def test_a_failing_backend_or_ctrl_c_leaves_the_rig_safe(config, exc, status, st
     assert (last.valve_command, last.solenoid_energise) == (0.0, False)
     assert not backend.rig.outputs_enabled
     _, _, events = collect(sub)
-    assert [e.kind for e in events][-2:] == ["error", "run_end"]
+    # the failure, the segment it cut short, the run's end, and no tail (no cycles after a failure)
+    assert [e.kind for e in events][-4:] == ["error", "segment_end", "run_end", "tail_end"]
 
 
 def test_close_from_armed_makes_safe_and_disconnects(config):

@@ -440,7 +440,8 @@ async def test_a_test_run_from_the_ui_leaves_a_log_like_rig_run(config, tmp_path
     assert log.rows >= 1000  # the 1 s procedure, then the safe stop
     assert log.channels["force_command"].values.max() == pytest.approx(10000.0)
     kinds = [e.kind for e in log.events]
-    assert kinds[0] == "run_start" and kinds.count("segment") == 3 and kinds[-2:] == ["run_end", "result"]
+    assert kinds[0] == "run_start" and kinds.count("segment") == 3 and kinds[-2:] == ["tail_end", "result"]
+    assert "run_end" in kinds  # then the tail: the way to the safe state, on record
     assert log.events[-1].message == "rig tui: OK: procedure completed"
 
 

@@ -87,3 +87,33 @@ class SupervisorSettings:
         0.01,
         default=1.0e-4,
     )
+    front_end_grace_s: float = q(
+        "s",
+        "The loop process stops the rig safely on its own when the front end (rig run, rig tui, the Python "
+        "API) has given no sign of life for this long",
+        0.05,
+        60.0,
+        default=1.0,
+    )
+    recorder_grace_s: float = q(
+        "s",
+        "A recorded run is stopped safely (its log lost) when the recorder has given no sign of life for this long",
+        0.05,
+        60.0,
+        default=2.0,
+    )
+    loop_timeout_s: float = q(
+        "s",
+        "The front end counts the loop process as dead when its heartbeat is older than this",
+        0.05,
+        60.0,
+        default=0.5,
+    )
+    trip_tail_s: float = q(
+        "s",
+        "After a run ends the loop goes on this long (recorded) so the log shows the depressurisation to "
+        "the safe state",
+        0.0,
+        60.0,
+        default=2.0,
+    )

@@ -37,7 +37,7 @@ from rig.session.status import RunStatus, Verdict, run_status, verdict_for
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
-    from rig.supervisor.loop import PendingRun, Supervisor
+    from rig.supervisor.frontend import PendingRun, Supervisor
 
 
 def sha256_text(text: str) -> str:

@@ -20,7 +20,19 @@ from rig.supervisor.heartbeats import DEFAULT_PARTIES, Heartbeats
 from rig.supervisor.rings import RowRing
 from rig.supervisor.shared import LAYOUT_VERSION, SegmentLayoutError, SegmentNotFoundError, new_base_name
 
-PARTS = ("samples", "truth", "events", "requests", "replies", "setpoints", "heartbeats")
+PARTS = (
+    "samples",
+    "truth",
+    "events",
+    "requests",
+    "replies",
+    "setpoints",
+    "heartbeats",
+    "status",
+    "rec-requests",
+    "rec-replies",
+)
+OPTIONAL_PARTS = ("truth", "status", "rec-requests", "rec-replies")
 SETPOINT_READER = "cycle"  # the compiled cycle's slot on the setpoint ring
 
 
@@ -40,6 +52,8 @@ class ChannelSetSpec:
     command_capacity: int = command_channel.DEFAULT_CAPACITY
     command_record_bytes: int = command_channel.DEFAULT_RECORD_BYTES
     parties: tuple[str, ...] = DEFAULT_PARTIES
+    status_width: int = 0  # 0: no status ring (the loop's latest state, counters and limit counts)
+    recorder_channel: bool = False  # a second command channel: front end -> recorder
 
 
 class ChannelSet:
@@ -55,6 +69,8 @@ class ChannelSet:
         setpoints: RowRing,
         heartbeats: Heartbeats,
         owner: bool,
+        status: RowRing | None = None,
+        recorder: CommandChannel | None = None,
     ) -> None:
         self.base = base
         self.samples = samples
@@ -64,6 +80,8 @@ class ChannelSet:
         self.setpoints = setpoints
         self.heartbeats = heartbeats
         self.owner = owner
+        self.status = status
+        self.recorder = recorder
 
     @classmethod
     def create(cls, spec: ChannelSetSpec) -> ChannelSet:
@@ -88,13 +106,26 @@ class ChannelSet:
                 setpoints = RowRing.create(spec.setpoint_width, spec.setpoint_capacity_rows, 1, f"{base}-setpoints")
                 made.append(setpoints)
                 heartbeats = Heartbeats.create(spec.parties, f"{base}-heartbeats")
+                made.append(heartbeats)
+                status = None
+                if spec.status_width:
+                    status = RowRing.create(spec.status_width, 4, 0, f"{base}-status")
+                    made.append(status)
+                recorder = None
+                if spec.recorder_channel:
+                    recorder = CommandChannel.create(
+                        spec.command_capacity,
+                        spec.command_record_bytes,
+                        f"{base}-rec-requests",
+                        f"{base}-rec-replies",
+                    )
             except FileExistsError:  # pragma: no cover - a name clash of the random part: try another
                 _discard(made)
                 continue
             except BaseException:
                 _discard(made)
                 raise
-            return cls(base, samples, truth, events, commands, setpoints, heartbeats, owner=True)
+            return cls(base, samples, truth, events, commands, setpoints, heartbeats, True, status, recorder)
         raise FileExistsError("could not find free shared-memory names for a channel set")  # pragma: no cover
 
     @classmethod
@@ -108,7 +139,7 @@ class ChannelSet:
         if isinstance(description, str):
             base = description
             names: dict[str, str | None] = {p: f"{base}-{p}" for p in PARTS}
-            optional = {"truth"}
+            optional = set(OPTIONAL_PARTS)
         else:
             version = description.get("layout_version")
             if version != LAYOUT_VERSION:
@@ -140,11 +171,26 @@ class ChannelSet:
             made.append(commands)
             setpoints = ring("setpoints")
             heartbeats = Heartbeats.attach(_required(names, "heartbeats", base))
+            made.append(heartbeats)
+            status = None
+            if names.get("status") is not None:
+                try:
+                    status = ring("status")
+                except SegmentNotFoundError:
+                    if "status" not in optional:
+                        raise
+            recorder = None
+            if names.get("rec-requests") is not None and names.get("rec-replies") is not None:
+                try:
+                    recorder = CommandChannel.attach(str(names["rec-requests"]), str(names["rec-replies"]))
+                except SegmentNotFoundError:
+                    if "rec-requests" not in optional:
+                        raise
         except BaseException:
             for m in made:
                 m.close()
             raise
-        return cls(base, samples, truth, events, commands, setpoints, heartbeats, owner=False)
+        return cls(base, samples, truth, events, commands, setpoints, heartbeats, False, status, recorder)
 
     def description(self) -> dict[str, Any]:
         """What another process needs to attach: base and every segment's name."""
@@ -156,6 +202,9 @@ class ChannelSet:
             "replies": self.commands.replies.name,
             "setpoints": self.setpoints.name,
             "heartbeats": self.heartbeats.name,
+            "status": None if self.status is None else self.status.name,
+            "rec-requests": None if self.recorder is None else self.recorder.requests.name,
+            "rec-replies": None if self.recorder is None else self.recorder.replies.name,
         }
         return {"base": self.base, "layout_version": LAYOUT_VERSION, "segments": segs}
 
@@ -163,7 +212,16 @@ class ChannelSet:
         return json.dumps(self.description(), separators=(",", ":"))
 
     def _parts(self) -> list[Any]:
-        parts: list[Any] = [self.samples, self.truth, self.events, self.commands, self.setpoints, self.heartbeats]
+        parts: list[Any] = [
+            self.samples,
+            self.truth,
+            self.events,
+            self.commands,
+            self.setpoints,
+            self.heartbeats,
+            self.status,
+            self.recorder,
+        ]
         return [p for p in parts if p is not None]
 
     def close(self) -> bool:

@@ -41,7 +41,14 @@ def _dumps(obj: dict[str, Any]) -> bytes:
 
 def encode_event(ev: Event, limit: int, truncate: bool = False) -> bytes:
     """The event's record, at most ``limit`` bytes (see the module docstring for the rule)."""
-    obj = {"time_s": ev.time_s, "kind": ev.kind, "state": ev.state, "message": ev.message, "data": ev.data}
+    obj = {
+        "time_s": ev.time_s,
+        "kind": ev.kind,
+        "state": ev.state,
+        "message": ev.message,
+        "data": ev.data,
+        "row": ev.row,
+    }
     raw = _dumps(obj)
     if len(raw) <= limit:
         return raw
@@ -74,6 +81,7 @@ def decode_event(raw: bytes) -> Event:
         str(obj.get("state", "")),
         str(obj.get("message", "")),
         dict(obj.get("data") or {}),
+        int(obj.get("row", -1)),
     )
 
 

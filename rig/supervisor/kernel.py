@@ -18,6 +18,7 @@ from numba import njit
 
 from rig.channels import CONTROL_INDEX
 from rig.control.law import law_step
+from rig.supervisor import ring_kernels as rk
 from rig.supervisor.lifecycle import TRIGGER_CODE, EntryAction, State
 from rig.supervisor.outputs import (
     K_AREA,
@@ -106,7 +107,7 @@ from rig.supervisor.outputs import (
     W_WAIT_SP,
     W_XC,
 )
-from rig.supervisor.setpoint_ring import ring_pop
+from rig.supervisor.ring_kernels import ring_pop, ring_push, ring_room
 
 # state codes
 S_OFF, S_READY, S_ARMING, S_ARMED = State.OFF.code, State.READY.code, State.ARMING.code, State.ARMED.code
@@ -126,7 +127,7 @@ I_P1, I_P2, I_DP, I_PS, I_V = _C["p1"], _C["p2"], _C["dp"], _C["supply_pressure"
 I_XC, I_X, I_VALVE = _C["position_command"], _C["position"], _C["valve_command"]
 I_LAW0 = _C["V_I"]  # V_I, V_P, V_D, V_C, V_S, X, Y: the law's outputs 2..8
 I_COMP, I_SOL, I_BYP, I_STATE = _C["speed_compensation"], _C["solenoid"], _C["bypass_open"], _C["state"]
-I_PERIOD, I_LATE = _C["period"], _C["lateness"]
+I_PERIOD, I_LATE, I_COMPUTE = _C["period"], _C["lateness"], _C["compute"]
 N_LAW_SIGNALS = 7
 
 
@@ -242,11 +243,13 @@ def _running(
     log: np.ndarray,
     sp_hdr: np.ndarray,
     sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
     sp_row: np.ndarray,
 ) -> int:
     fresh = False
     while w[W_SP_END] == 0.0:
-        if not ring_pop(sp_hdr, sp_data, sp_row):
+        if not ring_pop(sp_hdr, sp_data, sp_slot, sp_row, now_ns):
             if w[W_WAIT_SP] > 0.0:
                 return REQ_WAIT_SETPOINT
             w[W_STARVED] += 1.0  # paced: hold the last setpoint; the stream will catch up
@@ -345,21 +348,27 @@ def sequence_step(
     log: np.ndarray,
     sp_hdr: np.ndarray,
     sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
     sp_row: np.ndarray,
 ) -> int:
     """The state's sequence for this period (the force feedback in W_FORCE, time in W_T)."""
     state = int(w[W_STATE])
     t = w[W_T]
     if state == S_RUNNING:
-        return _running(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_row)
+        return _running(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
     if state == S_HOLDING:
         if k[K_HOLD_TIMEOUT_S] > 0.0 and t - w[W_STATE_T] >= k[K_HOLD_TIMEOUT_S]:
             _fire(w, k, law_z, trans, entry, log, T_STOP, R_HOLD_TIMEOUT, 0.0, 0.0, 0.0)
     elif state == S_ARMED:
         w[W_FC] = 0.0
-        if w[W_AUTORUN] > 0.0:
+        if w[W_AUTORUN] > 0.0:  # a run is waiting for 'armed': it starts once its first setpoint is there
+            if sp_hdr[rk.W_WRITTEN] <= sp_hdr[rk.SLOT0 + sp_slot * rk.SLOT_WORDS + rk.S_READ]:
+                return REQ_WAIT_SETPOINT if w[W_WAIT_SP] > 0.0 else 0
             w[W_AUTORUN] = 0.0
             _fire(w, k, law_z, trans, entry, log, T_RUN, R_AUTORUN, 0.0, 0.0, 0.0)
+            if int(w[W_STATE]) == S_RUNNING:  # the run's first setpoint applies in the cycle it starts
+                return _running(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
     elif state == S_ARMING:
         p1, p2, supply = meas[M_P1], meas[M_P2], meas[M_PS]
         ok_p = p1 >= k[K_ARM_LINE_PA] and p2 >= k[K_ARM_LINE_PA]
@@ -458,6 +467,8 @@ def cycle_step(
     log: np.ndarray,
     sp_hdr: np.ndarray,
     sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
     sp_row: np.ndarray,
 ) -> int:
     """One period after the sample is in ``meas`` and the time in W_T: sequence, law, row.
@@ -469,7 +480,7 @@ def cycle_step(
     if math.isnan(w[W_XC]):
         x = meas[M_POS]
         w[W_XC] = x if math.isfinite(x) else 0.0
-    req = sequence_step(w, k, meas, law_z, trans, entry, log, sp_hdr, sp_data, sp_row)
+    req = sequence_step(w, k, meas, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
     if req & REQ_WAIT_SETPOINT:
         return req
     control_step(w, k, meas, row, law_k, law_z, law_out, log)
@@ -478,3 +489,22 @@ def cycle_step(
     if w[W_ACTIONS] != 0.0:
         req |= REQ_ACTIONS
     return req
+
+
+@njit(cache=True)
+def commit_row(
+    row: np.ndarray,
+    compute_s: float,
+    hdr: np.ndarray,
+    data: np.ndarray,
+    wait: bool,
+    now_ns: int,
+    stale_ns: int,
+) -> int:
+    """Publish the period's row into the sample ring: 1 when pushed. ``wait`` (lockstep): 0, nothing
+    pushed, when that would overwrite a row a live blocking reader (the recorder) has not read yet."""
+    if wait and ring_room(hdr, now_ns, stale_ns) < 1:
+        return 0
+    row[I_COMPUTE] = compute_s
+    ring_push(hdr, data, row)
+    return 1

@@ -15,9 +15,9 @@ paced run (it holds the last setpoint if the stream falls behind).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -35,7 +35,6 @@ from rig.supervisor.outputs import (
     SPF_ERROR,
     SPF_LAST,
 )
-from rig.supervisor.setpoint_ring import SetpointRing
 
 CHUNK_CYCLES = 1000
 MAX_EMPTY_SEGMENTS = 10_000  # zero-length segments in a row before a procedure counts as runaway
@@ -66,12 +65,30 @@ def _parameters(seg: Segment) -> dict[str, Any]:
     return {str(k): v for k, v in table.items() if isinstance(v, (bool, int, float, str))}
 
 
+class SetpointRing(Protocol):
+    """Where the rows go: the setpoint ring's writing side (rig.supervisor.rings.SetpointWriter)."""
+
+    @property
+    def room(self) -> int: ...
+
+    def write(self, rows: np.ndarray) -> int: ...
+
+
 class SetpointStream:
     """One run's procedure as setpoint rows; ``fill`` writes what fits, ``segment_ended`` takes results."""
 
     def __init__(
-        self, procedure: Iterable[Segment], rate_Hz: float, start: Setpoint, run: int, wants_results: bool | None = None
+        self,
+        procedure: Iterable[Segment],
+        rate_Hz: float,
+        start: Setpoint,
+        run: int,
+        wants_results: bool | None = None,
+        on_segment: Callable[[SegmentInfo], None] | None = None,
+        on_error: Callable[[str], None] | None = None,
     ) -> None:
+        """``on_segment`` is told of each segment before its first row is written, ``on_error`` of a
+        procedure's failure before its error row is (the cycle names both from what it was told)."""
         try:
             self._it: Iterator[Segment] = iter(procedure)
         except TypeError as exc:
@@ -83,6 +100,8 @@ class SetpointStream:
         self.wants_results = wants_results and self._send is not None
         self.dt = 1.0 / rate_Hz
         self.run = float(run)
+        self._on_segment = on_segment
+        self._on_error = on_error
         self.setpoint = start  # the last setpoint written
         self.segments: list[Segment] = []  # by index, as pulled
         self.info: list[SegmentInfo] = []
@@ -178,6 +197,8 @@ class SetpointStream:
         self.error = exc
         self._seg = None
         self._close()
+        if self._on_error is not None:
+            self._on_error(str(exc))
         return self._marker(ring, SPF_ERROR)
 
     def _next_segment(self, ring: SetpointRing) -> bool:
@@ -199,6 +220,8 @@ class SetpointStream:
             # A zero-length segment: no rows; a generator still gets its result.
             self.segments.append(seg)
             self.info.append(self._info(seg, 0))
+            if self._on_segment is not None:
+                self._on_segment(self.info[-1])
             self._ends.append(self.setpoint)
             self.segment_ended(len(self.segments) - 1, 0, math.nan, math.nan)
             empty += 1
@@ -244,6 +267,8 @@ class SetpointStream:
     def _start_segment(self, seg: Segment, n: int) -> None:
         self.segments.append(seg)
         self.info.append(self._info(seg, n))
+        if self._on_segment is not None:
+            self._on_segment(self.info[-1])
         self._seg = seg
         self._n = n
         self._k = 0
@@ -283,6 +308,19 @@ class SetpointStream:
                 close()
             except Exception:  # noqa: BLE001 - a procedure failing to close must not stop the safe stop
                 pass
+
+    def as_dict(self, info: SegmentInfo) -> dict[str, Any]:
+        """A segment's info as the loop is told it."""
+        return {
+            "index": info.index,
+            "name": info.name,
+            "kind": info.kind,
+            "duration_s": info.duration_s,
+            "speed_compensation": info.speed_compensation,
+            "max_frequency_Hz": info.max_frequency_Hz,
+            "parameters": info.parameters,
+            "cycles": info.cycles,
+        }
 
     def abort(self) -> None:
         """The run ended early: no more rows; a generator is closed."""

@@ -21,6 +21,7 @@ import os
 import re
 import secrets
 import sys
+import threading
 import time
 import weakref
 from collections.abc import Iterator
@@ -138,12 +139,26 @@ class _SharedMemory(SharedMemory):
             self.close()
 
 
+_UNTRACKED = threading.Lock()
+
+
+def _no_register(name: str, rtype: str) -> None:
+    """Stands in for resource_tracker.register while a segment is opened: nothing to track."""
+
+
 def _open(name: str, create: bool, size: int) -> SharedMemory:
+    """Open a segment untracked: Python 3.11's SharedMemory registers every segment with the process's
+    resource tracker, which would unlink it when this process exits (and starting the tracker spawns a
+    process that needs a real stderr, which a terminal UI has replaced). Unlinking is explicit here."""
     if _TRACK_PARAM:
         return _SharedMemory(name=name, create=create, size=size, track=False)  # type: ignore[call-arg]
-    shm = _SharedMemory(name=name, create=create, size=size)
-    resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-    return shm
+    with _UNTRACKED:
+        register = resource_tracker.register
+        resource_tracker.register = _no_register  # type: ignore[assignment]
+        try:
+            return _SharedMemory(name=name, create=create, size=size)
+        finally:
+            resource_tracker.register = register  # type: ignore[assignment]
 
 
 class Segment:
@@ -284,26 +299,18 @@ class Segment:
 def remove_segment(name: str) -> bool:
     """Unlink one segment by name without touching any resource tracker; False if it was gone."""
     try:
-        shm = _open(name, False, 0)
+        import _posixshmem  # the call SharedMemory.unlink makes, without its tracker bookkeeping
+
+        _posixshmem.shm_unlink("/" + name.lstrip("/"))
+        return True
     except FileNotFoundError:
         return False
-    except (OSError, ValueError):  # e.g. a zero-length leftover that cannot be mapped
+    except (ImportError, OSError):
         try:
             (SHM_DIR / name).unlink()
         except FileNotFoundError:
             return False
         return True
-    try:
-        if _TRACK_PARAM:
-            shm.unlink()
-        else:  # SharedMemory.unlink unregisters too: register first so the tracker's books balance
-            resource_tracker.register(shm._name, "shared_memory")  # type: ignore[attr-defined]
-            shm.unlink()
-    except FileNotFoundError:
-        return False
-    finally:
-        shm.close()
-    return True
 
 
 def creator_pid(name: str) -> int | None:

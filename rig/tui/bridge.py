@@ -211,7 +211,7 @@ class LiveBridge:
         # 5 ms for the other (a paced loop's lateness; a lockstep loop that never sleeps starving the UI).
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, LOOP_SWITCH_INTERVAL_S))
-        self.supervisor.start_thread()
+        self.supervisor.open()
         if self.timing_note:
             self.messages.append(Message(self.timing_note, True))
 
@@ -344,6 +344,7 @@ class LiveBridge:
     # -- polling -----------------------------------------------------------------------------------------
     def poll(self) -> RigView:
         """Drain the stream, advance the campaign, return what to show. Call in the UI thread."""
+        self.supervisor.flush()  # everything the loop has published so far, in its order
         self._collect()  # commands were answered before the events they caused
         err = self.supervisor.thread_error
         if err is not None and not self._loop_error_shown:
