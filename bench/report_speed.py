@@ -8,6 +8,7 @@ the two within a few MB of each other (it must not grow with the log's length).
 
     python bench/report_speed.py            # 1 h and 6 min logs
     python bench/report_speed.py --quick    # 6 min and 36 s logs
+    python bench/report_speed.py --json     # only the JSON line
 
 The last line is one JSON object.
 """
@@ -178,7 +179,8 @@ rss = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith(
 t = out.tests[0]
 seg = [s for s in t.spans if s.span.kind == "sine_disturbance"][0]
 print(json.dumps({"wall_s": wall, "peak_rss_MB": rss, "rows": t.info["rows"], "failures": len(out.failures),
-                  "residual_force_N": seg.figures["residual_force_N"]}))
+                  "residual_force_N": seg.figures["residual_force_N"], "hf_rms_N": seg.figures.get("hf_rms_N"),
+                  "raw_half_peak_to_peak_N": seg.figures.get("raw_half_peak_to_peak_N")}))
 """
 
 
@@ -190,6 +192,7 @@ def report_in_child(log: Path, out: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="a 6 min log (and a 36 s one) instead of 1 h and 6 min")
+    ap.add_argument("--json", action="store_true", help="print only the JSON line")
     args = ap.parse_args()
     long_s = 360.0 if args.quick else 3600.0
     with tempfile.TemporaryDirectory() as d:
@@ -202,11 +205,12 @@ def main() -> None:
             r = report_in_child(log, Path(d) / f"report-{label}")
             r.update(duration_s=dur, log_MB=log.stat().st_size / 1e6, write_s=made)
             results[label] = r
-            print(
-                f"{label}: {dur:g} s log ({r['rows']} rows, {r['log_MB']:.0f} MB): report {r['wall_s']:.2f} s, "
-                f"peak RSS {r['peak_rss_MB']:.0f} MB",
-                file=sys.stderr,
-            )
+            if not args.json:
+                print(
+                    f"{label}: {dur:g} s log ({r['rows']} rows, {r['log_MB']:.0f} MB): report {r['wall_s']:.2f} s, "
+                    f"peak RSS {r['peak_rss_MB']:.0f} MB",
+                    file=sys.stderr,
+                )
     lo, sh = results["long"], results["short"]
     print(
         json.dumps(
@@ -226,6 +230,8 @@ def main() -> None:
                 "rss_growth_MB": round(lo["peak_rss_MB"] - sh["peak_rss_MB"], 1),
                 "log_MB": round(lo["log_MB"], 1),
                 "residual_force_N": lo["residual_force_N"],
+                "hf_rms_N": lo.get("hf_rms_N"),
+                "raw_half_peak_to_peak_N": lo.get("raw_half_peak_to_peak_N"),
             }
         )
     )

@@ -263,7 +263,8 @@ CASES = [
     (
         "acceptance without a limit",
         sine() + "[[acceptance]]\nsettle_s = 1\n",
-        "t.toml: acceptance[0] = {}: needs max_residual_force_N or max_rms_force_error_N",
+        "t.toml: acceptance[0] = {}: needs a limit: max_residual_force_N, max_rms_force_error_N, "
+        "max_raw_half_peak_to_peak_N, max_hf_rms_N or no_oscillation = true",
     ),
     (
         "negative acceptance limit",

@@ -14,6 +14,7 @@ from rig.analysis.frequency_response import (
     swept_sine_response,
 )
 from rig.analysis.oscillation import HighFrequency, Oscillation, band_floor_Hz, high_frequency, oscillation
+from rig.analysis.oscillation_stream import OscillationStream, oscillation_chunks
 from rig.analysis.ramp import RampMetrics, ramp_metrics
 from rig.analysis.sine import (
     SineFit,
@@ -31,6 +32,7 @@ __all__ = [
     "FrequencyResponse",
     "HighFrequency",
     "Oscillation",
+    "OscillationStream",
     "RampMetrics",
     "SineFit",
     "StepWindow",
@@ -44,6 +46,7 @@ __all__ = [
     "mean_abs_flow",
     "mean_flow",
     "oscillation",
+    "oscillation_chunks",
     "peak_to_peak",
     "phase_at",
     "ramp_metrics",

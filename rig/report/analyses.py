@@ -24,6 +24,9 @@ from rig.analysis import (
     stepped_sine_response,
     swept_sine_response,
 )
+from rig.analysis.oscillation import OSCILLATION_THRESHOLD_N, band_floor_Hz
+from rig.analysis.oscillation_stream import OscillationStream
+from rig.procedure.acceptance import SegmentErrors
 from rig.report.accumulators import Buffer, CycleAverage, Moments
 from rig.report.pull_feed import PullFeed
 from rig.report.spans import Span
@@ -290,6 +293,81 @@ def sine_force_figures(o: Outcome) -> None:
     fig["phase_deg"] = _f(_phase_diff_deg(fig.get("force_fit_phase_deg"), fig.get("force_command_fit_phase_deg")))
 
 
+OSCILLATION_FIGURES = (
+    "raw_half_peak_to_peak_N",
+    "hf_rms_N",
+    "hf_band_low_Hz",
+    "hf_dominant_Hz",
+    "oscillation_threshold_N",
+    "oscillation_frequency_Hz",
+)
+
+
+class OscillationAnalysis(Analysis):
+    """What a scope shows (rig.analysis.oscillation, streamed): raw half peak-to-peak of F - F_c,
+    its rms above the band floor and the oscillation flag, over ``[t_a, t_b)``: a sine segment's
+    steady window (the residual's), or the whole segment for the other kinds."""
+
+    def __init__(
+        self,
+        span: Span,
+        t_a: float,
+        t_b: float,
+        test_frequency_Hz: float | None,
+        whole_cycles_of_Hz: float | None = None,
+        threshold_N: float = OSCILLATION_THRESHOLD_N,
+    ) -> None:
+        self.span = span
+        self.t_a, self.t_b = t_a, t_b
+        self.band_low_Hz = band_floor_Hz(test_frequency_Hz)
+        self.threshold_N = threshold_N
+        self.where = "steady window" if whole_cycles_of_Hz is not None else "whole segment"
+        # a steady window holds whole cycles: checked as rig.analysis.oscillation checks them
+        self.stream = OscillationStream(whole_cycles_of_Hz, threshold_N, self.band_low_Hz)
+        self.problem = ""
+
+    def windows(self) -> list[Window]:
+        return [Window(self.t_a, self.t_b, self.push)]
+
+    def push(self, c: Chunk) -> None:
+        if self.problem or "force_error" not in c:
+            return
+        try:
+            self.stream.push(c["time"], c["force_error"])
+        except AnalysisError as exc:
+            self.problem = str(exc)
+
+    def outcome(self) -> Outcome:
+        o = Outcome()
+        o.figures.update({k: None for k in OSCILLATION_FIGURES})
+        o.figures["hf_band_low_Hz"] = self.band_low_Hz
+        o.figures["oscillation_threshold_N"] = self.threshold_N
+        o.info["oscillation_window"] = self.where
+        if not self.problem:
+            try:
+                osc = self.stream.result()
+            except AnalysisError as exc:
+                self.problem = str(exc)
+            else:
+                o.figures["raw_half_peak_to_peak_N"] = _f(osc.raw_half_peak_to_peak)
+                o.figures["hf_rms_N"] = _f(osc.hf_rms)
+                o.figures["hf_dominant_Hz"] = _f(osc.dominant_Hz)
+                o.figures["oscillation_frequency_Hz"] = _f(osc.frequency_Hz)
+                if not math.isfinite(osc.hf_rms):
+                    o.notes.append(f"oscillation: nothing to measure above {self.band_low_Hz:g} Hz (0.9 x Nyquist)")
+        if self.problem:
+            o.notes.append(f"oscillation: {self.problem}")
+        return o
+
+
+def oscillating(figures: Mapping[str, float | None]) -> bool | None:
+    """Whether a segment's figures say it oscillates (None: not measured)."""
+    rms, thr = figures.get("hf_rms_N"), figures.get("oscillation_threshold_N")
+    if rms is None or thr is None:
+        return None
+    return rms > thr
+
+
 class RampAnalysis(Analysis):
     """Figure 8: rig.analysis.ramp_metrics of the force following its ramped command."""
 
@@ -456,14 +534,14 @@ class SweepAnalysis(Analysis):
 
 
 class CriterionCheck(Analysis):
-    """One acceptance criterion on one segment: peak and rms of F - F_c after ``settle_s``,
-    as rig.procedure.acceptance.evaluate judges them, accumulated block by block."""
+    """One acceptance criterion on one segment, after ``settle_s``, judged block by block as
+    rig.procedure.acceptance judges it (its SegmentErrors and verdict)."""
 
     def __init__(self, criterion: Any, span: Span) -> None:
         self.criterion = criterion
         self.span = span
         self.first_t: float | None = None
-        self.err = Moments()
+        self.errors = SegmentErrors(criterion, span.test_frequency_Hz)
 
     def windows(self) -> list[Window]:
         return [Window(self.span.t_start_s, self.span.t_end_s, self.push)]
@@ -475,30 +553,34 @@ class CriterionCheck(Analysis):
         if self.first_t is None:
             self.first_t = float(t[0])
         keep = t >= self.first_t + self.criterion.settle_s
-        self.err.push(c["force_error"][keep])
+        if keep.any():
+            self.errors.add(t[keep], c["force_error"][keep])
 
     def verdict(self) -> dict[str, Any]:
-        crit = self.criterion
-        peak, rms = (self.err.max_abs, self.err.rms) if self.err.n else (math.nan, math.nan)
-        problems = []
-        if self.err.n == 0:
-            problems.append("no samples to judge")
-        if crit.max_residual_force_N is not None and not peak <= crit.max_residual_force_N:
-            if self.err.n:
-                problems.append(f"|F - Fc| = {peak:.0f} N > {crit.max_residual_force_N:g} N")
-        if crit.max_rms_force_error_N is not None and not rms <= crit.max_rms_force_error_N:
-            if self.err.n:
-                problems.append(f"rms = {rms:.0f} N > {crit.max_rms_force_error_N:g} N")
-        msg = "; ".join(problems) if problems else f"|F - Fc| = {peak:.0f} N, rms {rms:.0f} N"
-        return {
-            "criterion": crit.describe(),
-            "segment": self.span.name,
-            "segment_index": self.span.index,
-            "max_residual_force_N": crit.max_residual_force_N,
-            "max_rms_force_error_N": crit.max_rms_force_error_N,
-            "settle_s": crit.settle_s,
-            "residual_force_N": _f(peak),
-            "rms_force_error_N": _f(rms),
-            "passed": not problems,
-            "message": f"{self.span.name}: {msg}",
-        }
+        return verdict_dict(self.errors.verdict(self.span.name), self.span.index)
+
+
+def verdict_dict(v: Any, segment_index: int | None) -> dict[str, Any]:
+    """A rig.procedure.acceptance Verdict as the report's summary holds it."""
+    crit = v.criterion
+    return {
+        "criterion": crit.describe(),
+        "segment": v.segment,
+        "segment_index": segment_index,
+        "max_residual_force_N": crit.max_residual_force_N,
+        "max_rms_force_error_N": crit.max_rms_force_error_N,
+        "max_raw_half_peak_to_peak_N": crit.max_raw_half_peak_to_peak_N,
+        "max_hf_rms_N": crit.max_hf_rms_N,
+        "no_oscillation": crit.no_oscillation,
+        "oscillation_threshold_N": crit.oscillation_threshold_N,
+        "settle_s": crit.settle_s,
+        "residual_force_N": _f(v.residual_force_N),
+        "rms_force_error_N": _f(v.rms_force_error_N),
+        "raw_half_peak_to_peak_N": _f(v.raw_half_peak_to_peak_N),
+        "hf_rms_N": _f(v.hf_rms_N),
+        "hf_band_low_Hz": _f(v.band_low_Hz),
+        "oscillating": v.oscillating,
+        "oscillation_frequency_Hz": _f(v.oscillation_Hz),
+        "passed": v.passed,
+        "message": v.message,
+    }

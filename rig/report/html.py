@@ -25,6 +25,8 @@ td.num { text-align: right; font-variant-numeric: tabular-nums; }
 .warn { background: #fff4d6; border-left: 4px solid #e6a700; padding: .5em 1em; }
 .error { background: #fde2e1; border-left: 4px solid #b71c1c; padding: .5em 1em; }
 .muted { color: #777; }
+.oscillation { background: #fde2e1; border: 2px solid #b71c1c; color: #b71c1c; padding: .5em 1em; }
+.oscillation table { color: #222; }
 figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: .85em; color: #555; }
@@ -133,7 +135,55 @@ def key_figures(seg: Mapping[str, Any]) -> str:
     for key, label, scale, unit in KEY_FIGURES.get(seg["kind"], []) + DEFAULT_FIGURES[1:]:
         v = fig.get(key)
         parts.append(f"{label} {fmt(None if v is None else v * scale)} {unit}".rstrip())
+    if "hf_rms_N" in fig:
+        parts.append(f"raw ± {fmt(fig.get('raw_half_peak_to_peak_N'))} N")
+        parts.append(f"rms above {fmt(fig.get('hf_band_low_Hz'))} Hz {fmt(fig.get('hf_rms_N'))} N")
+    if seg.get("oscillating"):
+        parts.append(f"OSCILLATES at {fmt(fig.get('oscillation_frequency_Hz'))} Hz")
     return "; ".join(parts)
+
+
+def oscillation_text(o: Mapping[str, Any], with_test: bool = True) -> str:
+    """One flagged segment in words: where, at what frequency, how strong, against what."""
+    where = (
+        f"{o['test_name']}: segment {o['segment_index']} ({o['segment']})"
+        if with_test
+        else (f"segment {o['segment_index']} ({o['segment']})")
+    )
+    return (
+        f"{where} oscillates at {fmt(o['frequency_Hz'])} Hz: rms of F - Fc above {fmt(o['hf_band_low_Hz'])} Hz "
+        f"{fmt(o['hf_rms_N'])} N > {fmt(o['threshold_N'])} N, "
+        f"raw half peak-to-peak {fmt(o['raw_half_peak_to_peak_N'])} N ({o['window']})"
+    )
+
+
+def oscillation_block(flagged: Sequence[Mapping[str, Any]]) -> str:
+    """The red block at the top of the report: every oscillating segment, with its frequency."""
+    out = ['<section id="oscillation" class="oscillation">']
+    out.append(f"<h2>Oscillation: {len(flagged)} segment(s)</h2>")
+    out.append(
+        "<p>The force loop oscillated in these segments. A residual read from the cycle-averaged wave hides "
+        "this; a scope on the rig shows it. Their other figures do not describe a working loop.</p>"
+    )
+    out.append(
+        table(
+            ["test", "segment", "frequency (Hz)", "rms above band (N)", "band from (Hz)", "raw ± (N)", "window"],
+            [
+                [
+                    o["test_name"],
+                    f"{o['segment_index']}: {o['segment']}",
+                    o["frequency_Hz"],
+                    o["hf_rms_N"],
+                    o["hf_band_low_Hz"],
+                    o["raw_half_peak_to_peak_N"],
+                    o["window"],
+                ]
+                for o in flagged
+            ],
+        )
+    )
+    out.append("</section>")
+    return "\n".join(out)
 
 
 def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
@@ -151,6 +201,21 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
         )
     for n in t["notes"]:
         out.append(f'<p class="muted">{esc(n)}</p>')
+    for s in t["segments"]:
+        if s.get("oscillating"):
+            fig = s["figures"]
+            o = {
+                "test_name": "",
+                "segment": s["name"],
+                "segment_index": s["index"],
+                "frequency_Hz": fig.get("oscillation_frequency_Hz"),
+                "hf_rms_N": fig.get("hf_rms_N"),
+                "hf_band_low_Hz": fig.get("hf_band_low_Hz"),
+                "threshold_N": fig.get("oscillation_threshold_N"),
+                "raw_half_peak_to_peak_N": fig.get("raw_half_peak_to_peak_N"),
+                "window": s["info"].get("oscillation_window", ""),
+            }
+            out.append(f'<p class="oscillation">{esc(oscillation_text(o, with_test=False))}</p>')
     what = {
         k: run.get(k)
         for k in (
@@ -193,7 +258,10 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
                 "; ".join(s["notes"]),
             ]
         )
-        cls.append(["", "", "", "", "", "", "", "warn" if s["notes"] else ""])
+        if s.get("oscillating"):
+            cls.append(["fail"] * 8)
+        else:
+            cls.append(["", "", "", "", "", "", "", "warn" if s["notes"] else ""])
     out.append(
         table(["#", "segment", "kind", "start (s)", "duration (s)", "speed comp.", "key figures", "notes"], rows, cls)
     )
@@ -208,13 +276,24 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
         out.append("<h3>Acceptance</h3>")
         out.append(
             table(
-                ["criterion", "segment", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"],
+                [
+                    "criterion",
+                    "segment",
+                    "measured |F - Fc| (N)",
+                    "measured rms (N)",
+                    "raw ± (N)",
+                    "rms above band (N)",
+                    "result",
+                    "message",
+                ],
                 [
                     [
                         v["criterion"],
                         v["segment"],
                         v["residual_force_N"],
                         v["rms_force_error_N"],
+                        v["raw_half_peak_to_peak_N"],
+                        v["hf_rms_N"],
                         verdict_cell(v["passed"]),
                         v["message"],
                     ]
@@ -274,11 +353,15 @@ def page(
         f"{acc['criteria']} criteria passed. Made by {esc(data['report']['generator'])} from the logs alone: "
         "regenerating it from the same logs gives the same report.</p>"
     )
+    flagged = data["oscillation"]["flagged"]
+    if flagged:
+        out.append(oscillation_block(flagged))
     out.append(
         "<nav><ul>"
         + "".join(
             f'<li><a href="#{a}">{esc(b)}</a></li>'
             for a, b in (
+                *((("oscillation", "Oscillation"),) if flagged else ()),
                 ("inputs", "Inputs"),
                 ("campaign", "Campaign beside the paper"),
                 ("pairs", "Speed compensation pairs"),
@@ -376,6 +459,8 @@ def page(
             v["criterion"],
             v["residual_force_N"],
             v["rms_force_error_N"],
+            v["raw_half_peak_to_peak_N"],
+            v["hf_rms_N"],
             verdict_cell(v["passed"]),
             v["message"],
         ]
@@ -383,7 +468,8 @@ def page(
         for v in t["acceptance"]
     ]
     if rows:
-        out.append(table(["test", "criterion", "measured |F - Fc| (N)", "measured rms (N)", "result", "message"], rows))
+        head = ["test", "criterion", "measured |F - Fc| (N)", "measured rms (N)", "raw ± (N)", "rms above band (N)"]
+        out.append(table([*head, "result", "message"], rows))
     else:
         out.append('<p class="muted">No procedure in these logs states acceptance limits.</p>')
     out.append("</section>")

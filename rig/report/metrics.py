@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.procedure.acceptance import Verdict
 from rig.report import analyses as an
 from rig.report.accumulators import EnvelopeSet, Trace
 from rig.report.detect import _oscillation, detect_spans
@@ -192,6 +193,7 @@ def _fill_from_signals(span: Span, s: Survey) -> Span:
         span.planned_duration_s,
         span.source,
         span.segment,
+        f,
     )
 
 
@@ -272,6 +274,7 @@ def analyse_log(
             win = an.steady_window(sp, f, cycles, taper, log_end)
             if win is not None:
                 analyses.append((k, "sine", an.SineAnalysis(sp, f, win, area, truth_flow)))
+                analyses.append((k, "oscillation", an.OscillationAnalysis(sp, win[0], win[1], f, f)))
         elif sp.kind == "ramp":
             after = an.RAMP_AFTER_DEFAULT_S
             nxt = spans[k + 1] if k + 1 < len(spans) else None
@@ -289,25 +292,17 @@ def analyse_log(
             )
         elif sp.kind == "sweep":
             analyses.append((k, "sweep", an.SweepAnalysis(sp, rate)))
+        if not any(kk == k and what == "oscillation" for kk, what, _ in analyses):
+            end = min(sp.t_end_s, log_end)
+            analyses.append((k, "oscillation", an.OscillationAnalysis(sp, sp.t_start_s, end, sp.test_frequency_Hz)))
     checks: list[an.CriterionCheck] = []
     not_run: list[dict[str, Any]] = []
     for crit in proc.acceptance if proc is not None else ():
         targets = [sp for sp in spans if crit.segment is None or sp.name == crit.segment]
         if not targets:
-            not_run.append(
-                {
-                    "criterion": crit.describe(),
-                    "segment": crit.segment or "",
-                    "segment_index": None,
-                    "max_residual_force_N": crit.max_residual_force_N,
-                    "max_rms_force_error_N": crit.max_rms_force_error_N,
-                    "settle_s": crit.settle_s,
-                    "residual_force_N": None,
-                    "rms_force_error_N": None,
-                    "passed": False,
-                    "message": f"segment {crit.segment!r} did not run",
-                }
-            )
+            why = f"segment {crit.segment!r} did not run"
+            missing = Verdict(crit, crit.segment or "", math.nan, math.nan, False, why)
+            not_run.append(an.verdict_dict(missing, None))
         checks.extend(an.CriterionCheck(crit, sp) for sp in targets)
 
     windows = sorted((w for _, _, a in analyses for w in a.windows()), key=lambda w: w.t_a)

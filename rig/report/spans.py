@@ -39,10 +39,20 @@ class Span:
     planned_duration_s: float | None
     source: str  # events | procedure | signals
     segment: Any = field(default=None, compare=False, repr=False)  # rebuilt rig.procedure segment
+    max_frequency_Hz: float | None = None  # highest commanded frequency (segment event), None if unknown
 
     @property
     def duration_s(self) -> float:
         return self.t_end_s - self.t_start_s
+
+    @property
+    def test_frequency_Hz(self) -> float | None:
+        """Highest commanded frequency: the segment event's, else the sine's or the rebuilt segment's."""
+        seg_f = getattr(self.segment, "max_frequency_Hz", None)
+        for f in (self.max_frequency_Hz, self.parameters.get("frequency_Hz"), seg_f):
+            if isinstance(f, (int, float)) and not isinstance(f, bool) and math.isfinite(f):
+                return float(f)
+        return None
 
     @property
     def completed(self) -> bool:
@@ -177,6 +187,7 @@ def spans_from_events(events: Sequence[Event], procedure: ProcedureInfo | None, 
             else (float(seg.duration_s) if seg is not None else None)
         )
         comp = d.get("speed_compensation")
+        f_max = d.get("max_frequency_Hz")
         spans.append(
             Span(
                 index,
@@ -189,6 +200,7 @@ def spans_from_events(events: Sequence[Event], procedure: ProcedureInfo | None, 
                 planned_f,
                 "events",
                 seg,
+                float(f_max) if isinstance(f_max, (int, float)) and not isinstance(f_max, bool) else None,
             )
         )
     return spans
@@ -214,6 +226,7 @@ def spans_from_boundaries(
                 float(seg.duration_s),
                 source,
                 seg,
+                float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0),
             )
         )
     return spans

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.report.analyses import oscillating
 from rig.report.collect import InputFailure
 from rig.report.metrics import SpanResult, TestResult
 from rig.report.pairing import Pair, compensation_on
@@ -57,8 +58,26 @@ def segment_dict(sr: SpanResult) -> dict[str, Any]:
         "source": sp.source,
         "parameters": dict(sp.parameters),
         "figures": dict(sr.figures),
+        "oscillating": oscillating(sr.figures),
         "info": dict(sr.info),
         "notes": list(sr.notes),
+    }
+
+
+def flagged_segment(t: TestResult, sr: SpanResult) -> dict[str, Any]:
+    """One oscillating segment, as the report's top lists it."""
+    fig = sr.figures
+    return {
+        "test": t.slug,
+        "test_name": t.name,
+        "segment": sr.span.name,
+        "segment_index": sr.span.index,
+        "frequency_Hz": fig.get("oscillation_frequency_Hz"),
+        "hf_rms_N": fig.get("hf_rms_N"),
+        "hf_band_low_Hz": fig.get("hf_band_low_Hz"),
+        "threshold_N": fig.get("oscillation_threshold_N"),
+        "raw_half_peak_to_peak_N": fig.get("raw_half_peak_to_peak_N"),
+        "window": sr.info.get("oscillation_window", ""),
     }
 
 
@@ -72,6 +91,7 @@ def test_dict(t: TestResult) -> dict[str, Any]:
         "notes": list(t.notes),
         "segment_source": t.segment_source,
         "segments": [segment_dict(s) for s in t.spans],
+        "oscillating_segments": [s.span.index for s in t.spans if oscillating(s.figures)],
         "acceptance": t.acceptance,
         "acceptance_passed": all(passed) if passed else None,
         "events_total": t.events_total,
@@ -92,6 +112,7 @@ def summary(
     """The whole report as one JSON-ready dict."""
     verdicts = [v for t in tests for v in t.acceptance]
     n_pass = sum(1 for v in verdicts if v["passed"])
+    flagged = [flagged_segment(t, s) for t in tests for s in t.spans if oscillating(s.figures)]
     return plain(
         {
             "report": {"format": REPORT_FORMAT, "format_version": REPORT_FORMAT_VERSION, "generator": generator},
@@ -101,6 +122,7 @@ def summary(
             "pairs": [p.as_dict() for p in pairs],
             "unpaired": [{"test": t.slug, "segment": s.span.name, "segment_index": s.span.index} for t, s in unpaired],
             "paper": list(paper_rows),
+            "oscillation": {"segments_flagged": len(flagged), "flagged": flagged},
             "acceptance": {
                 "criteria": len(verdicts),
                 "passed": n_pass,
@@ -192,6 +214,15 @@ def acceptance_csv(data: Mapping[str, Any]) -> str:
         "residual_force_N",
         "max_rms_force_error_N",
         "rms_force_error_N",
+        "max_raw_half_peak_to_peak_N",
+        "raw_half_peak_to_peak_N",
+        "max_hf_rms_N",
+        "hf_rms_N",
+        "hf_band_low_Hz",
+        "no_oscillation",
+        "oscillation_threshold_N",
+        "oscillating",
+        "oscillation_frequency_Hz",
         "settle_s",
         "passed",
         "message",

@@ -124,7 +124,9 @@ class StreamReader(threading.Thread):
             return
         if item.kind == "segment":
             data = item.data or {}
-            self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s)
+            f_max = data.get("max_frequency_Hz")
+            f_max = float(f_max) if isinstance(f_max, (int, float)) and not isinstance(f_max, bool) else None
+            self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s, f_max)
             self._seg_start = item.time_s
             index = int(data.get("index", self.segment))
             rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) else None
@@ -244,6 +246,10 @@ class RunRecording:
                                     "message": v.message,
                                     "residual_force_N": v.residual_force_N,
                                     "rms_force_error_N": v.rms_force_error_N,
+                                    "raw_half_peak_to_peak_N": v.raw_half_peak_to_peak_N,
+                                    "hf_rms_N": v.hf_rms_N,
+                                    "oscillating": v.oscillating,
+                                    "oscillation_Hz": v.oscillation_Hz,
                                 }
                                 for v in verdicts
                             ],
