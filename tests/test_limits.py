@@ -216,3 +216,114 @@ def test_level_detector_matches_a_reference(values, persistence):
     for v in values:
         run = run + 1 if abs(v) > 100.0 else 0
         assert bool(chk.check(row(force=v), State.RUNNING)) == (run == persistence)
+
+
+# -- the oscillation detector --------------------------------------------------------------------------
+RATE = 1000.0
+
+
+def osc(**kw) -> DetectorSpec:
+    return DetectorSpec("osc", "stop", kind="oscillation", **{"abs_max": 300.0, **kw})
+
+
+def error_rows(e: np.ndarray) -> list[np.ndarray]:
+    """Rows whose force_command - force is ``e`` (the tracking error the detector watches)."""
+    return [row(force_command=20000.0 + x, force=20000.0) for x in e]
+
+
+def first_firing(chk: LimitChecker, rows: list[np.ndarray], state: State = State.RUNNING) -> int | None:
+    for k, r in enumerate(rows):
+        if chk.check(r, state):
+            return k
+    return None
+
+
+def test_the_demonstrator_watches_force_oscillation_and_stops():
+    (d,) = [d for d in limits_config(load_config()).detector if d.kind == "oscillation"]
+    assert (d.channel, d.action, d.band_low_Hz, d.band_factor) == ("force_error", "stop", 30.0, 5.0)
+    assert 0.05 <= d.window_s <= 0.5 and 100.0 < d.abs_max < 2400.0
+
+
+def test_a_limit_cycle_fires_within_the_window_and_names_its_frequency():
+    t = np.arange(2000) / RATE
+    e = np.where(t >= 0.5, 1000.0 * np.sin(2 * np.pi * 78.0 * t), 0.0)  # 707 N rms from 0.5 s
+    chk = LimitChecker([osc(window_s=0.2)], rate_Hz=RATE)
+    k = first_firing(chk, error_rows(e))
+    assert k is not None and 500 < k <= 500 + 200
+    chk.reset()
+    rows = error_rows(e)
+    for r in rows[:k]:
+        chk.check(r, State.RUNNING)
+    (f,) = chk.check(rows[k], State.RUNNING)
+    assert f.kind == "oscillation" and f.channel == "force_error" and f.threshold == 300.0 and f.value > 300.0
+    assert f.frequency_Hz == pytest.approx(78.0, abs=5.0) and f.as_data()["frequency_Hz"] == f.frequency_Hz
+    assert "oscillates at about 80 Hz" in f.message and "in each 0.05 s of the last 0.2 s" in f.message
+
+
+def test_content_below_the_band_and_a_large_slow_error_do_not_fire():
+    t = np.arange(3000) / RATE
+    e = 20000.0 * np.sin(2 * np.pi * 2.0 * t) + 600.0 * np.sin(2 * np.pi * 12.0 * t)
+    chk = LimitChecker([osc()], rate_Hz=RATE)
+    assert first_firing(chk, error_rows(e)) is None
+    assert chk.last_values()[0] < 50.0
+
+
+def test_the_band_follows_the_test_frequency_and_restarts_without_a_transient():
+    t = np.arange(3000) / RATE
+    e = 5000.0 * np.sin(2 * np.pi * 20.0 * t) + 800.0 * np.sin(2 * np.pi * 60.0 * t + 1.0)
+    chk = LimitChecker([osc()], rate_Hz=RATE)
+    assert first_firing(chk, error_rows(e)) is not None  # read as a hold: 20 and 60 Hz pass 30 Hz
+    chk = LimitChecker([osc()], rate_Hz=RATE)
+    chk.set_test_frequency(20.0)  # a 20 Hz test: its band starts at 100 Hz
+    assert chk.band_Hz("osc") == 100.0
+    assert first_firing(chk, error_rows(e)) is None
+    # back to a hold mid-way through a 20 kN error swinging at 2 Hz: the filter restarts settled
+    slow = error_rows(20000.0 * np.sin(2 * np.pi * 2.0 * t))
+    chk = LimitChecker([osc()], rate_Hz=RATE)
+    chk.set_test_frequency(20.0)
+    assert first_firing(chk, slow[:1100]) is None
+    chk.set_test_frequency(0.0)
+    assert first_firing(chk, slow[1100:]) is None
+
+
+def test_a_band_above_nyquist_watches_nothing():
+    t = np.arange(1000) / RATE
+    chk = LimitChecker([osc()], rate_Hz=RATE)
+    chk.set_test_frequency(100.0)  # 500 Hz > 0.9 x 500 Hz
+    assert first_firing(chk, error_rows(3000.0 * np.sin(2 * np.pi * 470.0 * t))) is None
+
+
+def test_not_a_number_restarts_it_and_states_restrict_it():
+    t = np.arange(1500) / RATE
+    e = 1000.0 * np.sin(2 * np.pi * 78.0 * t)
+    e[600] = math.nan
+    chk = LimitChecker([osc(window_s=0.1)], rate_Hz=RATE)
+    rows = error_rows(e)
+    fired = [k for k in range(650) if chk.check(rows[k], State.RUNNING)]
+    assert fired and fired[-1] < 600  # fired before the NaN, then not again
+    assert chk.last_values()[0] == 0.0  # restarted, settling
+    assert first_firing(chk, rows[650:]) is not None  # and watching again
+    chk = LimitChecker([osc(states=("running",))], rate_Hz=RATE)
+    assert first_firing(chk, rows[:600], State.READY) is None
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('name = "x"\nkind = "oscillation"\naction = "stop"', "needs abs_max"),
+        ('name = "x"\nkind = "oscillation"\nabs_max = 300.0\nhigh = 5.0\naction = "stop"', "leave low and high out"),
+        ('name = "x"\nkind = "oscillation"\nabs_max = 300.0\nwindow_s = 0.0\naction = "stop"', "window_s"),
+        ('name = "x"\nkind = "oscillation"\nabs_max = 300.0\nband_low_Hz = -1.0\naction = "stop"', "band_low_Hz"),
+        ('name = "x"\nchannel = "p1"\nhigh = 1.0\nwindow_s = 0.5\naction = "trip"', "only apply to oscillation"),
+    ],
+)
+def test_bad_oscillation_tables_are_refused(table, message):
+    with pytest.raises(ConfigError, match="limits.detector") as info:
+        parse_config(_with_extra(table), "demo.toml")
+    assert message in str(info.value)
+
+
+def test_an_oscillation_detector_needs_the_control_rate():
+    with pytest.raises(ConfigError, match="needs the control rate"):
+        LimitChecker([osc()])
+    assert LimitChecker.from_config(load_config()).band_Hz("force_oscillation") == 30.0

@@ -17,7 +17,7 @@ from rig.channels import CONTROL_INDEX
 from rig.config.schema import MAX_ITEMS, q
 from rig.errors import ConfigError
 
-KINDS: tuple[str, ...] = ("level", "validity", "stale", "tracking", "overrun", "status")
+KINDS: tuple[str, ...] = ("level", "validity", "stale", "tracking", "overrun", "status", "oscillation")
 ACTIONS: tuple[str, ...] = ("indicate", "hold", "stop", "trip")  # in rising severity
 SEVERITY: dict[str, int] = {a: i for i, a in enumerate(ACTIONS)}
 # The supervisor's state labels (rig.supervisor.lifecycle.State, in code order; a test holds the
@@ -36,7 +36,20 @@ STATE_LABELS: tuple[str, ...] = (
 
 # The tracking detector looks at a channel the row does not hold: force_command - force.
 FORCE_ERROR = "force_error"
-DEFAULT_CHANNEL = {"stale": "seq", "tracking": FORCE_ERROR, "overrun": "period", "status": ""}
+DEFAULT_CHANNEL = {
+    "stale": "seq",
+    "tracking": FORCE_ERROR,
+    "overrun": "period",
+    "status": "",
+    "oscillation": FORCE_ERROR,
+}
+# the oscillation detector's defaults (rig.supervisor.limits; rig.analysis.oscillation is its offline form)
+BAND_LOW_HZ = 30.0
+BAND_FACTOR = 5.0
+WINDOW_S = 0.2
+WINDOW_SECTIONS = 4
+MAX_WINDOW_S = 10.0
+MAX_BAND_HZ = 1e5  # far above any control rate's Nyquist frequency
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 MAX_NAME_CHARS = 64
 INF = math.inf
@@ -54,12 +67,21 @@ class DetectorSpec:
         choices=ACTIONS,
     )
     kind: str = q(
-        "", "level, validity, stale, tracking, overrun or status (see the module)", choices=KINDS, default="level"
+        "",
+        "level, validity, stale, tracking, overrun, status or oscillation (rig.supervisor.limits)",
+        choices=KINDS,
+        default="level",
     )
     channel: str = q("", "Control channel watched (rig.channels); thresholds are in its unit", default="")
     low: float = q("channel unit", "Fires below this (validity: low end of the transducer range)", default=-INF)
     high: float = q("channel unit", "Fires above this (validity: high end of the transducer range)", default=INF)
-    abs_max: float = q("channel unit", "Fires when |value| exceeds this", lo=0.0, lo_open=True, default=INF)
+    abs_max: float = q(
+        "channel unit",
+        "Fires when |value| exceeds this (oscillation: when the high-frequency rms of every part of the window does)",
+        lo=0.0,
+        lo_open=True,
+        default=INF,
+    )
     persistence_cycles: int = q("cycles", "Consecutive violating cycles before it fires", 1, 1_000_000, default=1)
     stuck_cycles: int = q(
         "cycles", "validity: value unchanged this many cycles counts as stuck (0 off)", 0, 1_000_000, default=0
@@ -73,6 +95,33 @@ class DetectorSpec:
         default=INF,
     )
     status_mask: int = q("", "status: Sample.status bits that fire it (rig.backend STATUS_*)", 0, 2**31 - 1, default=0)
+    band_low_Hz: float = q(
+        "Hz",
+        "oscillation: lowest edge of the high-pass band (above 0.9 x Nyquist it watches nothing)",
+        0.0,
+        MAX_BAND_HZ,
+        lo_open=True,
+        default=BAND_LOW_HZ,
+    )
+    band_factor: float = q(
+        "",
+        "oscillation: the band starts at this multiple of the running segment's highest commanded "
+        "frequency when that is above band_low_Hz",
+        0.0,
+        100.0,
+        default=BAND_FACTOR,
+    )
+    window_s: float = q(
+        "s", "oscillation: length of the moving rms window", 0.0, MAX_WINDOW_S, lo_open=True, default=WINDOW_S
+    )
+    window_sections: int = q(
+        "",
+        "oscillation: the window is cut into this many equal parts and every part's rms must pass abs_max, "
+        "so a single transient (a step of force) is not taken for a sustained oscillation",
+        1,
+        50,
+        default=WINDOW_SECTIONS,
+    )
     states: tuple[str, ...] = q(
         "", "Supervisor states in which it is checked (empty: all)", choices=STATE_LABELS, default=()
     )
@@ -108,6 +157,22 @@ class DetectorSpec:
             raise ConfigError(f"{where}: a status detector needs status_mask (bits of Sample.status)")
         if self.kind != "validity" and (self.stuck_cycles or math.isfinite(self.max_step)):
             raise ConfigError(f"{where}: stuck_cycles and max_step only apply to validity detectors")
+        if self.kind == "oscillation":
+            if not math.isfinite(self.abs_max):
+                raise ConfigError(f"{where}: an oscillation detector needs abs_max (the rms, channel unit)")
+            if math.isfinite(self.low) or math.isfinite(self.high):
+                raise ConfigError(
+                    f"{where}: an oscillation detector fires on its rms beyond abs_max; leave low and high out"
+                )
+        elif (self.band_low_Hz, self.band_factor, self.window_s, self.window_sections) != (
+            BAND_LOW_HZ,
+            BAND_FACTOR,
+            WINDOW_S,
+            WINDOW_SECTIONS,
+        ):
+            raise ConfigError(
+                f"{where}: band_low_Hz, band_factor, window_s and window_sections only apply to oscillation detectors"
+            )
 
     @property
     def threshold(self) -> float:

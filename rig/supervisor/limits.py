@@ -16,6 +16,15 @@ Kinds of detector:
   overrun   a control cycle longer than ``high`` seconds (channel ``period``); a lockstep run
             records the nominal period, so this one only fires when paced to the wall clock
   status    any of ``status_mask``'s bits set in the backend's Sample.status
+  oscillation  sustained oscillation: the channel (default force_error) after a causal 4th-order
+            Butterworth high-pass, its rms beyond ``abs_max`` in each of the ``window_sections``
+            parts of the last ``window_s`` (a single transient fills one or two parts). The
+            band starts at max(``band_low_Hz``, ``band_factor`` x the running segment's highest
+            commanded frequency; the supervisor tells the checker with set_test_frequency). On a
+            change of band (and after reset or a non-finite sample) the filter restarts from the
+            steady state of the current value and settles for WARM_PERIODS periods of the band
+            edge before its output enters the window; a band above 0.9 x Nyquist watches nothing.
+            The offline figure is rig.analysis.oscillation's (zero-phase, whole window)
 
 A detector fires once, on the cycle its condition has held for ``persistence_cycles``
 consecutive cycles, and again only after the condition has cleared. ``states`` restricts it to
@@ -30,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy import signal
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX
 from rig.config.limits import (
@@ -41,6 +51,7 @@ from rig.config.limits import (
     DetectorSpec,
     LimitsConfig,
 )
+from rig.errors import ConfigError
 from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
@@ -64,6 +75,9 @@ __all__ = [
 ]
 
 INF = math.inf
+FILTER_ORDER = 4  # the oscillation detector's Butterworth high-pass: two second-order sections
+MAX_BAND_FRACTION = 0.9  # of Nyquist: above it the oscillation detector watches nothing
+WARM_PERIODS = 4.0  # periods of the band edge a restarted filter settles before it counts (transient 1e-4)
 
 
 def limits_config(config: RigConfig) -> LimitsConfig:
@@ -82,9 +96,10 @@ class Firing:
     value: float
     threshold: float
     message: str
+    frequency_Hz: float | None = None  # oscillation: the strongest frequency in the window
 
     def as_data(self) -> dict[str, Any]:
-        return {
+        data: dict[str, Any] = {
             "limit": self.name,
             "kind": self.kind,
             "channel": self.channel,
@@ -92,6 +107,9 @@ class Firing:
             "value": self.value,
             "threshold": self.threshold,
         }
+        if self.frequency_Hz is not None:
+            data["frequency_Hz"] = self.frequency_Hz
+        return data
 
 
 def most_severe(firings: Sequence[Firing]) -> Firing | None:
@@ -101,6 +119,88 @@ def most_severe(firings: Sequence[Firing]) -> Firing | None:
         if best is None or SEVERITY[f.action] > SEVERITY[best.action]:
             best = f
     return best
+
+
+class _OscillationWindow:
+    """One oscillation detector's causal high-pass (DF2T sections at the control rate) and a ring of
+    its last ``window_s`` of output, cut into ``window_sections`` parts with their sums of squares."""
+
+    def __init__(self, spec: DetectorSpec, rate_Hz: float) -> None:
+        self.spec = spec
+        self.rate_Hz = rate_Hz
+        self.sections = spec.window_sections
+        self.part = max(1, round(spec.window_s * rate_Hz / self.sections))  # samples per section
+        self.ring = np.zeros(self.part * self.sections + 1)  # one more: the sample leaving the window
+        self.sums = np.zeros(self.sections)
+        self.band_Hz = math.nan
+        self.set_band(spec.band_low_Hz)
+
+    def set_band(self, band_Hz: float) -> None:
+        if band_Hz == self.band_Hz:
+            return
+        self.band_Hz = band_Hz
+        self.watching = band_Hz < MAX_BAND_FRACTION * 0.5 * self.rate_Hz
+        if self.watching:
+            self.sos = signal.butter(FILTER_ORDER, band_Hz, btype="highpass", fs=self.rate_Hz, output="sos")
+            self.zi = signal.sosfilt_zi(self.sos)
+            self.warm_cycles = math.ceil(WARM_PERIODS * self.rate_Hz / band_Hz)
+        self.restart()
+
+    def restart(self) -> None:
+        """Start again from the next finite value: filter at its steady state, window empty."""
+        self.ring[:] = 0.0
+        self.sums[:] = 0.0
+        self.pos = 0
+        self.filled = 0
+        self.fresh = True
+        self.rms = 0.0
+
+    def step(self, x: float) -> float:
+        """This cycle's value in; out the least rms of the window's sections (0 while the filter
+        settles, or when the band is above what the rate can show)."""
+        if not self.watching:
+            return 0.0
+        if not math.isfinite(x):
+            self.restart()
+            return 0.0
+        if self.fresh:
+            self.state = self.zi * x
+            self.warm = self.warm_cycles
+            self.fresh = False
+        y = x
+        for k in range(self.sos.shape[0]):
+            b0, b1, b2, _, a1, a2 = self.sos[k]
+            s1, s2 = self.state[k]
+            out = b0 * y + s1
+            self.state[k, 0] = b1 * y - a1 * out + s2
+            self.state[k, 1] = b2 * y - a2 * out
+            y = out
+        if self.warm > 0:
+            self.warm -= 1
+            return 0.0
+        n = self.ring.size
+        self.ring[self.pos] = y
+        # section i holds the samples pos - i*part - (part - 1) .. pos - i*part: each slides by one
+        for i in range(self.sections):
+            enter = self.ring[(self.pos - i * self.part) % n]
+            leave = self.ring[(self.pos - (i + 1) * self.part) % n]
+            self.sums[i] += enter * enter - leave * leave
+        self.pos = (self.pos + 1) % n
+        if self.pos == 0:  # once per window: sums again from the ring, no drift from the running sums
+            for i in range(self.sections):
+                idx = (-1 - i * self.part - np.arange(self.part)) % n
+                self.sums[i] = float(self.ring[idx] @ self.ring[idx])
+        self.filled = min(self.filled + 1, n - 1)
+        self.rms = math.sqrt(max(float(self.sums.min()), 0.0) / self.part)
+        return self.rms
+
+    def dominant_Hz(self) -> float | None:
+        """The strongest frequency above the band edge in the window (resolution 1 / window_s)."""
+        w = np.roll(self.ring, -self.pos)[1:]  # oldest first, the sample that left dropped
+        spec = np.abs(np.fft.rfft(w * np.hanning(w.size)))
+        freqs = np.fft.rfftfreq(w.size, 1.0 / self.rate_Hz)
+        band = freqs >= self.band_Hz
+        return float(freqs[band][int(np.argmax(spec[band]))]) if band.any() and spec[band].any() else None
 
 
 @dataclass
@@ -122,8 +222,17 @@ class _Arrays:
 class LimitChecker:
     """Checks every configured detector on one row per cycle; keeps their counters between cycles."""
 
-    def __init__(self, detectors: Sequence[DetectorSpec]) -> None:
+    def __init__(self, detectors: Sequence[DetectorSpec], rate_Hz: float | None = None) -> None:
+        """``rate_Hz``: the control rate, which the oscillation detectors' filters are discretised at."""
         specs = tuple(detectors)
+        osc = [j for j, d in enumerate(specs) if d.kind == "oscillation"]
+        if osc and (rate_Hz is None or not rate_Hz > 0.0):
+            raise ConfigError(
+                f"limits.detector {specs[osc[0]].name!r}: an oscillation detector needs the control rate "
+                f"(LimitChecker(..., rate_Hz={rate_Hz!r}))"
+            )
+        self._osc = {j: _OscillationWindow(specs[j], float(rate_Hz)) for j in osc}  # type: ignore[arg-type]
+        self._test_frequency_Hz = 0.0
         n_ch = len(CONTROL_CHANNELS)
         index = {**CONTROL_INDEX, FORCE_ERROR: n_ch}
         n = len(specs)
@@ -153,7 +262,7 @@ class LimitChecker:
 
     @classmethod
     def from_config(cls, config: RigConfig) -> LimitChecker:
-        return cls(limits_config(config).detector)
+        return cls(limits_config(config).detector, rate_Hz=config.control.rate_Hz)
 
     @property
     def detectors(self) -> tuple[DetectorSpec, ...]:
@@ -167,12 +276,37 @@ class LimitChecker:
         self._big = np.zeros(n, dtype=bool)
         self._same = np.zeros(n, dtype=np.int64)
         self._count = np.zeros(n, dtype=np.int64)
+        self._values = np.full(n, np.nan)
+        self.set_test_frequency(0.0)
+        for w in self._osc.values():
+            w.restart()
+
+    def set_test_frequency(self, frequency_Hz: float) -> None:
+        """The running segment's highest commanded frequency (0: none): the oscillation detectors'
+        band starts at max(band_low_Hz, band_factor x it). The supervisor calls it when a segment
+        starts and with 0 when the run ends; a change of band restarts the filter."""
+        f = float(frequency_Hz) if math.isfinite(frequency_Hz) and frequency_Hz > 0.0 else 0.0
+        self._test_frequency_Hz = f
+        for w in self._osc.values():
+            w.set_band(max(w.spec.band_low_Hz, w.spec.band_factor * f))
+
+    def band_Hz(self, name: str) -> float:
+        """The band edge an oscillation detector watches from now (for events and the UI)."""
+        for w in self._osc.values():
+            if w.spec.name == name:
+                return w.band_Hz
+        raise KeyError(name)
 
     def pending_cycles(self) -> np.ndarray:
         """Consecutive violating cycles per detector, in ``detectors`` order (0: clear; at or beyond
         ``persistence_cycles``: fired and still violated). A copy, safe to take from another thread
         (the loop replaces the array each cycle rather than changing it); the terminal UI shows it."""
         return self._count.copy()
+
+    def last_values(self) -> np.ndarray:
+        """Each detector's value on the last checked cycle, in ``detectors`` order: the channel's
+        value, or for an oscillation detector its windowed high-frequency rms (a copy)."""
+        return self._values.copy()
 
     def check(self, row: np.ndarray, state: State, status: int = 0) -> list[Firing]:
         """Check all detectors on this cycle's ``row`` (CONTROL_CHANNELS order); return those that fired."""
@@ -199,7 +333,13 @@ class LimitChecker:
         viol |= (a.stuck_cycles > 0) & (self._same >= a.stuck_cycles)
         if self._has_status:
             viol |= (a.status_mask & int(status)) != 0
+        if self._osc:
+            v = v.copy()
+            for j, w in self._osc.items():
+                v[j] = w.step(float(v[j]))
+                viol[j] = v[j] > a.specs[j].abs_max
         viol &= active
+        self._values = v
         self._count = np.where(viol, self._count + 1, 0)
         self._prev = v
         hits = np.flatnonzero(self._count == a.persistence)
@@ -214,6 +354,16 @@ class LimitChecker:
         n = d.persistence_cycles
         held = f" for {n} cycles" if n > 1 else ""
         ch = d.channel
+        if d.kind == "oscillation":
+            w = self._osc[j]
+            f = w.dominant_Hz()
+            at = f" at about {f:.0f} Hz" if f is not None else ""
+            part = w.part / w.rate_Hz
+            msg = (
+                f"{ch} oscillates{at}: rms above {w.band_Hz:g} Hz at least {value:.6g} in each {part:g} s "
+                f"of the last {w.sections * part:g} s, beyond {d.abs_max:g}{held}"
+            )
+            return Firing(d.name, d.kind, ch, d.action, value, d.abs_max, f"{d.name}: {msg} -> {d.action}", f)
         if d.kind == "status":
             value, thr = float(status), float(d.status_mask)
             msg = f"status bits 0x{status:x} include 0x{status & d.status_mask:x} (mask 0x{d.status_mask:x})"

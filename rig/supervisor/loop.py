@@ -202,7 +202,7 @@ class Supervisor:
         if timing_limits == "indicate":
             self.relaxed_limits = tuple(d.name for d in specs if d.kind == "overrun" and d.action != "indicate")
             specs = tuple(_indicating(d) for d in specs)
-        self.limits = LimitChecker(specs)
+        self.limits = LimitChecker(specs, rate_Hz=config.control.rate_Hz)
         self.law = law if law is not None else AdaptiveForceLaw.from_config(config)
         self.rate_Hz = float(config.control.rate_Hz)
         self.period_s = 1.0 / self.rate_Hz
@@ -664,6 +664,7 @@ class Supervisor:
             return
         info = stream.info[index]
         if entry[L_V2] < 0:  # a segment begins
+            self.limits.set_test_frequency(info.max_frequency_Hz)  # before this cycle's limits are checked
             self._event(
                 "segment",
                 f"segment {index}: {info.name} ({info.kind}, {info.duration_s:g} s)",
@@ -845,6 +846,7 @@ class Supervisor:
             "segments": len(segments),
         }
         self._event("run_end", f"run {run.status}: {run.reason}", data)
+        self.limits.set_test_frequency(0.0)
         self._run = None
         result = RunResult(
             run.status,
