@@ -2,8 +2,10 @@
 
 Each ``[[limits.detector]]`` table names a channel of the control row, a threshold and an
 action (indicate, hold, stop, trip), like a commercial controller's limit detectors. One
-object, :class:`LimitChecker`, checks all of them on each cycle's row with a handful of numpy
-operations and returns the detectors that fired, each naming itself, its value and threshold.
+object, :class:`LimitChecker`, checks all of them on each cycle's row in one compiled kernel
+over preallocated arrays (rig.supervisor.limits_kernel: about 1 us for the demonstrator's 33,
+bench/limits_speed.py) and returns the detectors that fired, each naming itself, its value and
+threshold; nothing is made on a cycle where nothing fires.
 
 Kinds of detector:
   level     the channel below ``low``, above ``high`` or beyond ``abs_max``
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -52,6 +54,7 @@ from rig.config.limits import (
     LimitsConfig,
 )
 from rig.errors import ConfigError
+from rig.supervisor import limits_kernel as lk
 from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
@@ -121,106 +124,29 @@ def most_severe(firings: Sequence[Firing]) -> Firing | None:
     return best
 
 
-class _OscillationWindow:
-    """One oscillation detector's causal high-pass (DF2T sections at the control rate) and a ring of
-    its last ``window_s`` of output, cut into ``window_sections`` parts with their sums of squares."""
+class _NoFirings(list):
+    """The one empty list :meth:`LimitChecker.check` returns when nothing fires (no list made per
+    cycle); shared, so it refuses to be changed."""
 
-    def __init__(self, spec: DetectorSpec, rate_Hz: float) -> None:
-        self.spec = spec
-        self.rate_Hz = rate_Hz
-        self.sections = spec.window_sections
-        self.part = max(1, round(spec.window_s * rate_Hz / self.sections))  # samples per section
-        self.ring = np.zeros(self.part * self.sections + 1)  # one more: the sample leaving the window
-        self.sums = np.zeros(self.sections)
-        self.band_Hz = math.nan
-        self.set_band(spec.band_low_Hz)
+    def _refuse(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("LimitChecker.check's shared empty result cannot be changed; copy it first")
 
-    def set_band(self, band_Hz: float) -> None:
-        if band_Hz == self.band_Hz:
-            return
-        self.band_Hz = band_Hz
-        self.watching = band_Hz < MAX_BAND_FRACTION * 0.5 * self.rate_Hz
-        if self.watching:
-            self.sos = signal.butter(FILTER_ORDER, band_Hz, btype="highpass", fs=self.rate_Hz, output="sos")
-            self.zi = signal.sosfilt_zi(self.sos)
-            self.warm_cycles = math.ceil(WARM_PERIODS * self.rate_Hz / band_Hz)
-        self.restart()
-
-    def restart(self) -> None:
-        """Start again from the next finite value: filter at its steady state, window empty."""
-        self.ring[:] = 0.0
-        self.sums[:] = 0.0
-        self.pos = 0
-        self.filled = 0
-        self.fresh = True
-        self.rms = 0.0
-
-    def step(self, x: float) -> float:
-        """This cycle's value in; out the least rms of the window's sections (0 while the filter
-        settles, or when the band is above what the rate can show)."""
-        if not self.watching:
-            return 0.0
-        if not math.isfinite(x):
-            self.restart()
-            return 0.0
-        if self.fresh:
-            self.state = self.zi * x
-            self.warm = self.warm_cycles
-            self.fresh = False
-        y = x
-        for k in range(self.sos.shape[0]):
-            b0, b1, b2, _, a1, a2 = self.sos[k]
-            s1, s2 = self.state[k]
-            out = b0 * y + s1
-            self.state[k, 0] = b1 * y - a1 * out + s2
-            self.state[k, 1] = b2 * y - a2 * out
-            y = out
-        if self.warm > 0:
-            self.warm -= 1
-            return 0.0
-        n = self.ring.size
-        self.ring[self.pos] = y
-        # section i holds the samples pos - i*part - (part - 1) .. pos - i*part: each slides by one
-        for i in range(self.sections):
-            enter = self.ring[(self.pos - i * self.part) % n]
-            leave = self.ring[(self.pos - (i + 1) * self.part) % n]
-            self.sums[i] += enter * enter - leave * leave
-        self.pos = (self.pos + 1) % n
-        if self.pos == 0:  # once per window: sums again from the ring, no drift from the running sums
-            for i in range(self.sections):
-                idx = (-1 - i * self.part - np.arange(self.part)) % n
-                self.sums[i] = float(self.ring[idx] @ self.ring[idx])
-        self.filled = min(self.filled + 1, n - 1)
-        self.rms = math.sqrt(max(float(self.sums.min()), 0.0) / self.part)
-        return self.rms
-
-    def dominant_Hz(self) -> float | None:
-        """The strongest frequency above the band edge in the window (resolution 1 / window_s)."""
-        w = np.roll(self.ring, -self.pos)[1:]  # oldest first, the sample that left dropped
-        spec = np.abs(np.fft.rfft(w * np.hanning(w.size)))
-        freqs = np.fft.rfftfreq(w.size, 1.0 / self.rate_Hz)
-        band = freqs >= self.band_Hz
-        return float(freqs[band][int(np.argmax(spec[band]))]) if band.any() and spec[band].any() else None
+    append = extend = insert = remove = pop = clear = sort = reverse = _refuse  # type: ignore[assignment]
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse  # type: ignore[assignment]
 
 
-@dataclass
-class _Arrays:
-    idx: np.ndarray
-    low: np.ndarray
-    high: np.ndarray
-    abs_max: np.ndarray
-    max_step: np.ndarray
-    stuck_cycles: np.ndarray
-    persistence: np.ndarray
-    check_nan: np.ndarray
-    check_unchanged: np.ndarray
-    status_mask: np.ndarray
-    active: np.ndarray  # (number of states, number of detectors)
-    specs: tuple[DetectorSpec, ...] = field(default_factory=tuple)
+NO_FIRINGS: list[Firing] = _NoFirings()
+KIND_CODE = {kind: code for code, kind in enumerate(KINDS)}  # rig.supervisor.limits_kernel K_* codes
 
 
 class LimitChecker:
-    """Checks every configured detector on one row per cycle; keeps their counters between cycles."""
+    """Checks every configured detector on one row per cycle; keeps their counters between cycles.
+
+    The detectors are laid out in preallocated arrays and checked by one compiled kernel
+    (rig.supervisor.limits_kernel): ``kernel(row, state_code, status, *arrays)`` returns how many
+    fired and writes their indices into ``fired``. :meth:`check` builds their Firing objects;
+    :meth:`check_code` is the kernel alone, for a compiled cycle that calls it with arrays.
+    """
 
     def __init__(self, detectors: Sequence[DetectorSpec], rate_Hz: float | None = None) -> None:
         """``rate_Hz``: the control rate, which the oscillation detectors' filters are discretised at."""
@@ -231,33 +157,45 @@ class LimitChecker:
                 f"limits.detector {specs[osc[0]].name!r}: an oscillation detector needs the control rate "
                 f"(LimitChecker(..., rate_Hz={rate_Hz!r}))"
             )
-        self._osc = {j: _OscillationWindow(specs[j], float(rate_Hz)) for j in osc}  # type: ignore[arg-type]
-        self._test_frequency_Hz = 0.0
+        self.rate_Hz = float(rate_Hz) if rate_Hz is not None else math.nan
+        self._specs = specs
+        n = len(specs)
         n_ch = len(CONTROL_CHANNELS)
         index = {**CONTROL_INDEX, FORCE_ERROR: n_ch}
-        n = len(specs)
-        active = np.zeros((len(State), n), dtype=bool)
+        ipar = np.zeros((n, lk.N_IPAR), dtype=np.int64)
+        fpar = np.zeros((n, lk.N_FPAR))
+        size = 0
         for j, d in enumerate(specs):
-            for s in State:
-                active[s.code, j] = not d.states or s.label in d.states
-        self._a = _Arrays(
-            idx=np.array([index.get(d.channel, 0) for d in specs], dtype=np.intp),
-            low=np.array([d.low if d.kind in ("level", "validity", "overrun") else -INF for d in specs]),
-            high=np.array([d.high if d.kind in ("level", "validity", "overrun") else INF for d in specs]),
-            abs_max=np.array([d.abs_max if d.kind in ("level", "tracking") else INF for d in specs]),
-            max_step=np.array([d.max_step for d in specs]),
-            stuck_cycles=np.array([d.stuck_cycles for d in specs], dtype=np.int64),
-            persistence=np.array([d.persistence_cycles for d in specs], dtype=np.int64),
-            check_nan=np.array([d.kind == "validity" for d in specs]),
-            check_unchanged=np.array([d.kind == "stale" for d in specs]),
-            status_mask=np.array([d.status_mask if d.kind == "status" else 0 for d in specs], dtype=np.int64),
-            active=active,
-            specs=specs,
-        )
-        self._ext = np.zeros(n_ch + 1)
-        self._fc = CONTROL_INDEX["force_command"]
-        self._f = CONTROL_INDEX["force"]
-        self._has_status = bool(np.any(self._a.status_mask))
+            ipar[j, lk.I_CH] = index.get(d.channel, 0)
+            ipar[j, lk.I_KIND] = KIND_CODE[d.kind]
+            ipar[j, lk.I_PERSIST] = d.persistence_cycles
+            ipar[j, lk.I_STUCK] = d.stuck_cycles
+            ipar[j, lk.I_MASK] = d.status_mask if d.kind == "status" else 0
+            ipar[j, lk.I_STATES] = sum(1 << s.code for s in State if not d.states or s.label in d.states)
+            ipar[j, lk.I_NAN] = d.kind == "validity"
+            ipar[j, lk.I_UNCHANGED] = d.kind == "stale"
+            ranged = d.kind in ("level", "validity", "overrun")
+            fpar[j, lk.F_LOW] = d.low if ranged else -INF
+            fpar[j, lk.F_HIGH] = d.high if ranged else INF
+            fpar[j, lk.F_ABS] = d.abs_max if d.kind in ("level", "tracking", "oscillation") else INF
+            fpar[j, lk.F_STEP] = d.max_step
+            if d.kind == "oscillation":
+                part = max(1, round(d.window_s * self.rate_Hz / d.window_sections))
+                ipar[j, lk.I_PART] = part
+                ipar[j, lk.I_SECTIONS] = d.window_sections
+                ipar[j, lk.I_RING] = size
+                size += part * d.window_sections + 1
+                ipar[j, lk.I_SUMS] = size
+                size += d.window_sections
+        self.ipar, self.fpar = ipar, fpar
+        self.istate = np.zeros((n, lk.N_ISTATE), dtype=np.int64)
+        self.fstate = np.zeros((n, lk.N_FSTATE))
+        self.buf = np.zeros(size)  # the oscillation detectors' rings and section sums
+        self.fired = np.zeros(max(n, 1), dtype=np.int64)
+        self.kernel = lk.check_kernel
+        self.arrays = (self.ipar, self.fpar, self.istate, self.fstate, self.buf, self.fired)
+        self._osc = tuple(osc)
+        self._band = dict.fromkeys(osc, math.nan)
         self.reset()
 
     @classmethod
@@ -266,102 +204,93 @@ class LimitChecker:
 
     @property
     def detectors(self) -> tuple[DetectorSpec, ...]:
-        return self._a.specs
+        return self._specs
 
     def reset(self) -> None:
         """Forget counters and previous values (a fresh run)."""
-        n = len(self._a.specs)
-        self._prev = np.full(n, np.nan)
-        self._delta = np.full(n, np.nan)
-        self._big = np.zeros(n, dtype=bool)
-        self._same = np.zeros(n, dtype=np.int64)
-        self._count = np.zeros(n, dtype=np.int64)
-        self._values = np.full(n, np.nan)
+        self.istate[:] = 0
+        self.fstate[:] = 0.0
+        for col in (lk.S_PREV, lk.S_DELTA, lk.S_DELTA_BEFORE, lk.S_VALUE):
+            self.fstate[:, col] = np.nan
+        for j in self._osc:
+            self._band[j] = math.nan  # designed again, and restarted, by set_test_frequency
         self.set_test_frequency(0.0)
-        for w in self._osc.values():
-            w.restart()
 
     def set_test_frequency(self, frequency_Hz: float) -> None:
         """The running segment's highest commanded frequency (0: none): the oscillation detectors'
         band starts at max(band_low_Hz, band_factor x it). The supervisor calls it when a segment
         starts and with 0 when the run ends; a change of band restarts the filter."""
         f = float(frequency_Hz) if math.isfinite(frequency_Hz) and frequency_Hz > 0.0 else 0.0
-        self._test_frequency_Hz = f
-        for w in self._osc.values():
-            w.set_band(max(w.spec.band_low_Hz, w.spec.band_factor * f))
+        for j in self._osc:
+            d = self._specs[j]
+            band = max(d.band_low_Hz, d.band_factor * f)
+            if band != self._band[j]:
+                self._design(j, band)
+
+    def _design(self, j: int, band_Hz: float) -> None:
+        """Detector j's high-pass for a band from ``band_Hz`` (a Python call, at a segment start)."""
+        self._band[j] = band_Hz
+        watching = band_Hz < MAX_BAND_FRACTION * 0.5 * self.rate_Hz
+        self.ipar[j, lk.I_WATCH] = watching
+        if watching:
+            sos = signal.butter(FILTER_ORDER, band_Hz, btype="highpass", fs=self.rate_Hz, output="sos")
+            zi = signal.sosfilt_zi(sos)
+            for k in range(lk.N_SECTIONS_SOS):
+                b0, b1, b2, _, a1, a2 = sos[k]
+                self.fpar[j, lk.F_SOS + 5 * k : lk.F_SOS + 5 * k + 5] = (b0, b1, b2, a1, a2)
+                self.fpar[j, lk.F_ZI + 2 * k : lk.F_ZI + 2 * k + 2] = zi[k]
+            self.ipar[j, lk.I_WARM] = math.ceil(WARM_PERIODS * self.rate_Hz / band_Hz)
+        lk.restart_oscillation(j, self.ipar, self.istate, self.buf)
 
     def band_Hz(self, name: str) -> float:
         """The band edge an oscillation detector watches from now (for events and the UI)."""
-        for w in self._osc.values():
-            if w.spec.name == name:
-                return w.band_Hz
+        for j in self._osc:
+            if self._specs[j].name == name:
+                return self._band[j]
         raise KeyError(name)
 
     def pending_cycles(self) -> np.ndarray:
         """Consecutive violating cycles per detector, in ``detectors`` order (0: clear; at or beyond
-        ``persistence_cycles``: fired and still violated). A copy, safe to take from another thread
-        (the loop replaces the array each cycle rather than changing it); the terminal UI shows it."""
-        return self._count.copy()
+        ``persistence_cycles``: fired and still violated). A copy: from another thread (the terminal
+        UI) each count is whole, though two detectors may come from neighbouring cycles."""
+        return self.istate[:, lk.S_COUNT].copy()
 
     def last_values(self) -> np.ndarray:
         """Each detector's value on the last checked cycle, in ``detectors`` order: the channel's
-        value, or for an oscillation detector its windowed high-frequency rms (a copy)."""
-        return self._values.copy()
+        value, or for an oscillation detector the least rms of its window's sections (a copy)."""
+        return self.fstate[:, lk.S_VALUE].copy()
+
+    def check_code(self, row: np.ndarray, state_code: int, status: int = 0) -> int:
+        """The kernel alone: check this cycle's ``row`` (float64, CONTROL_CHANNELS order) in the state
+        of code ``state_code``; returns how many fired, their indices in ``fired[:n]``."""
+        return self.kernel(
+            row, state_code, status, self.ipar, self.fpar, self.istate, self.fstate, self.buf, self.fired
+        )
 
     def check(self, row: np.ndarray, state: State, status: int = 0) -> list[Firing]:
-        """Check all detectors on this cycle's ``row`` (CONTROL_CHANNELS order); return those that fired."""
-        a = self._a
-        if not a.specs:
-            return []
-        ext = self._ext
-        ext[:-1] = row
-        ext[-1] = row[self._fc] - row[self._f]
-        v = ext[a.idx]
-        prev = self._prev
-        delta = v - prev
-        delta_before = self._delta
-        with np.errstate(invalid="ignore"):
-            out = (v < a.low) | (v > a.high) | (np.abs(v) > a.abs_max)
-            big = np.abs(delta) > a.max_step
-            step = big & self._big & (delta * self._delta < 0.0)  # out and back: a spike
-        self._big = big
-        self._delta = delta
-        active = a.active[state.code]
-        same = v == prev
-        self._same = np.where(same & active, self._same + 1, 0)  # stuck counts only while checked
-        viol = out | step | (a.check_nan & np.isnan(v)) | (a.check_unchanged & same)
-        viol |= (a.stuck_cycles > 0) & (self._same >= a.stuck_cycles)
-        if self._has_status:
-            viol |= (a.status_mask & int(status)) != 0
-        if self._osc:
-            v = v.copy()
-            for j, w in self._osc.items():
-                v[j] = w.step(float(v[j]))
-                viol[j] = v[j] > a.specs[j].abs_max
-        viol &= active
-        self._values = v
-        self._count = np.where(viol, self._count + 1, 0)
-        self._prev = v
-        hits = np.flatnonzero(self._count == a.persistence)
-        if hits.size == 0:
-            return []
-        self._delta_before = delta_before
-        return [self._firing(int(j), float(v[j]), float(prev[j]), int(status)) for j in hits]
+        """Check all detectors on this cycle's ``row`` (CONTROL_CHANNELS order); return those that
+        fired (the shared empty NO_FIRINGS when none did)."""
+        n = self.kernel(
+            row, state.code, int(status), self.ipar, self.fpar, self.istate, self.fstate, self.buf, self.fired
+        )
+        if n == 0:
+            return NO_FIRINGS
+        return [self._firing(int(self.fired[k]), int(status)) for k in range(n)]
 
-    def _firing(self, j: int, value: float, prev: float, status: int) -> Firing:
-        d = self._a.specs[j]
+    def _firing(self, j: int, status: int) -> Firing:
+        d = self._specs[j]
+        value = float(self.fstate[j, lk.S_VALUE])
         thr = d.threshold
         n = d.persistence_cycles
         held = f" for {n} cycles" if n > 1 else ""
         ch = d.channel
         if d.kind == "oscillation":
-            w = self._osc[j]
-            f = w.dominant_Hz()
+            f = self._dominant_Hz(j)
             at = f" at about {f:.0f} Hz" if f is not None else ""
-            part = w.part / w.rate_Hz
+            part = int(self.ipar[j, lk.I_PART]) / self.rate_Hz
             msg = (
-                f"{ch} oscillates{at}: rms above {w.band_Hz:g} Hz at least {value:.6g} in each {part:g} s "
-                f"of the last {w.sections * part:g} s, beyond {d.abs_max:g}{held}"
+                f"{ch} oscillates{at}: rms above {self._band[j]:g} Hz at least {value:.6g} in each {part:g} s "
+                f"of the last {d.window_sections * part:g} s, beyond {d.abs_max:g}{held}"
             )
             return Firing(d.name, d.kind, ch, d.action, value, d.abs_max, f"{d.name}: {msg} -> {d.action}", f)
         if d.kind == "status":
@@ -371,19 +300,20 @@ class LimitChecker:
             thr = float(n)
             msg = f"no fresh {ch}: {value:g} unchanged{held}"
         elif d.kind == "validity":
+            same = int(self.istate[j, lk.S_SAME])
             if math.isnan(value):
                 msg, thr = f"{ch} is not a number", math.nan
             elif value < d.low or value > d.high:
                 thr = d.low if value < d.low else d.high
                 msg = f"{ch} = {value:.6g} outside the transducer range [{d.low:g}, {d.high:g}]"
-            elif self._same[j] >= d.stuck_cycles > 0:
+            elif same >= d.stuck_cycles > 0:
                 thr = float(d.stuck_cycles)
-                msg = f"{ch} stuck at {value:.6g} for {int(self._same[j])} cycles (stuck_cycles {d.stuck_cycles})"
+                msg = f"{ch} stuck at {value:.6g} for {same} cycles (stuck_cycles {d.stuck_cycles})"
             else:
                 thr = d.max_step
                 msg = (
-                    f"{ch} spiked: changed {value - prev:+.6g} in one cycle right after "
-                    f"{float(self._delta_before[j]):+.6g} (max_step {d.max_step:g}){held}"
+                    f"{ch} spiked: changed {float(self.fstate[j, lk.S_DELTA]):+.6g} in one cycle right after "
+                    f"{float(self.fstate[j, lk.S_DELTA_BEFORE]):+.6g} (max_step {d.max_step:g}){held}"
                 )
         else:
             what = "force tracking error" if d.kind == "tracking" else ch
@@ -395,3 +325,13 @@ class LimitChecker:
                 thr, rel = d.abs_max, "beyond +/-"
             msg = f"{what} = {value:.6g} {rel} {thr:g}{held}"
         return Firing(d.name, d.kind, ch, d.action, value, thr, f"{d.name}: {msg} -> {d.action}")
+
+    def _dominant_Hz(self, j: int) -> float | None:
+        """The strongest frequency above the band edge in detector j's window (resolution 1 / window_s)."""
+        part, sections = int(self.ipar[j, lk.I_PART]), int(self.ipar[j, lk.I_SECTIONS])
+        ring0, n = int(self.ipar[j, lk.I_RING]), part * sections + 1
+        ring = np.roll(self.buf[ring0 : ring0 + n], -int(self.istate[j, lk.S_POS]))[1:]  # oldest first
+        spec = np.abs(np.fft.rfft(ring * np.hanning(ring.size)))
+        freqs = np.fft.rfftfreq(ring.size, 1.0 / self.rate_Hz)
+        band = freqs >= self._band[j]
+        return float(freqs[band][int(np.argmax(spec[band]))]) if band.any() and spec[band].any() else None
