@@ -225,7 +225,7 @@ class ControlLoop:
         self.settings = settings if settings is not None else supervisor_settings(config)
         self.timing_limits = timing_limits
         specs, self.relaxed_limits = loop_detectors(config, timing_limits)
-        self.limits = LimitChecker(specs)
+        self.limits = LimitChecker(specs, rate_Hz=config.control.rate_Hz)
         self.law = law if law is not None else AdaptiveForceLaw.from_config(config)
         self.rate_Hz = float(config.control.rate_Hz)
         self.period_s = 1.0 / self.rate_Hz
@@ -895,6 +895,7 @@ class ControlLoop:
             "run": self._runs,
         }
         self._event("run_end", f"run {run.status}: {run.reason}", data)
+        self.limits.set_test_frequency(0.0)
         self._run = None
         tail = self.settings.trip_tail_s
         self._tail_until = self.time_s + tail
@@ -981,9 +982,7 @@ class ControlLoop:
         info = info or {"index": index, "name": f"segment {index}", "kind": "", "duration_s": 0.0, "cycles": 0}
         if entry[L_V2] < 0:  # a segment begins
             freq = float(info.get("max_frequency_Hz", 0.0) or 0.0)
-            set_freq = getattr(self.limits, "set_test_frequency", None)
-            if set_freq is not None:
-                set_freq(freq)
+            self.limits.set_test_frequency(freq)  # before this cycle's limits are checked
             what = f"{info.get('name', '')} ({info.get('kind', '')}, {float(info.get('duration_s', 0)):g} s)"
             self._event(
                 "segment",
