@@ -14,6 +14,8 @@ from rig.control.blocks import (
     dead_band,
     first_order_step,
     load_adaptive_gain,
+    metered_command,
+    metering_direction,
     saturate,
     speed_compensation_gain,
     tustin_first_order,
@@ -63,22 +65,92 @@ def test_lag_network_has_gain_Hp_at_dc_and_Hp_over_3_at_high_frequency():
     assert (y[k] - hp / 3) / (hp - hp / 3) == pytest.approx(1 - math.exp(-1), abs=0.02)
 
 
-def test_load_adaptive_gain_follows_equation_2():
-    a, ps, delta = 2.8e-3, 28e6, 2e6
+A, PS, DELTA = 2.8e-3, 28e6, 2e6
+
+
+def test_load_adaptive_gain_is_equation_2_on_the_side_that_meters_into_the_loaded_line():
     for force in (0.0, 33000.0, -33000.0, 70000.0):
-        expected = math.sqrt(ps / (ps + delta - abs(force) / a))
-        assert load_adaptive_gain(force, a, ps, delta, 1.0) == pytest.approx(expected)
-    assert load_adaptive_gain(70000.0, a, ps, delta, 1.0) > load_adaptive_gain(0.0, a, ps, delta, 1.0)
+        meter = math.copysign(1.0, force)
+        expected = math.sqrt(PS / (PS + DELTA - abs(force) / A))
+        assert load_adaptive_gain(force, A, PS, DELTA, 1.0, meter) == pytest.approx(expected)
+        # letting the loaded line out the edges see p_s + p_L: the load term changes sign
+        relieve = math.sqrt(PS / (PS + DELTA + abs(force) / A))
+        assert load_adaptive_gain(force, A, PS, DELTA, 1.0, -meter) == pytest.approx(relieve)
+        # in between: linear in the direction, through the mean at null
+        mid = load_adaptive_gain(force, A, PS, DELTA, 1.0, 0.25 * meter)
+        assert mid == pytest.approx(0.5 * (expected + relieve) + 0.125 * (expected - relieve))
+    assert load_adaptive_gain(70000.0, A, PS, DELTA, 1.0, 1.0) > load_adaptive_gain(0.0, A, PS, DELTA, 1.0, 1.0)
     # beyond the supply pressure the load term is clamped: X stays finite
-    assert math.isfinite(load_adaptive_gain(1e9, a, ps, delta, 1.0))
+    assert math.isfinite(load_adaptive_gain(1e9, A, PS, DELTA, 1.0, 1.0))
 
 
-def test_speed_compensation_gain_follows_equation_6_as_read():
-    a, ps, delta = 2.8e-3, 28e6, 2e6
-    assert speed_compensation_gain(0.0, a, ps, delta, 0.5, 1.0) == 1.0
-    r = 33000 / (a * (ps + delta))
-    assert speed_compensation_gain(33000.0, a, ps, delta, 0.5, 1.0) == pytest.approx(1 + 0.5 * r)
-    assert speed_compensation_gain(-33000.0, a, ps, delta, 1.0, 0.1) == pytest.approx(1 + r**0.1)
+@pytest.mark.parametrize("force", [20000.0, 33000.0, 55000.0])
+def test_x_makes_up_the_flow_gain_of_either_metering_side(force):
+    """The edge passes sqrt(p_s - p_r -/+ p_L): with X of each side the loop gain is alike on both
+    sides (within 15 % up to 55 kN: Delta keeps X finite), where a direction-blind X leaves them 1.3-2.4
+    times apart."""
+    pr = 0.2e6
+    p_l = force / A
+    meter_flow = math.sqrt((PS - pr - p_l) / (PS - pr))
+    relieve_flow = math.sqrt((PS - pr + p_l) / (PS - pr))
+    meter = load_adaptive_gain(force, A, PS, DELTA, 1.0, 1.0) * meter_flow
+    relieve = load_adaptive_gain(force, A, PS, DELTA, 1.0, -1.0) * relieve_flow
+    assert relieve / meter == pytest.approx(1.0, abs=0.15)
+    blind = load_adaptive_gain(force, A, PS, DELTA, 1.0, 1.0) * relieve_flow
+    assert blind / meter > 1.25
+
+
+def test_speed_compensation_gain_is_the_same_correction_with_its_own_parameters():
+    assert speed_compensation_gain(0.0, A, PS, DELTA, 1.0, 1.0) == pytest.approx(math.sqrt(PS / (PS + DELTA)))
+    for direction in (-1.0, -0.3, 0.0, 0.6, 1.0):
+        assert speed_compensation_gain(33000.0, A, PS, DELTA, 1.0, direction) == pytest.approx(
+            load_adaptive_gain(33000.0, A, PS, DELTA, 1.0, direction)
+        )
+    assert speed_compensation_gain(33000.0, A, PS, 1e6, 0.5, 1.0) == pytest.approx(
+        math.sqrt(PS / (PS + 1e6 - 0.5 * 33000.0 / A))
+    )
+
+
+@given(st.floats(-1e3, 1e3, allow_nan=False))
+def test_metering_direction_is_odd_bounded_and_tends_to_the_sign(u):
+    w = 0.002
+    s = metering_direction(u * w, w)
+    assert -1.0 < s < 1.0 or abs(u) > 30
+    assert metering_direction(-u * w, w) == pytest.approx(-s, abs=1e-15)
+    if abs(u) > 20:
+        assert s == pytest.approx(math.copysign(1.0 - math.log(2.0) / abs(u), u), abs=1e-9)
+    if abs(u) < 1e-3:
+        assert s == pytest.approx(u / 2, abs=1e-9)
+
+
+@given(
+    st.floats(-70000.0, 70000.0),
+    st.floats(-0.05, 0.05),
+    st.floats(1e-7, 1e-3),
+)
+def test_valve_command_is_continuous_through_null_with_the_slope_of_one_side_or_the_other(force, demand, step):
+    """The command X(sigma) d: its slope stays between the two sides' X, so there is no jump (and no
+    switch to chatter) where the demand changes sign under load."""
+    w = 0.002
+    x_pos = load_adaptive_gain(force, A, PS, DELTA, 1.0, 1.0)
+    x_neg = load_adaptive_gain(force, A, PS, DELTA, 1.0, -1.0)
+
+    def command(d):
+        return metered_command(d, 0.0, force, A, PS, DELTA, 1.0, DELTA, 1.0, w)[0]
+
+    slope = (command(demand + step) - command(demand)) / step
+    assert min(x_pos, x_neg) * (1 - 1e-6) - 1e-9 <= slope <= max(x_pos, x_neg) * (1 + 1e-6) + 1e-9
+    assert abs(command(0.0)) == 0.0
+
+
+def test_control_and_compensation_share_the_direction_of_their_sum():
+    w = 0.002
+    v, x, y, sigma = metered_command(0.01, -0.03, 33000.0, A, PS, DELTA, 1.0, DELTA, 1.0, w)
+    assert sigma == pytest.approx(metering_direction(-0.02, w))
+    assert x == pytest.approx(load_adaptive_gain(33000.0, A, PS, DELTA, 1.0, sigma))
+    assert y == pytest.approx(speed_compensation_gain(33000.0, A, PS, DELTA, 1.0, sigma))
+    assert v == pytest.approx(0.01 * x - 0.03 * y)
+    assert sigma < -0.8 and x < 1.0  # the sum opens the valve to relieve line 1: the lower gain
 
 
 def _law(cfg, **changes):
@@ -86,7 +158,8 @@ def _law(cfg, **changes):
 
 
 def test_integrator_accumulates_the_dead_banded_error_and_saturates(cfg):
-    law = _law(cfg, proportional_gain_1_N=0.0, derivative_gain_s_N=0.0, integrator_limit=0.05)
+    # the demonstrator has no dead band (docs/control-law.md); the block stays, as Figure 6 has it
+    law = _law(cfg, proportional_gain_1_N=0.0, derivative_gain_s_N=0.0, integrator_limit=0.05, dead_band_N=150.0)
     gp, db, T = law.params.integrator_gain_1_N_s, law.params.dead_band_N, law.params.period_s
     out = law.step(1000.0, 0.0, 0.0, 0.0, False)
     assert out.V_I == pytest.approx(gp * T * (1000.0 - db))

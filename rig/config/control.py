@@ -30,6 +30,9 @@ class Control:
     derivative_filter_s: float = q("s", "First-order filter on the derivative feedback", **POS, hi=10.0)
     x_delta_Pa: float = q("Pa", "Constant pressure term Delta in X, equation (2)", **POS, hi=1e8)
     x_load_coefficient: float = q("", "Load pressure coefficient k_x in X, equation (2)", 0.0, 1.0)
+    metering_blend: float = q(
+        "", "Command (valve units) over which X and Y blend from one metering side to the other", **POS, hi=1.0
+    )
     valve_command_limit: float = q("", "Limit of the valve command V_A (D/A full scale)", **POS, hi=10.0)
 
 
@@ -42,6 +45,5 @@ class SpeedCompensation:
         "s", "Low-pass on the velocity signal (keeps the structure's resonance out)", **POS, hi=10.0
     )
     acceleration_filter_s: float = q("s", "Filter on the derivative of the velocity signal", **POS, hi=10.0)
-    y_delta_Pa: float = q("Pa", "Pressure term Delta in Y, equation (6) as read here", 0.0, 1e8)
-    y_coefficient: float = q("", "Coefficient of the load term in Y", 0.0, 100.0)
-    y_exponent: float = q("", "Exponent of the load term in Y", **POS, hi=10.0)
+    y_delta_Pa: float = q("Pa", "Pressure term Delta in Y, equation (6) as read here", **POS, hi=1e8)
+    y_load_coefficient: float = q("", "Load pressure coefficient k_y in Y, equation (6) as read here", 0.0, 1.0)

@@ -7,10 +7,15 @@ parameters a frozen dataclass. Signals (valve units are fractions of rated servo
   V_I = sat( G_p * integral( deadband(F_c - F) ) )    integrator, saturated (section 5)
   V_P = H_p (tau_z3 s + 1) / (tau_p3 s + 1) F         lag network, tau_p3 = 3 tau_z3, eq. (1)
   V_D = H_D s / (tau_d s + 1) F                       derivative feedback (filtered)
-  V_C = X (V_I - V_P - V_D)                           X of eq. (2)
+  V_C = X (V_I - V_P - V_D)                           X of eq. (2), with the metering direction
   V_S = Y H_s (v_f + tau_z5 dv_f/dt)    G_v(s) eq. (3), H_s eq. (4), tau_z5 eq. (5), Y eq. (6);
                                         v_f = v / (tau_v s + 1), velocity filtered
   V_A = sat(V_C + V_S)                                to the servovalve D/A
+  sigma = tanh((V_I - V_P - V_D + V_S / Y) / w)       metering direction of the command, -1 .. 1
+
+X and Y make up the servovalve's flow gain at load, which depends on which pair of edges meters:
+into the loaded line it passes sqrt(p_s - p_L), out of it sqrt(p_s + p_L); both are taken at the
+direction the command opens the valve, blended smoothly across null (docs/control-law.md).
 """
 
 from __future__ import annotations
@@ -24,9 +29,8 @@ from rig.config import RigConfig
 from rig.control.blocks import (
     dead_band,
     first_order_step,
-    load_adaptive_gain,
+    metered_command,
     saturate,
-    speed_compensation_gain,
     tustin_first_order,
 )
 
@@ -48,13 +52,13 @@ class LawParams:
     derivative_filter_s: float
     x_delta_Pa: float
     x_load_coefficient: float
+    metering_blend: float
     comp_gain_s_m: float
     comp_lead_s: float
     velocity_filter_s: float
     acceleration_filter_s: float
     y_delta_Pa: float
-    y_coefficient: float
-    y_exponent: float
+    y_load_coefficient: float
     valve_limit: float
 
     @classmethod
@@ -74,13 +78,13 @@ class LawParams:
             derivative_filter_s=c.derivative_filter_s,
             x_delta_Pa=c.x_delta_Pa,
             x_load_coefficient=c.x_load_coefficient,
+            metering_blend=c.metering_blend,
             comp_gain_s_m=sc.gain_s_m,
             comp_lead_s=sc.lead_time_constant_s,
             velocity_filter_s=sc.velocity_filter_s,
             acceleration_filter_s=sc.acceleration_filter_s,
             y_delta_Pa=sc.y_delta_Pa,
-            y_coefficient=sc.y_coefficient,
-            y_exponent=sc.y_exponent,
+            y_load_coefficient=sc.y_load_coefficient,
             valve_limit=c.valve_command_limit,
         )
 
@@ -109,10 +113,10 @@ class LawParams:
                 self.comp_gain_s_m,
                 self.comp_lead_s,
                 self.y_delta_Pa,
-                self.y_coefficient,
-                self.y_exponent,
+                self.y_load_coefficient,
                 self.valve_limit,
                 *vel,
+                self.metering_blend,
             ]
         )
 
@@ -122,15 +126,17 @@ K_T, K_A, K_PS, K_DB, K_GP, K_VI_LIM = 0, 1, 2, 3, 4, 5
 K_LAG0, K_LAG1, K_LAGD = 6, 7, 8
 K_DER0, K_DER1, K_DERD = 9, 10, 11
 K_ACC0, K_ACC1, K_ACCD = 12, 13, 14
-K_XD, K_KX, K_HS, K_TZ5, K_YD, K_YC, K_YN, K_VLIM = 15, 16, 17, 18, 19, 20, 21, 22
-K_VEL0, K_VEL1, K_VELD = 23, 24, 25
+K_XD, K_KX, K_HS, K_TZ5, K_YD, K_KY, K_VLIM = 15, 16, 17, 18, 19, 20, 21
+K_VEL0, K_VEL1, K_VELD = 22, 23, 24
+K_MW = 25  # blend width w of the metering direction (valve units)
+N_LAW_PARAMS = 26
 
 # State vector indices
 Z_VI, Z_F, Z_VP, Z_VD, Z_V, Z_ACC, Z_INIT, Z_VF = 0, 1, 2, 3, 4, 5, 6, 7
 N_LAW_STATES = 8
 
-# Output vector indices (LawOutput fields in the same order)
-OUTPUT_NAMES = ("valve_command", "force_N", "V_I", "V_P", "V_D", "V_C", "V_S", "X", "Y")
+# Output vector indices (LawOutput fields in the same order); the supervisor logs 2..8 (V_I .. Y)
+OUTPUT_NAMES = ("valve_command", "force_N", "V_I", "V_P", "V_D", "V_C", "V_S", "X", "Y", "metering_direction")
 
 
 @njit(cache=True)
@@ -160,10 +166,11 @@ def law_step(
     vd = first_order_step(f, z[Z_F], z[Z_VD], k[K_DER0], k[K_DER1], k[K_DERD])
     vf = first_order_step(velocity, z[Z_V], z[Z_VF], k[K_VEL0], k[K_VEL1], k[K_VELD])
     acc = first_order_step(vf, z[Z_VF], z[Z_ACC], k[K_ACC0], k[K_ACC1], k[K_ACCD])
-    x = load_adaptive_gain(f, k[K_A], k[K_PS], k[K_XD], k[K_KX])
-    y = speed_compensation_gain(f, k[K_A], k[K_PS], k[K_YD], k[K_YC], k[K_YN])
-    vc = x * (vi - vp - vd)
-    vs = y * k[K_HS] * (vf + k[K_TZ5] * acc) if compensation_on else 0.0
+    vc0 = vi - vp - vd  # flow demands in valve units at zero load: the loop's and the compensation's
+    vs0 = k[K_HS] * (vf + k[K_TZ5] * acc) if compensation_on else 0.0
+    _, x, y, sigma = metered_command(vc0, vs0, f, k[K_A], k[K_PS], k[K_XD], k[K_KX], k[K_YD], k[K_KY], k[K_MW])
+    vc = x * vc0
+    vs = y * vs0
     va = saturate(vc + vs, k[K_VLIM])
     z[Z_VI] = vi
     z[Z_F] = f
@@ -181,6 +188,7 @@ def law_step(
     out[6] = vs
     out[7] = x
     out[8] = y
+    out[9] = sigma
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,6 +202,7 @@ class LawOutput:
     V_S: float
     X: float
     Y: float
+    metering_direction: float
 
 
 class AdaptiveForceLaw:
