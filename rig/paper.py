@@ -43,8 +43,10 @@ PAPER: dict[str, PaperFigure] = {
     "bandwidth_5kN_Hz": PaperFigure(None, "Figure 9 (plot only)"),
     "phase_10Hz_deg": PaperFigure(None, "Figure 9 (plot only)"),
     "flow_lpm_20mm_0.5Hz": PaperFigure(6.7, "section 4"),
-    "gain_margin_dB": PaperFigure(8.0, "section 5: at least 8 dB (external loop, worst 0-55 kN)"),
-    "phase_margin_deg": PaperFigure(60.0, "section 5: about 60 degrees (external loop, worst 0-55 kN)"),
+    "gain_margin_dB": PaperFigure(8.0, "section 5: at least 8 dB (external loop, worst 0-55 kN, both valve sides)"),
+    "phase_margin_deg": PaperFigure(
+        60.0, "section 5: about 60 degrees (external loop, worst 0-55 kN, both valve sides)"
+    ),
     "realtime_factor": PaperFigure(None, "not in the paper"),
 }
 
@@ -151,20 +153,25 @@ def paper_table(
     out["flow_lpm_20mm_0.5Hz"] = mean_abs_flow(tr.t_s, tr.flow_m3_s, 0.5, settle_s=flow_case.analysis_start_s) * 60000
 
     say("loop margins from the linearised twin")
-    from rig.control.design import analyse_range, worst
+    from rig.control.design import PAPER_FORCES_N, range_report
 
     t0 = time.perf_counter()
-    reps = analyse_range(cfg)
+    rep = range_report(cfg, forces_N=PAPER_FORCES_N, compensation=(True,))
     extra["design_s"] = time.perf_counter() - t0
-    # The design's margins: the worst over the operating range it was designed for (0 to 55 kN).
-    ext = worst([r.external for r in reps])
-    out["gain_margin_dB"] = ext.gain_margin_dB
-    out["phase_margin_deg"] = ext.phase_margin_deg
-    for r in reps:
-        tag = f"{r.operating_force_N / 1000:g}kN"
-        extra[f"phase_margin_deg_{tag}"] = r.external.phase_margin_deg
-        extra[f"gain_margin_dB_{tag}"] = r.external.gain_margin_dB
-        extra[f"linear_bandwidth_Hz_{tag}"] = math.nan if r.bandwidth_Hz is None else r.bandwidth_Hz
+    # The design's margins: the external loop, worst over 0 to 55 kN on both metering sides of the valve.
+    ext = rep.worst(("external",))
+    out["gain_margin_dB"] = ext.gain_margin.value
+    out["phase_margin_deg"] = ext.phase_margin.value
+    for force in PAPER_FORCES_N:
+        w = rep.select((force,)).worst(("external",))
+        tag = f"{force / 1000:g}kN"
+        extra[f"phase_margin_deg_{tag}"] = w.phase_margin.value
+        extra[f"gain_margin_dB_{tag}"] = w.gain_margin.value
+    holding = [r for r in rep.reports if r.law_state == "holding" or r.operating_force_N == 0.0]
+    for r in holding:
+        if r.side in ("metering", "spool +"):
+            tag = f"{r.operating_force_N / 1000:g}kN"
+            extra[f"linear_bandwidth_Hz_{tag}"] = math.nan if r.bandwidth_Hz is None else r.bandwidth_Hz
     out["realtime_factor"] = sim_s / wall_s
     return out, extra
 

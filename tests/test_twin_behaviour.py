@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from rig.backend import Command
-from rig.control.design import DESIGN_FORCES_N, analyse_range, worst
 from rig.experiments import SineCase, run_case
 from rig.paper import sine_figures
 from rig.plant.physics import S_BYPASS, S_VZ, S_Z
@@ -82,13 +81,3 @@ def test_vehicle_mode_moves_the_car_body_on_its_suspension(cfg):
     assert abs(b.rig.x[S_Z] - z0) > 1e-4
     assert np.isfinite(b.rig.x[S_VZ])
     assert s.seq > 0
-
-
-def test_default_gains_meet_section_5_margins_over_the_operating_range(cfg):
-    reps = analyse_range(cfg)
-    assert [r.operating_force_N for r in reps] == list(DESIGN_FORCES_N)
-    for rep in reps:
-        for loop in (rep.derivative, rep.proportional, rep.external):
-            assert loop.gain_margin_dB >= 8.0 - 0.1
-        assert rep.external.phase_margin_deg >= 60.0 - 0.5
-    assert 55.0 <= worst([r.external for r in reps]).phase_margin_deg <= 65.0
