@@ -280,7 +280,7 @@ def _reach(sup: Supervisor, state: State) -> None:
     if state is State.ARMED:
         return
     if state is State.TRIPPED:  # the test_trip detector: position setpoint beyond 50 mm
-        sup.operator.run([Ramp(force_N=0.0, duration_s=0.2, position_m=0.06)])
+        sup.operator.run([Ramp(force_N=0.0, duration_s=0.5, position_m=0.06)])  # slow enough for no velocity limit
         step_until(sup, State.TRIPPED)
         return
     sup.operator.run([Ramp(force_N=10_000.0, duration_s=0.2), Hold(duration_s=5.0)])
