@@ -163,15 +163,14 @@ def paper_table(
     out["gain_margin_dB"] = ext.gain_margin.value
     out["phase_margin_deg"] = ext.phase_margin.value
     for force in PAPER_FORCES_N:
-        w = rep.select((force,)).worst(("external",))
+        at = rep.select((force,))
+        w = at.worst(("external",))
         tag = f"{force / 1000:g}kN"
         extra[f"phase_margin_deg_{tag}"] = w.phase_margin.value
         extra[f"gain_margin_dB_{tag}"] = w.gain_margin.value
-    holding = [r for r in rep.reports if r.law_state == "holding" or r.operating_force_N == 0.0]
-    for r in holding:
-        if r.side in ("metering", "spool +"):
-            tag = f"{r.operating_force_N / 1000:g}kN"
-            extra[f"linear_bandwidth_Hz_{tag}"] = math.nan if r.bandwidth_Hz is None else r.bandwidth_Hz
+        # the linear bandwidth holding the force: the metering side, the law's first state (holding)
+        hold = next(r for r in at.reports if r.side in ("metering", "spool +"))
+        extra[f"linear_bandwidth_Hz_{tag}"] = math.nan if hold.bandwidth_Hz is None else hold.bandwidth_Hz
     out["realtime_factor"] = sim_s / wall_s
     return out, extra
 

@@ -21,7 +21,7 @@ from rig.control.blocks import (
     tustin_first_order,
 )
 from rig.control.law import AdaptiveForceLaw, LawParams
-from rig.control.position import PositionController, PositionParams
+from rig.control.position import PositionController, PositionParams, flow_gain_correction
 
 
 @given(st.floats(-1e6, 1e6), st.floats(0, 1e4))
@@ -214,6 +214,29 @@ def test_position_controller_tracks_with_feed_forward(cfg):
     p = pc.params
     assert u == pytest.approx(p.gain_1_m * 1e-4 + p.feedforward_s_m * 1e-4 / p.period_s)
     assert pc.step(10.0, -10.0) == 1.0
+
+
+@pytest.mark.parametrize("load_Pa", [-11e6, -3e6, 0.0, 5e6, 15e6])
+@pytest.mark.parametrize("command", [-0.4, -0.01, 0.02, 0.3])
+def test_position_loop_gives_its_loaded_valve_the_no_load_flow_on_either_side(cfg, load_Pa, command):
+    """With its load pressure the driving actuator's loop corrects its valve's flow gain per side
+    (rig.plant's symmetric valve law), so a motion reversal under load has no kink in the flow."""
+    from rig.plant.hydraulics import symmetric_valve_load_flow
+
+    p = PositionParams.from_config(cfg)
+    h = cfg.hydraulics
+    ps, pr, pt = h.supply_pressure_Pa, h.return_pressure_Pa, h.orifice_transition_Pa
+    corrected = command * flow_gain_correction(command, load_Pa, p.pressure_span_Pa)
+    loaded = symmetric_valve_load_flow(corrected, 1.0, ps, pr, load_Pa, pt)
+    no_load = symmetric_valve_load_flow(command, 1.0, ps, pr, 0.0, pt)
+    assert loaded == pytest.approx(no_load, rel=0.01)
+    # the loop applies it: against the load the command grows, with it the command shrinks
+    pc = PositionController(p)
+    pc.step(0.0, 0.0)
+    plain = p.gain_1_m * 1e-4 + p.feedforward_s_m * 1e-4 / p.period_s
+    u = pc.step(1e-4, 0.0, load_Pa)
+    assert u == pytest.approx(plain * flow_gain_correction(plain, load_Pa, p.pressure_span_Pa))
+    assert (u > plain) == (load_Pa > 0.0) and (u < plain) == (load_Pa < 0.0)
 
 
 def test_compensation_gains_in_the_config_are_equations_4_and_5(cfg):

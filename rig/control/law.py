@@ -7,11 +7,12 @@ parameters a frozen dataclass. Signals (valve units are fractions of rated servo
   V_I = sat( G_p * integral( deadband(F_c - F) ) )    integrator, saturated (section 5)
   V_P = H_p (tau_z3 s + 1) / (tau_p3 s + 1) F         lag network, tau_p3 = 3 tau_z3, eq. (1)
   V_D = H_D s / (tau_d s + 1) F                       derivative feedback (filtered)
-  V_C = X (V_I - V_P - V_D)                           X of eq. (2), with the metering direction
-  V_S = Y H_s (v_f + tau_z5 dv_f/dt)    G_v(s) eq. (3), H_s eq. (4), tau_z5 eq. (5), Y eq. (6);
-                                        v_f = v / (tau_v s + 1), velocity filtered
+  d   = (V_I - V_P - V_D) + H_s (v_f + tau_z5 dv_f/dt)   the two flow demands (valve units at no load)
+  sigma = (w / d) ln cosh(d / w)                      metering direction of the command, -1 .. 1
+  V_C = X(F, sigma) (V_I - V_P - V_D)                 X of eq. (2), per metering side
+  V_S = Y(F, sigma) H_s (v_f + tau_z5 dv_f/dt)        G_v(s) eq. (3), H_s eq. (4), tau_z5 eq. (5),
+                                                      Y eq. (6); v_f = v / (tau_v s + 1)
   V_A = sat(V_C + V_S)                                to the servovalve D/A
-  sigma = tanh((V_I - V_P - V_D + V_S / Y) / w)       metering direction of the command, -1 .. 1
 
 X and Y make up the servovalve's flow gain at load, which depends on which pair of edges meters:
 into the loaded line it passes sqrt(p_s - p_L), out of it sqrt(p_s + p_L); both are taken at the
