@@ -14,7 +14,8 @@ from numba import njit
 
 @njit(cache=True)
 def dead_band(e: float, width: float) -> float:
-    """Zero inside +/- width, continuous outside (section 5: avoids friction limit cycles)."""
+    """Zero inside +/- width, continuous outside (section 5: against friction limit cycles; 0 on the
+    demonstrator, whose force feedback friction does not hold: docs/control-law.md)."""
     if e > width:
         return e - width
     if e < -width:
