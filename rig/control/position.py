@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from numba import njit
+
 from rig.config import RigConfig
 
 MIN_DROP_FRACTION = 0.1  # the correction stops growing once the edges keep less than this of p_s - p_r
@@ -39,9 +41,11 @@ class PositionParams:
         )
 
 
+@njit(cache=True)
 def flow_gain_correction(command: float, load_pressure_Pa: float, pressure_span_Pa: float) -> float:
     """sqrt(span / (span - sign(u) p_L)): the factor that gives a symmetric valve under load p_L its
-    no-load flow per command on the side ``command`` opens (1 without a span or a load)."""
+    no-load flow per command on the side ``command`` opens (1 without a span or a load). Compiled,
+    so the simulated I/O node's compiled copy of this loop can call it."""
     if pressure_span_Pa <= 0.0 or load_pressure_Pa == 0.0:
         return 1.0
     drop = pressure_span_Pa - math.copysign(1.0, command) * load_pressure_Pa
