@@ -15,15 +15,13 @@ from rig.control.design import (
     RANGE_FORCES_N,
     LawGains,
     design_gains,
-    frequency_grid,
     law_gains,
-    operating_point,
     paper_margins,
-    plant_point,
     range_report,
     report_at,
 )
 from rig.control.law import LawParams
+from rig.control.linearisation import frequency_grid, operating_point, plant_point
 
 
 @pytest.fixture(scope="module")
