@@ -83,13 +83,14 @@ def test_the_paper_campaign_never_sets_it_off(name: str) -> None:
     assert rms.max() < SPEC.abs_max / 2.0  # a margin, not a near miss
 
 
-def unstable(config: RigConfig) -> RigConfig:
-    """Five times the designed proportional gain: the force loop oscillates and grows at once."""
-    return config.replace(control={"proportional_gain_1_N": 5.0 * config.control.proportional_gain_1_N})
+def unstable(config: RigConfig, factor: float) -> RigConfig:
+    """A multiple of the designed proportional gain: from about four times, the force loop
+    oscillates and grows at once (three times still completes on the twin)."""
+    return config.replace(control={"proportional_gain_1_N": factor * config.control.proportional_gain_1_N})
 
 
 def test_an_unstable_gain_is_stopped_within_the_window_and_named() -> None:
-    result, rows, events = run(unstable(CFG), [Ramp(force_N=5000.0, duration_s=0.3), Hold(duration_s=3.0)])
+    result, rows, events = run(unstable(CFG, 4.0), [Ramp(force_N=5000.0, duration_s=0.3), Hold(duration_s=3.0)])
     assert result.status == "stopped" and SPEC.name in result.reason
     (fired,) = [e for e in events if e.kind == "limit" and e.data["limit"] == SPEC.name]
     assert fired.data["kind"] == "oscillation" and fired.data["action"] == "stop"
@@ -109,14 +110,33 @@ def test_an_unstable_gain_is_stopped_within_the_window_and_named() -> None:
     assert not others
 
 
-def test_the_issue_case_50_kN_1_Hz_without_compensation_is_stopped() -> None:
-    """The limit cycle the twin falls into at 50 kN, +/-12.5 mm, 1 Hz, compensation off (78 Hz)."""
+def test_a_violent_oscillation_is_stopped_first_and_the_stop_escalates_to_the_safe_state() -> None:
+    """At five times the gain the ramp-down of a stop cannot calm the loop: the detector still
+    acts first, and what the pressures do on the way down trips the rig into the safe state."""
+    result, rows, events = run(unstable(CFG, 5.0), [Ramp(force_N=5000.0, duration_s=0.3), Hold(duration_s=3.0)])
+    limits = [e for e in events if e.kind == "limit"]
+    assert limits and limits[0].data["limit"] == SPEC.name and limits[0].data["action"] == "stop"
+    assert result.status in ("stopped", "tripped")
+    moves = [e.data["to"] for e in events if e.kind == "state" and e.time_s >= limits[0].time_s]
+    assert moves[0] == "stopping"
+    if result.status == "tripped":
+        assert "tripped" in moves and all(e.data["action"] == "trip" for e in limits[1:])
+    last = rows[-1]
+    assert last[C["force_command"]] == 0.0 and last[C["solenoid"]] == 0.0
+
+
+def test_the_issue_case_50_kN_1_Hz_without_compensation_no_longer_oscillates() -> None:
+    """50 kN, +/-12.5 mm, 1 Hz, compensation off: once a 78 Hz limit cycle the detector had to
+    stop; with X and Y read from the metering direction the loop keeps its margin there, so the
+    run completes and the detector's rms stays far below its threshold."""
     segs = [
         Ramp(force_N=50000.0, duration_s=2.0),
         Hold(duration_s=1.0),
         SineDisturbance(amplitude_m=0.0125, frequency_Hz=1.0, cycles=6, taper_cycles=1.0, speed_compensation=False),
     ]
-    result, _, events = run(CFG, segs)
-    assert result.status == "stopped" and SPEC.name in result.reason
-    (fired,) = [e for e in events if e.kind == "limit" and e.data["limit"] == SPEC.name]
-    assert fired.data["frequency_Hz"] == pytest.approx(78.0, abs=10.0)  # 5 Hz bins of a 0.2 s window
+    result, rows, events = run(CFG, segs)
+    assert result.status == "completed", result.reason
+    assert not [e for e in events if e.kind == "limit" and e.data.get("limit") == SPEC.name]
+    rms = replayed_rms(rows, events)
+    print(f"50 kN, 1 Hz, no compensation: largest rms above the band {rms.max():.0f} N")
+    assert rms.max() < SPEC.abs_max / 2.0

@@ -151,9 +151,12 @@ class RunEngine:
         total: int = 1,
         numbered: bool = False,
         on_log: Callable[[Path], None] | None = None,
+        auto_arm: bool = True,
     ) -> ActiveTest:
         """Open the test's log and hand the supervisor its plan. With the loop on its own thread this
-        returns at once (the run starts at the loop's next cycle); otherwise the run happens here."""
+        returns at once (the run starts at the loop's next cycle); otherwise the run happens here.
+        ``auto_arm``: from ready the loop arms first; False: the rig must be armed already (an
+        operator who armed it), or the loop refuses the run."""
         sup = self.supervisor
         log: Path | None = None
         rec: RunRecording | None = None
@@ -190,7 +193,7 @@ class RunEngine:
         self.listener.test_started(job, total, str(log) if log is not None else "")
         active = ActiveTest(job, total, log, rec)
         if sup.runs_on_thread:
-            active.pending = sup.start_run(plan, name=job.name, source=self.source)
+            active.pending = sup.start_run(plan, name=job.name, source=self.source, auto_arm=auto_arm)
         else:
             active.outcome = self._outcome_of(lambda: sup.run(plan, name=job.name))
         return active
@@ -281,12 +284,21 @@ class RunEngine:
         return CampaignState.load(path, name, source) if resume else CampaignState(path, name, source)
 
     def start_jobs(
-        self, jobs: Sequence[Job], *, name: str, campaign: bool, source: str = "", resume: bool = False
+        self,
+        jobs: Sequence[Job],
+        *,
+        name: str,
+        campaign: bool,
+        source: str = "",
+        resume: bool = False,
+        arm_first: bool = True,
     ) -> CampaignRun:
         """As :meth:`run_jobs`, for a front end whose own thread must stay free (the terminal UI) and a
         loop on its own thread: the first test is handed to the loop before this returns, the rest
-        run on a thread of their own. ``CampaignRun.stop_after_this()`` lets no further test start."""
-        run = CampaignRun(self, list(jobs), name, campaign, source, resume)
+        run on a thread of their own. ``CampaignRun.stop_after_this()`` lets no further test start.
+        ``arm_first`` False: the first test needs the rig armed already (the operator armed it); the
+        next ones are armed by the loop when the one before completed."""
+        run = CampaignRun(self, list(jobs), name, campaign, source, resume, arm_first)
         run.start()
         return run
 
@@ -343,13 +355,20 @@ class RunEngine:
         )
 
     def _begin_recorded(
-        self, job: Job, state: CampaignState | None, name: str, total: int, config_sha: str, numbered: bool
+        self,
+        job: Job,
+        state: CampaignState | None,
+        name: str,
+        total: int,
+        config_sha: str,
+        numbered: bool,
+        auto_arm: bool = True,
     ) -> ActiveTest:
         def started(log: Path) -> None:
             if state is not None:
                 state.start(job.name, job.sha256, log, config_sha)
 
-        return self.begin_test(job, campaign=name, total=total, numbered=numbered, on_log=started)
+        return self.begin_test(job, campaign=name, total=total, numbered=numbered, on_log=started, auto_arm=auto_arm)
 
     def _finish_recorded(self, active: ActiveTest, state: CampaignState | None) -> TestResult:
         result = self.end_test(active)
@@ -424,9 +443,17 @@ class CampaignRun:
     """Jobs run by a RunEngine in the background (rig.session.engine.RunEngine.start_jobs)."""
 
     def __init__(
-        self, engine: RunEngine, jobs: list[Job], name: str, campaign: bool, source: str, resume: bool
+        self,
+        engine: RunEngine,
+        jobs: list[Job],
+        name: str,
+        campaign: bool,
+        source: str,
+        resume: bool,
+        arm_first: bool = True,
     ) -> None:
         self.engine = engine
+        self.arm_first = arm_first
         self.jobs = jobs
         self.name = name
         self.campaign = campaign
@@ -456,7 +483,7 @@ class CampaignRun:
             if self.jobs and not (state is not None and state.done(self.jobs[0].name, self.jobs[0].sha256)):
                 numbered = self.campaign or total > 1
                 first = e._begin_recorded(
-                    self.jobs[0], state, self.name if numbered else "", total, config_sha, numbered
+                    self.jobs[0], state, self.name if numbered else "", total, config_sha, numbered, self.arm_first
                 )
             self.first = first
         except BaseException:

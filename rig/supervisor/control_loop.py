@@ -1073,6 +1073,7 @@ class ControlLoop:
             data["limit"] = firing.name
         text = f"{old.label} -> {new.label}: {reason}" if old is not new else f"still {new.label}: {reason}"
         self.lifecycle.state = new
+        self._write_status()  # first: whoever sees the event finds the front end's state agreeing with it
         self._event("state", text, data)
 
     def _event(self, kind: str, message: str, data: dict[str, Any]) -> None:

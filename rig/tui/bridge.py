@@ -48,7 +48,7 @@ from rig.session.listener import RunListener
 from rig.session.results import TestResult, result_line
 from rig.stream import Event, SampleBlock
 from rig.supervisor import Supervisor
-from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
+from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, Lifecycle, State
 from rig.supervisor.limits import LimitChecker
 from rig.supervisor.settings import SupervisorSettings, supervisor_settings
 from rig.tui.feed import PLOTS, READOUTS, Feed
@@ -283,15 +283,20 @@ class LiveBridge:
         if name == "run":
             q = self.queue
             run = q.next_run(self.config) if q is not None else None
-            if self.state is not State.ARMED or run is None or q is None:
-                if run is None and self.state is State.ARMED:  # otherwise the supervisor says why not
-                    why = (
-                        "every test of the queue has run (load the file again to repeat it)"
-                        if q is not None
-                        else "no procedure loaded (choose and check a file on the setup screen, key 3)"
-                    )
-                    return self._track(name, _refused(f"run refused: {why}"))
-                return self._track(name, op.run(run))  # the supervisor says why not
+            if run is None or q is None:
+                why = (
+                    "every test of the queue has run (load the file again to repeat it)"
+                    if q is not None
+                    else "no procedure loaded (choose and check a file on the setup screen, key 3)"
+                )
+                return self._track(name, _refused(f"run refused: {why}"))
+            if self.state is not State.ARMED:  # asked of the loop, a refusal would leave an empty log
+                try:
+                    Lifecycle(self.state).target("run")  # the lifecycle's words for why not
+                    why = f"run refused in state {self.state.label}"
+                except TransitionError as exc:
+                    why = str(exc)
+                return self._track(name, _refused(why))
             if self._campaign is not None and not self._campaign.done.is_set():
                 return self._track(name, _refused("run refused: the queue's tests are running already"))
             return self._run(name, q)
@@ -304,7 +309,12 @@ class LiveBridge:
         self.engine.operator = self.operator or q.operator or os.environ.get("USER", "")
         try:
             self._campaign = self.engine.start_jobs(
-                jobs, name=q.campaign or q.title, campaign=bool(q.campaign), source=q.source, resume=False
+                jobs,
+                name=q.campaign or q.title,
+                campaign=bool(q.campaign),
+                source=q.source,
+                resume=False,
+                arm_first=False,  # the operator arms; the loop refuses a run in any other state
             )
         except (RigError, OSError) as exc:
             return self._track(label, _refused(f"run refused: the test's log cannot be written: {exc}"))
