@@ -129,6 +129,7 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
 
     name = "can"
     settings: CanSettings
+    codec: RigCodec
 
     def __init__(
         self,

@@ -57,7 +57,10 @@ LOCKSTEP_ONLY = ("SYNC",)
 @lru_cache(maxsize=1)
 def load_database() -> Database:
     """The rig's DBC, parsed once."""
-    return cantools.database.load_file(str(DBC_PATH), strict=True)
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    if not isinstance(db, Database):
+        raise ProtocolError(f"{DBC_PATH.name}: not a CAN database (cantools read {type(db).__name__})")
+    return db
 
 
 def _crc8_table() -> tuple[int, ...]:
@@ -144,13 +147,21 @@ class _Scaling:
 
 def _scaling(message: Message, name: str) -> _Scaling:
     sig = message.get_signal_by_name(name)
-    choices = sig.choices or {}
-    invalid = [int(k) for k, v in choices.items() if str(v) == "INVALID"]
+    invalid = [int(k) for k, v in (sig.choices or {}).items() if str(v) == "INVALID"]
     if len(invalid) != 1:
         raise ProtocolError(f"{DBC_PATH.name}: {message.name}.{name}: needs exactly one INVALID value")
+    if sig.minimum is None or sig.maximum is None:
+        raise ProtocolError(f"{DBC_PATH.name}: {message.name}.{name}: needs a minimum and a maximum")
     lo = round((sig.minimum - sig.offset) / sig.scale)
     hi = round((sig.maximum - sig.offset) / sig.scale)
     return _Scaling(float(sig.scale), float(sig.offset), lo, hi, invalid[0])
+
+
+def _raw_code(message: str, signal: str, value: object) -> int:
+    """A signal's raw code (decoded without scaling or choices, so cantools gives a whole number)."""
+    if isinstance(value, int | float) and not isinstance(value, bool) and float(value).is_integer():
+        return int(value)
+    raise ProtocolError(f"{message}.{signal} = {value!r}: not a raw code")
 
 
 def _id_for(name: str, dbc_id: int, io_node_id: int, supervisor_node_id: int) -> int:
@@ -226,7 +237,10 @@ class RigCodec:
                 f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): checksum 0x{data[-1]:02X}, expected 0x{crc:02X}"
             )
         signals = m.decode(data, decode_choices=False, scaling=False)
-        return Decoded(m.name, frame.arbitration_id, int(signals["Counter"]), {k: int(v) for k, v in signals.items()})
+        if not isinstance(signals, Mapping):  # only a multiplexed container message decodes to a list
+            raise ProtocolError(f"CAN id 0x{frame.arbitration_id:03X} ({m.name}): not a plain message")
+        raw = {k: _raw_code(m.name, k, v) for k, v in signals.items()}
+        return Decoded(m.name, frame.arbitration_id, raw["Counter"], raw)
 
     # -- samples ---------------------------------------------------------------------------
 

@@ -36,6 +36,7 @@ class SerialBackend(LinkBackend[Any, bytes]):
     name = "serial"
     node_name = "the node"
     settings: SerialSettings
+    codec: SerialCodec
 
     def __init__(
         self,

@@ -150,7 +150,8 @@ class SerialCodec:
     @staticmethod
     def decode_sync(frame: SerialFrame) -> int:
         _check(frame, TYPE_SYNC)
-        return _SYNC.unpack(frame.payload)[0]
+        (counter,) = _SYNC.unpack(frame.payload)
+        return int(counter)
 
     @staticmethod
     def encode_heartbeat(state: int, lockstep: bool) -> bytes:

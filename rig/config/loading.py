@@ -109,8 +109,8 @@ def _merge(m: _Merged, source: str, data: Mapping[str, Any]) -> None:
 def _entry_class(section_path: str) -> type:
     """The dataclass of an entry of the array of tables at ``section_path`` (``limits.detector``)."""
     section, key = section_path.split(".", 1)
-    (inner, *_) = get_args(get_type_hints(SECTIONS[section])[key])
-    return inner  # type: ignore[no-any-return]
+    inner: type = get_args(get_type_hints(SECTIONS[section])[key])[0]
+    return inner
 
 
 def _merge_entries(

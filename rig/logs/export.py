@@ -206,7 +206,7 @@ class _ParquetSink:
             )
             for c in columns
         ]
-        schema_meta = {
+        schema_meta: dict[str | bytes, str | bytes] = {
             "rig.units": json.dumps({c.name: c.unit for c in columns}),
             "rig.provenance": json.dumps(meta, default=str),
         }
@@ -342,9 +342,10 @@ class _MdfSink:
 
         self.path = path
         self.columns = [c for c in columns if c.name != fmt.TIME_CHANNEL]
-        self.time = next((c for c in columns if c.name == fmt.TIME_CHANNEL), None)
-        if self.time is None:
+        time = next((c for c in columns if c.name == fmt.TIME_CHANNEL), None)
+        if time is None:
             raise LogError(f"{path}: MDF4 needs the '{fmt.TIME_CHANNEL}' channel as its master; this log has none")
+        self.time: Column = time
         self.group = group
         self.mdf = MDF(version="4.10")
         self.mdf.header.comment = _mdf_header_comment(meta)

@@ -210,8 +210,8 @@ def check_segment(
         )
 
     ev = _Evaluation()
-    for t, force, pos in _chunks(seg, start, d, env.control_rate_Hz, source, path):
-        ev.add(t, force, pos, env)
+    for t, force_N, position_m in _chunks(seg, start, d, env.control_rate_Hz, source, path):
+        ev.add(t, force_N, position_m, env)
     assert ev.first is not None and ev.last is not None
 
     if abs(ev.first[1] - start.position_m) > POSITION_STEP_TOL_M:

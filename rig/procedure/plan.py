@@ -6,6 +6,7 @@ shows mm, mm/s and l/min because that is how the rig's people read them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -183,7 +184,7 @@ def _duration(seconds: float) -> str:
     return f"{h:d} h {m:02d} min {s:02d} s" if h else f"{m:d} min {s:02d} s"
 
 
-def _columns(rows: list[tuple[str, ...]], right: set[int]) -> list[str]:
+def _columns(rows: Sequence[tuple[str, ...]], right: set[int]) -> list[str]:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     out = []
     for r in rows:

@@ -168,7 +168,7 @@ def input_fields(cls: type) -> list[Field]:
 
 
 def required(f: Field) -> bool:
-    return f.default is MISSING and f.default_factory is MISSING  # type: ignore[misc]
+    return f.default is MISSING and f.default_factory is MISSING
 
 
 def validate_fields(obj: Any, source: str, prefix: str) -> None:

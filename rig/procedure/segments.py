@@ -369,18 +369,22 @@ class Sweep(SegmentBase):
     def phase_rad(self, t_s: np.ndarray) -> np.ndarray:
         """Phase of the sine at ``t_s`` (starts at 0; continuous in both modes)."""
         t = np.asarray(t_s, dtype=float)
+        phase: np.ndarray
         if self.mode == "swept":
             T = float(self.duration_s)  # type: ignore[arg-type]
             f0, f1 = self.start_frequency_Hz, self.stop_frequency_Hz
             tc = np.clip(t, 0.0, T)
             if self.spacing == "linear":
-                return 2.0 * np.pi * (f0 * tc + (f1 - f0) * tc**2 / (2.0 * T))
+                phase = 2.0 * np.pi * (f0 * tc + (f1 - f0) * tc**2 / (2.0 * T))
+                return phase
             k = math.log(f1 / f0)
-            return 2.0 * np.pi * f0 * T / k * np.expm1(k * tc / T)
+            phase = 2.0 * np.pi * f0 * T / k * np.expm1(k * tc / T)
+            return phase
         bounds = self.step_bounds_s()
         f = self.frequencies_Hz()
         i = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(f) - 1)
-        return 2.0 * np.pi * f[i] * (t - bounds[i])
+        phase = 2.0 * np.pi * f[i] * (t - bounds[i])
+        return phase
 
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
