@@ -35,7 +35,15 @@ from rig.errors import ProcedureError
 from rig.procedure import schema
 from rig.procedure.loader import Campaign, Procedure
 from rig.procedure.plan import M3_S_TO_L_MIN, CampaignPlan, Plan, SegmentPlan
-from rig.procedure.protocol import Segment, SegmentResult, Setpoint
+from rig.procedure.protocol import (
+    Segment,
+    SegmentResult,
+    Setpoint,
+    acquisition_rate_Hz_of,
+    description_of,
+    envelope_keys_of,
+    max_frequency_Hz_of,
+)
 from rig.procedure.schema import fail
 
 MAX_TEST_DURATION_S = 24 * 3600.0  # a longer test is a mistake in a file, not a plan
@@ -125,9 +133,8 @@ def _level_detectors(cfg: RigConfig) -> tuple[tuple[str, str, str, float, float,
     return tuple(out)
 
 
-def _key(seg: object, quantity: str) -> str | None:
-    keys = getattr(type(seg), "envelope_keys", {})
-    key = keys.get(quantity)
+def _key(seg: Segment, quantity: str) -> str | None:
+    key = envelope_keys_of(seg).get(quantity)
     if quantity == "force" and getattr(seg, "mean_N", None) is not None:
         mean = seg.mean_N  # type: ignore[attr-defined]
         amp = getattr(seg, "amplitude_N", 0.0)
@@ -136,7 +143,7 @@ def _key(seg: object, quantity: str) -> str | None:
     return key
 
 
-def _culprit(source: str, path: str, seg: object, quantity: str, shown: object, reason: str) -> ProcedureError:
+def _culprit(source: str, path: str, seg: Segment, quantity: str, shown: object, reason: str) -> ProcedureError:
     """Refuse naming the key responsible for ``quantity`` in this segment (or the segment)."""
     key = _key(seg, quantity)
     if key is not None and hasattr(seg, key):
@@ -162,6 +169,11 @@ def _check_identity(seg: object, source: str, path: str) -> None:
     d = seg.duration_s
     if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
         raise fail(source, f"{path}.duration_s", d, "allowed > 0 s (a finite number)")
+    try:  # the optional members a custom segment may have: their accessors check them
+        acquisition_rate_Hz_of(seg)
+        max_frequency_Hz_of(seg)
+    except ProcedureError as exc:
+        raise ProcedureError(f"{source}: {path}.{exc}") from None
 
 
 def check_segment(
@@ -186,7 +198,7 @@ def check_segment(
             seg.duration_s,
             f"the test would last {start_s + d:.0f} s: allowed <= {env.max_test_duration_s:g} s per test",
         )
-    rate = getattr(seg, "acquisition_rate_Hz", None)
+    rate = acquisition_rate_Hz_of(seg)
     if rate is not None:
         ratio = env.control_rate_Hz / rate
         if rate > env.control_rate_Hz or abs(ratio - round(ratio)) > 1e-9 * ratio:
@@ -197,7 +209,7 @@ def check_segment(
                 f"must divide the control rate {env.control_rate_Hz:g} Hz (control.rate_Hz) into a "
                 "whole number of periods",
             )
-    f_max = float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0)
+    f_max = max_frequency_Hz_of(seg)
     if f_max > env.max_frequency_Hz * (1 + 1e-12):
         raise _culprit(
             source,
@@ -311,11 +323,11 @@ def check_segment(
         index=index,
         name=seg.name,
         kind=seg.kind,
-        parameters=seg.describe() if hasattr(seg, "describe") else "",
+        parameters=description_of(seg),
         start_s=start_s,
         duration_s=d,
         speed_compensation=seg.speed_compensation,
-        acquisition_rate_Hz=float(rate) if rate is not None else env.control_rate_Hz,
+        acquisition_rate_Hz=rate if rate is not None else env.control_rate_Hz,
         peak_force_N=ev.peak_force,
         peak_position_m=ev.peak_position,
         peak_velocity_m_s=ev.peak_velocity,

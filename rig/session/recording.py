@@ -26,7 +26,7 @@ import numpy as np
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
 from rig.errors import LogError
 from rig.procedure.acceptance import AcceptanceTracker, Criterion, Verdict
-from rig.procedure.protocol import Segment
+from rig.procedure.protocol import Segment, acquisition_rate_Hz_of
 from rig.session.status import RunStatus, verdict_for
 from rig.stream import Event, SampleBlock, Stream, Subscription
 from rig.supervisor.lifecycle import State
@@ -127,7 +127,7 @@ class StreamReader(threading.Thread):
             self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s)
             self._seg_start = item.time_s
             index = int(data.get("index", self.segment))
-            rate = getattr(self.segments[index], "acquisition_rate_Hz", None) if index < len(self.segments) else None
+            rate = acquisition_rate_Hz_of(self.segments[index]) if index < len(self.segments) else None
             self._ratio = max(1, int(round(self.rate_Hz / rate))) if rate else 1
             if self.listener is not None:
                 self.listener.segment_started(index, str(data.get("name", "")), item.time_s)
