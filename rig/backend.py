@@ -19,7 +19,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from rig.channels import TRUTH_CHANNELS
 from rig.errors import BackendError
 
 if TYPE_CHECKING:
@@ -200,12 +199,8 @@ class Backend(ABC):
     def health(self) -> BackendHealth:
         """Link health and counters."""
 
-    def truth(self) -> Mapping[str, float] | None:
-        """True plant values (simulators only), never to be mistaken for measurements."""
-        return None
-
-    # The cycle over arrays. These defaults go through read() / write() / truth(); a backend that can
-    # fill the arrays without building objects overrides them.
+    # The cycle over arrays. These defaults go through read() / write(); a backend that can fill the
+    # arrays without building objects overrides them.
     def read_into(self, out: np.ndarray) -> None:
         """Read the next sample (as ``read()``) into ``out`` in SAMPLE_FIELDS order."""
         sample_into(self.read(), out)
@@ -215,14 +210,10 @@ class Backend(ABC):
         self.write(command_from_array(cmd))
 
     def truth_row_into(self, out: np.ndarray) -> bool:
-        """Write the true plant values in TRUTH_CHANNELS order into ``out``; False (out untouched)
-        when the backend has no truth (``has_truth`` False: hardware has none)."""
-        truth = self.truth()
-        if truth is None:
-            return False
-        for i, channel in enumerate(TRUTH_CHANNELS):
-            out[i] = truth[channel.name]
-        return True
+        """Write the true plant values in rig.channels.TRUTH_CHANNELS order into ``out`` and return
+        True: a simulator (``has_truth`` True) overrides this. The default: no truth (hardware has
+        none), False, ``out`` untouched. Truth is stored apart, never taken for a measurement."""
+        return False
 
     def __enter__(self) -> Backend:
         self.open()

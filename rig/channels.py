@@ -47,6 +47,11 @@ CONTROL_CHANNELS: tuple[Channel, ...] = (
 
 CONTROL_INDEX: dict[str, int] = {c.name: i for i, c in enumerate(CONTROL_CHANNELS)}
 
+# The transducers the I/O node samples, by their names above. A Sample holds them as consecutive fields
+# in this order (rig.backend.SAMPLE_FIELDS p1_Pa .. supply_pressure_Pa), the simulated node reads and
+# quantises them in this order, and a sensor fault names one of them.
+SENSOR_CHANNELS: tuple[str, ...] = ("p1", "p2", "velocity", "position", "supply_pressure")
+
 # The simulator's true plant values, stored apart so they are never taken for measurements.
 TRUTH_CHANNELS: tuple[Channel, ...] = (
     Channel("p1", "Pa", "True control line 1 pressure"),

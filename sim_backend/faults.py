@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.channels import SENSOR_CHANNELS
 from rig.errors import ConfigError
 
-SENSOR_CHANNELS = ("p1", "p2", "velocity", "position", "supply_pressure")
 _SENSOR_KINDS = ("sensor_dropout", "sensor_stuck", "noise_burst")
 
 FAULT_KINDS = {

@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from rig.channels import SENSOR_CHANNELS
 from rig.plant.physics import S_PSV, S_SP1, S_SP2, S_SPOS, S_SVEL
 
-# Order of the measured channels; the same order as their fields in rig.backend.SAMPLE_FIELDS.
-MEASURED = ("p1", "p2", "velocity", "position", "supply_pressure")
-N_MEASURED = len(MEASURED)
+# The measured channels, in rig.channels.SENSOR_CHANNELS order (that of their fields in a Sample).
+N_MEASURED = len(SENSOR_CHANNELS)
 # The transducer state each channel reads, as separate constants so compiled code needs no global array.
 SOURCE_P1, SOURCE_P2, SOURCE_VELOCITY, SOURCE_POSITION, SOURCE_SUPPLY = S_SP1, S_SP2, S_SVEL, S_SPOS, S_PSV
 

@@ -86,27 +86,6 @@ S_SPOS = 17  # position transducer output, m
 S_PS = 18  # power unit supply pressure, Pa
 N_STATES = 19
 
-STATE_NAMES = (
-    "spool",
-    "spool_velocity",
-    "p1",
-    "p2",
-    "drive_position",
-    "drive_velocity",
-    "drive_load_pressure",
-    "drive_spool",
-    "car_body_position",
-    "car_body_velocity",
-    "supply_port_pressure",
-    "bypass_opening",
-    "sensor_p1",
-    "sensor_p1_rate",
-    "sensor_p2",
-    "sensor_p2_rate",
-    "sensor_velocity",
-    "sensor_position",
-    "supply_pressure",
-)
 
 # Inputs
 U_VALVE = 0  # servovalve command after the D/A, units of rated current
@@ -301,11 +280,6 @@ def _rk4_steps(x: np.ndarray, u: np.ndarray, p: np.ndarray, duration: float, n_s
         for i in range(n):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         project(x, u, p)
-
-
-def rk4_advance(x: np.ndarray, u: np.ndarray, p: np.ndarray, period: float, n_sub: int) -> None:
-    """Advance x in place over ``period`` with n_sub fixed RK4 substeps (inputs held)."""
-    _rk4_steps(x, u, p, period, n_sub, np.empty((5, x.shape[0])))
 
 
 @njit(cache=True)
