@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test setup lint clean
+.PHONY: demo test setup lint docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,8 +19,18 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
+# The checks .ci/run makes after the tests: style, formatting, the import contracts and the types
+# (all configured in pyproject.toml), and that docs/cli.md's reference matches the parsers.
 lint: $(STAMP)
-	$(VENV)/bin/ruff check rig drivers sim_backend tests bench
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/mypy
+	$(VENV)/bin/python docs/cli_reference.py --check
+
+# Regenerate the reference part of docs/cli.md from the command's parsers.
+docs: $(STAMP)
+	$(VENV)/bin/python docs/cli_reference.py
 
 clean:
 	rm -rf out build *.egg-info
