@@ -327,7 +327,7 @@ def check_segment(
         start_s=start_s,
         duration_s=d,
         speed_compensation=seg.speed_compensation,
-        acquisition_rate_Hz=rate if rate is not None else env.control_rate_Hz,
+        acquisition_rate_Hz=float(rate) if rate is not None else env.control_rate_Hz,
         peak_force_N=ev.peak_force,
         peak_position_m=ev.peak_position,
         peak_velocity_m_s=ev.peak_velocity,

@@ -100,10 +100,11 @@ class SegmentDetails(Segment, Protocol):
 
 
 def _frequency_Hz(value: object, member: str, positive: bool) -> float:
-    """``value`` as a finite frequency (> 0, or >= 0 unless ``positive``); ProcedureError naming the member."""
+    """``value`` if a finite frequency (> 0, or >= 0 unless ``positive``), as given (an int stays an int,
+    so messages show it as the file wrote it); ProcedureError naming the member otherwise."""
     if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
         if value > 0 or (value == 0 and not positive):
-            return float(value)
+            return value
     raise ProcedureError(f"{member} = {value!r}: expected a finite number of Hz {'> 0' if positive else '>= 0'}")
 
 
