@@ -361,12 +361,13 @@ Case = tuple[PlantPoint, LawGains, bool]
 def _requirements(lp: LawParams, loop: str, cases: list[Case]) -> list[tuple[str, bool]]:
     """(requirement, met) for one loop: section 5 at zero force (60 deg, at least 8 dB), and at least
     8 dB and 50 deg at every other point of the range."""
-    at_zero, elsewhere = [], []
+    at_zero: list[Margins] = []
+    elsewhere: list[Margins] = []
     for pt, gains, comp in cases:
         loops = loops_at(lp, pt, gains, comp)
         m = margins(pt.w, loops[loop])
         (at_zero if pt.force_N == 0.0 else elsewhere).append(m)
-    out = []
+    out: list[tuple[str, bool]] = []
     if at_zero:
         out.append(("phase margin at 0 N", min(m.phase_margin_deg for m in at_zero) >= TARGET_PM_DEG))
         out.append(("gain margin at 0 N", min(m.gain_margin_dB for m in at_zero) >= MIN_GM_DB))

@@ -180,7 +180,7 @@ def plant_point(cfg: RigConfig, force_N: float, side: int, x0: np.ndarray, w: np
 
 def plant_points(cfg: RigConfig, forces_N: tuple[float, ...], w: np.ndarray) -> list[PlantPoint]:
     """Both sides at every force (one operating point per force)."""
-    out = []
+    out: list[PlantPoint] = []
     for force in forces_N:
         x0 = operating_point(cfg, force)
         out.extend(plant_point(cfg, force, side, x0, w) for side in (1, -1))

@@ -185,7 +185,7 @@ class SegmentErrors:
         hf = self._hf_result
         hf_rms = hf.hf_rms if hf is not None and not self.hf_problem else math.nan
         oscillating = hf.flagged if hf is not None and not self.hf_problem else None
-        freq = hf.frequency_Hz if oscillating else None
+        freq = hf.frequency_Hz if oscillating and hf is not None else None
         problems = []
         if crit.max_residual_force_N is not None and not peak <= crit.max_residual_force_N:
             problems.append(f"|F - Fc| = {peak:.0f} N > {crit.max_residual_force_N:g} N")

@@ -31,6 +31,7 @@ import weakref
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -546,7 +547,7 @@ class Supervisor:
             return None
         loop = self._loop
         if loop is not None and loop.failure is not None:  # on a thread here: the very exception
-            return loop.failure  # type: ignore[no-any-return]
+            return loop.failure
         if err.data.get("backend"):
             return BackendError(str(err.data.get("error", err.message)))
         return RigError(str(err.message))
@@ -622,7 +623,7 @@ class Supervisor:
             f: Future[str] = Future()
             f.set_exception(RigError(f"the control loop is gone: {self._loop_dead}"))
             return f
-        return self._client.send(command, payload)  # type: ignore[no-any-return]
+        return self._client.send(command, payload)
 
     def _wait_future(self, fut: Future[str], timeout_s: float | None = None) -> str:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -724,13 +725,16 @@ class Supervisor:
                 Setpoint(0.0, xc),
                 number,
                 on_segment=lambda info: self._tell_segment(run, info),
-                on_error=lambda msg: self._send("procedure_error", {"message": msg}),
+                on_error=self._tell_procedure_error,
             )
             self._fill(run)
             run.accepted = self._send("start_run", payload)
             self._runs.append(run)
-        run.accepted.add_done_callback(lambda f, run=run: self._on_accepted(run, f))
+        run.accepted.add_done_callback(partial(self._on_accepted, run))
         return PendingRun(self, run)
+
+    def _tell_procedure_error(self, message: str) -> None:
+        self._send("procedure_error", {"message": message})
 
     def _on_accepted(self, run: _Run, fut: Future[str]) -> None:
         """The loop's answer to start_run (in the thread that polled the replies): a refusal ends it."""

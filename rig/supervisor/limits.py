@@ -131,7 +131,7 @@ class _NoFirings(list):
     def _refuse(self, *args: Any, **kwargs: Any) -> None:
         raise TypeError("LimitChecker.check's shared empty result cannot be changed; copy it first")
 
-    append = extend = insert = remove = pop = clear = sort = reverse = _refuse  # type: ignore[assignment]
+    append = extend = insert = remove = pop = clear = sort = reverse = _refuse
     __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse  # type: ignore[assignment]
 
 
