@@ -13,7 +13,7 @@ The arrays of one closed loop (one *case*):
   u       (2, N_INPUTS)          plant inputs: row 0 the previous period's (held for the I/O delay), row 1 this one's
   work    (5, N_STATES)          integrator scratch
   p       (N_PARAMS,)            plant parameters, rig.plant.params.plant_params
-  q       (N_NODE_PARAMS,)       node parameters Q_*, :func:`node_params`
+  q       (N_NODE_PARAMS,)       node parameters Q_*, :func:`node_params` (Q_INTEGRATOR picks RK4 or the split step)
   m       (N_NODE_MEMORY,)       node memory M_*, :func:`initial_memory`
   faults  (n, N_FAULT_COLUMNS)   sim_backend.faults.fault_table (rows of NO_FAULT are ignored)
   noise   (rows, NOISE_WIDTH)    standard-normal draws, one row per sample; m[M_NOISE_ROW] is the next
@@ -65,6 +65,8 @@ from rig.plant.physics import (
     advance_period,
     healthy_inputs,
 )
+from rig.plant.split import CACHE_SIZE as SPLIT_CACHE_SIZE
+from rig.plant.split import advance_period_split
 from sim_backend.faults import (
     F_CHANNEL,
     F_DURATION,
@@ -97,7 +99,9 @@ Q_ADC_LEVELS = 9  # highest A/D code
 Q_LO = 10  # A/D range low end per measured channel (N_MEASURED entries), SI units
 Q_HI = Q_LO + N_MEASURED  # high end
 Q_STD = Q_HI + N_MEASURED  # noise standard deviation
-N_NODE_PARAMS = Q_STD + N_MEASURED
+Q_INTEGRATOR = Q_STD + N_MEASURED  # INTEGRATOR_CODES: 0 RK4 (rig.plant.physics), 1 split (rig.plant.split)
+N_NODE_PARAMS = Q_INTEGRATOR + 1
+INTEGRATOR_CODES = {"rk4": 0.0, "split": 1.0}
 
 # Node memory (m): what the node carries from one period to the next. Flags are 1.0 / 0.0.
 M_SEQ = 0  # sequence number of the latest sample
@@ -115,7 +119,8 @@ M_SUBSTEPS = 11  # RK4 substeps of the last period
 M_HAS_SAMPLE = 12  # a sample has been taken (a stuck sensor holds the previous one)
 M_STUCK = 13  # per measured channel: stuck now (N_MEASURED entries)
 M_STUCK_VALUE = M_STUCK + N_MEASURED  # per measured channel: the value it is stuck at
-N_NODE_MEMORY = M_STUCK_VALUE + N_MEASURED
+M_SPLIT_CACHE = M_STUCK_VALUE + N_MEASURED  # the split integrator's coefficients (rig.plant.split.CACHE_SIZE)
+N_NODE_MEMORY = M_SPLIT_CACHE + SPLIT_CACHE_SIZE
 
 # Field positions, from rig.backend's orders.
 _C_VALVE = COMMAND_INDEX["valve_command"]
@@ -145,6 +150,7 @@ def node_params(config: RigConfig, substep_factor: int = 1, watchdog_periods: in
     q[Q_POSITION_GAIN] = d.position_gain_1_m
     q[Q_POSITION_FEEDFORWARD] = d.velocity_feedforward_s_m
     q[Q_ADC_LEVELS] = adc_levels(s.adc_bits)
+    q[Q_INTEGRATOR] = INTEGRATOR_CODES[config.simulation.integrator]
     ranges = (
         (s.pressure_min_Pa, s.pressure_max_Pa, s.pressure_noise_Pa),  # p1
         (s.pressure_min_Pa, s.pressure_max_Pa, s.pressure_noise_Pa),  # p2
@@ -161,6 +167,7 @@ def initial_memory(q: np.ndarray) -> np.ndarray:
     """The node's memory at power-up: outputs disabled, nothing commanded, no sample yet."""
     m = np.zeros(N_NODE_MEMORY)
     m[M_SUBSTEPS] = q[Q_N_SUB_MIN]
+    m[M_SPLIT_CACHE : M_SPLIT_CACHE + SPLIT_CACHE_SIZE] = math.nan  # empty: NaN keys match nothing
     return m
 
 
@@ -329,7 +336,15 @@ def node_step(
     else:
         u_new[U_BYPASS_FORCE] = -1.0
     # The previous command holds until the new one has been computed and output (I/O latency).
-    m[M_SUBSTEPS] = advance_period(x, u_old, u_new, p, q[Q_PERIOD], q[Q_DELAY], int(q[Q_N_SUB_MIN]), q[Q_MARGIN], work)
+    if q[Q_INTEGRATOR] > 0.5:
+        cache = m[M_SPLIT_CACHE : M_SPLIT_CACHE + SPLIT_CACHE_SIZE]
+        m[M_SUBSTEPS] = advance_period_split(
+            x, u_old, u_new, p, q[Q_PERIOD], q[Q_DELAY], int(q[Q_N_SUB_MIN]), q[Q_MARGIN], work, cache
+        )
+    else:
+        m[M_SUBSTEPS] = advance_period(
+            x, u_old, u_new, p, q[Q_PERIOD], q[Q_DELAY], int(q[Q_N_SUB_MIN]), q[Q_MARGIN], work
+        )
     m[M_T] = t + q[Q_PERIOD]
     if not _any_active(faults, FK_COMM_LOSS, m[M_T]):
         m[M_SEQ] += 1.0

@@ -15,3 +15,10 @@ class Simulation:
     substeps: int = q("", "Minimum integration substeps per control period", 1, 1000)
     stability_margin: float = q("", "Largest |eigenvalue| * substep allowed before adding substeps", 0.1, 2.7)
     command_delay_s: float = q("s", "From sampling to the new command reaching the valve (I/O latency)", 0.0, 0.01)
+    integrator: str = q(
+        "",
+        "Period step: rk4 (every state by RK4) or split (RK4 without the transducers, their filters solved "
+        "exactly: about 3x cheaper, docs/twin.md)",
+        choices=("rk4", "split"),
+        default="rk4",
+    )

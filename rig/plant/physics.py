@@ -159,6 +159,17 @@ def end_stop_force(pos: float, vel: float, limit: float, k: float, c: float) -> 
 @njit(cache=True)
 def derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
     """Time derivatives of every state, written into dx."""
+    plant_derivatives(x, u, p, dx)
+    transducer_derivatives(x, p, dx)
+
+
+# The transducer states: outputs only (nothing in the plant reads them), linear filters of plant states.
+TRANSDUCER_STATES = (S_SP1, S_SP1_D, S_SP2, S_SP2_D, S_SVEL, S_SPOS)
+
+
+@njit(cache=True)
+def plant_derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
+    """Time derivatives of every state but the transducers' (TRANSDUCER_STATES are left as they are)."""
     a = p[P_A]
     beta = p[P_BETA]
     y = x[S_XD] - x[S_Z]
@@ -223,18 +234,22 @@ def derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> 
     else:
         dx[S_BYPASS] = 0.0
 
-    # Transducers: second-order pressure filters, first-order velocity and position.
+    # Power unit.
+    ps_target = p[P_PS] if u[U_SUPPLY_ON] > 0.5 else p[P_PR]
+    dx[S_PS] = (ps_target - x[S_PS]) / p[P_TAU_HPU]
+
+
+@njit(cache=True)
+def transducer_derivatives(x: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
+    """Time derivatives of the transducer states: second-order pressure filters, first-order velocity
+    and position (their inputs are plant states; they feed nothing back)."""
     wr = p[P_WR]
     dx[S_SP1] = x[S_SP1_D]
     dx[S_SP1_D] = wr * wr * (x[S_P1] - x[S_SP1]) - 2.0 * p[P_ZR] * wr * x[S_SP1_D]
     dx[S_SP2] = x[S_SP2_D]
     dx[S_SP2_D] = wr * wr * (x[S_P2] - x[S_SP2]) - 2.0 * p[P_ZR] * wr * x[S_SP2_D]
-    dx[S_SVEL] = p[P_WVEL] * (ydot - x[S_SVEL])
+    dx[S_SVEL] = p[P_WVEL] * ((x[S_VD] - x[S_VZ]) - x[S_SVEL])
     dx[S_SPOS] = p[P_WPOS] * (x[S_XD] - x[S_SPOS])
-
-    # Power unit.
-    ps_target = p[P_PS] if u[U_SUPPLY_ON] > 0.5 else p[P_PR]
-    dx[S_PS] = (ps_target - x[S_PS]) / p[P_TAU_HPU]
 
 
 @njit(cache=True)
@@ -264,6 +279,13 @@ def project(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
 @njit(cache=True)
 def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     """An upper estimate of the fastest eigenvalue magnitude (1/s), to choose the substep."""
+    lam_sensor = p[P_WR] * (p[P_ZR] + 1.0)
+    return max(plant_stiffness_bound(x, p), lam_sensor, p[P_WPOS], p[P_WVEL])
+
+
+@njit(cache=True)
+def plant_stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
+    """As stiffness_bound, for every state but the transducers' (rig.plant.split solves those exactly)."""
     v1, v2 = line_volumes(x, p)
     cmin = min(v1, v2) / p[P_BETA]
     g = (
@@ -274,12 +296,10 @@ def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     )
     lam_lines = g / cmin
     lam_spool = p[P_WV] * (p[P_ZV] + 1.0)
-    lam_sensor = p[P_WR] * (p[P_ZR] + 1.0)
     a = p[P_A]
     k_hyd = p[P_BETA] * a * a * (1.0 / v1 + 1.0 / v2) + 4.0 * p[P_BETA] * p[P_A_D] ** 2 / p[P_V_D_TOTAL]
     lam_mech = math.sqrt((k_hyd + p[P_K_STOP]) / p[P_M_MOVING])
-    lam = max(lam_lines, lam_spool, lam_sensor, lam_mech, p[P_WPOS], p[P_WVEL], 1.0 / p[P_TAU_VD])
-    return lam
+    return max(lam_lines, lam_spool, lam_mech, 1.0 / p[P_TAU_VD])
 
 
 @njit(cache=True)

@@ -1,0 +1,90 @@
+"""The batched twin (sim_backend.twin.batch): each case is the simulator backend's own period, so it
+agrees with SimulatedRig sample by sample; cases are independent; unstable cases are flagged."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rig.experiments import run_closed_loop
+from sim_backend.twin.batch import Recording, TwinBatch
+from sim_backend.twin.kernel import ST_RUNNING
+
+CHANNELS = ("force", "dp", "position", "velocity", "valve_command", "V_S")
+
+
+def _schedule(n: int, amplitude_m: float = 0.008, force_N: float = 4000.0) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(n) / 1000.0
+    ramp = np.clip((t - 0.4) / 0.3, 0.0, 1.0)
+    return force_N * ramp, amplitude_m * np.sin(2 * math.pi * 2.0 * t) * ramp
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "split"])
+def test_each_case_equals_the_simulator_backend_sample_by_sample(cfg, integrator):
+    n = 900
+    configs = [
+        cfg.replace(simulation={"integrator": integrator}),
+        cfg.replace(simulation={"integrator": integrator}, hydraulics={"bulk_modulus_Pa": 0.9e9}),
+        cfg.replace(simulation={"integrator": integrator}, servovalve={"natural_frequency_Hz": 70.0}),
+    ]
+    seeds = [3, 4, 5]
+    force, pos = _schedule(n)
+    comp = np.r_[np.zeros(n // 2), np.ones(n - n // 2)]
+    batch = TwinBatch(configs, seeds)
+    # run_closed_loop's loop: armed from the first cycle, solenoid energised, the law always running
+    rec = batch.replay(np.full(n, ST_RUNNING), np.ones(n), force, pos, comp, record=Recording(("time",) + CHANNELS))
+    for c, (config, seed) in enumerate(zip(configs, seeds, strict=True)):
+        ref = run_closed_loop(config, force, pos, comp.astype(bool), seed=seed)
+        got = rec[c]
+        assert got[:, 0] == pytest.approx(ref.t_s, abs=1e-9)  # the node's clock adds periods
+        for j, want in enumerate((ref.force_N, ref.dp_Pa, ref.position_m, ref.velocity_m_s, ref.valve_command)):
+            assert np.array_equal(got[:, 1 + j], want), CHANNELS[j]
+        assert np.array_equal(got[:, 6], ref.V_S)
+
+
+def test_cases_do_not_depend_on_their_neighbours(cfg):
+    n = 600
+    force, pos = _schedule(n)
+    comp = np.ones(n)
+    configs = [cfg, cfg.replace(hydraulics={"bulk_modulus_Pa": 0.7e9}), cfg]
+    big = TwinBatch(configs, seeds=[1, 2, 1])
+    big.arm()
+    a = big.run(force, pos, comp, record=Recording(CHANNELS))
+    alone = TwinBatch([configs[1]], seeds=[2])
+    alone.arm()
+    b = alone.run(force, pos, comp, record=Recording(CHANNELS))
+    assert np.array_equal(a[1], b[0])
+    assert np.array_equal(a[0], a[2])  # same configuration and seed: the same run
+    assert not np.array_equal(a[0], a[1])
+
+
+def test_arming_follows_the_supervisor_checks_and_the_ramp_in(cfg):
+    batch = TwinBatch([cfg, cfg.replace(servovalve={"null_leakage_m3_s": 2.5e-6})], seeds=[1, 1])
+    rec = batch.arm(record=Recording(("time", "state", "p1", "p2", "bypass_open")))
+    armed = batch.sq[:, 6]
+    assert np.all(np.isfinite(armed))
+    assert armed[1] > 1.5 * armed[0]  # half the leakage: the lines take about twice as long to fill
+    k = int(round(armed[0] * 1000))
+    assert rec[0, k, 1] == 3.0 and rec[0, k - 1, 1] == 2.0  # armed on the cycle its checks hold
+    assert min(rec[0, k, 2], rec[0, k, 3]) >= cfg.supervisor.arm_min_line_pressure_Pa
+    n = 200
+    rec = batch.run(np.full(n, 20000.0), np.zeros(n), np.ones(n), record=Recording(("force_command",)))
+    step = cfg.supervisor.force_ramp_rate_N_s / cfg.control.rate_Hz
+    assert rec[0, 0, 0] == pytest.approx(step)
+    assert rec[0, 9, 0] == pytest.approx(10 * step)
+
+
+def test_an_unstable_case_trips_and_is_flagged_not_averaged(cfg):
+    n = 2000
+    unstable = cfg.replace(control={"proportional_gain_1_N": 2.0e-4, "derivative_gain_s_N": 0.0})
+    batch = TwinBatch([cfg, unstable], seeds=[1, 1], oscillation_trip_N=1000.0)
+    batch.arm()
+    rec = batch.run(np.full(n, 5000.0), np.zeros(n), np.ones(n), record=Recording(("force",)))
+    assert not batch.tripped[0] and batch.tripped[1]
+    assert set(batch.trip_causes(1)) & {"oscillation", "force"}
+    t_trip = batch.envelope(1)["trip_at_s"]
+    assert math.isfinite(t_trip)
+    assert np.isnan(rec[1, -1, 0])  # nothing recorded after the trip
+    assert np.all(np.isfinite(rec[0]))
