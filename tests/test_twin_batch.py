@@ -62,12 +62,14 @@ def test_cases_do_not_depend_on_their_neighbours(cfg):
 
 def test_arming_follows_the_supervisor_checks_and_the_ramp_in(cfg):
     batch = TwinBatch([cfg, cfg.replace(servovalve={"null_leakage_m3_s": 2.5e-6})], seeds=[1, 1])
-    rec = batch.arm(record=Recording(("time", "state", "p1", "p2", "bypass_open")))
+    rec, cycles = batch.arm(record=Recording(("time", "state", "p1", "p2", "bypass_open")))
     armed = batch.sq[:, 6]
     assert np.all(np.isfinite(armed))
     assert armed[1] > 1.5 * armed[0]  # half the leakage: the lines take about twice as long to fill
     k = int(round(armed[0] * 1000))
     assert rec[0, k, 1] == 3.0 and rec[0, k - 1, 1] == 2.0  # armed on the cycle its checks hold
+    assert rec[0, k + 1, 1] == 4.0 and cycles[0] == k + 2  # then the run starts, as the supervisor's autorun
+    assert np.isnan(rec[0, k + 2, 0])  # each case on its own clock: nothing more recorded for it
     assert min(rec[0, k, 2], rec[0, k, 3]) >= cfg.supervisor.arm_min_line_pressure_Pa
     n = 200
     rec = batch.run(np.full(n, 20000.0), np.zeros(n), np.ones(n), record=Recording(("force_command",)))

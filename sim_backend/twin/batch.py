@@ -193,14 +193,9 @@ class TwinBatch:
         self.sq[:, K.SQ_T_ARMED] = math.nan
         self.sq[:, K.SQ_T_TRIP] = math.nan
         self.sq[:, K.SQ_COMP] = [1.0 if c.speed_compensation.enabled else 0.0 for c in configs]
-        self.cycles = 0  # cycles advanced so far (the time of the next row is cycles * period_s)
         self._status = np.zeros(n, dtype=np.int64)
 
     # -- what the cases are doing -------------------------------------------------------------------
-    @property
-    def t_s(self) -> float:
-        return self.cycles * self.period_s
-
     @property
     def state(self) -> np.ndarray:
         return self.sq[:, K.SQ_STATE].copy()
@@ -226,24 +221,19 @@ class TwinBatch:
         }
 
     # -- running --------------------------------------------------------------------------------
-    def arm(self, record: Recording | None = None, chunk_cycles: int = 50) -> np.ndarray | None:
-        """Energise and wait until every case has armed (the supervisor's checks) or tripped on the arming
-        timeout; the cases armed first hold at zero force meanwhile. Returns the recording, if asked."""
+    def arm(self, record: Recording | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+        """Energise every case and run it until it arms (the supervisor's checks), plus the one cycle
+        in which its run starts, or until it trips on the arming timeout: each case on its own clock,
+        so a case's run does not depend on the others'. Returns the recording (rows past a case's
+        arming are NaN) and the cycles each case took."""
         ready = self.sq[:, K.SQ_STATE] == K.ST_READY
         self.sq[ready, K.SQ_STATE] = K.ST_ARMING
-        parts = []
-        limit = int(math.ceil(float(self.lim[:, K.LIM_ARM_TIMEOUT].max()) * self.rate_Hz)) + 2 * chunk_cycles
-        done = 0
-        while done < limit:
-            arming = (self.sq[:, K.SQ_STATE] == K.ST_ARMING) & ~self.tripped
-            if not arming.any():
-                break
-            zeros = np.zeros(chunk_cycles)
-            parts.append(self._advance(K.MODE_ARM, zeros, zeros, zeros, None, None, record))
-            done += chunk_cycles
-        if record is None or not parts:
-            return None
-        return np.concatenate(parts, axis=1)
+        limit = int(math.ceil(float(self.lim[:, K.LIM_ARM_TIMEOUT].max()) * self.rate_Hz)) + 2
+        zeros = np.zeros(limit)
+        keep = np.full(limit, math.nan)
+        pos = np.zeros(self.n)
+        rec, _ = self._advance(K.MODE_ARM, zeros, keep, keep, None, None, record, pos)
+        return rec, pos.astype(np.int64)
 
     def run(
         self,
@@ -254,7 +244,7 @@ class TwinBatch:
     ) -> np.ndarray | None:
         """Run a program (one row per cycle) from the armed state, force command ramped in as the
         supervisor ramps it; returns the recording (slots, cycles, channels) if asked."""
-        return self._advance(K.MODE_RUN, force_N, position_m, compensation, None, None, record)
+        return self._advance(K.MODE_RUN, force_N, position_m, compensation, None, None, record)[0]
 
     def replay(
         self,
@@ -267,7 +257,7 @@ class TwinBatch:
     ) -> np.ndarray | None:
         """Replay logged rows: each cycle's supervisor state, solenoid, force command, position setpoint
         and compensation as the log holds them; the law runs where the log's loop was closed."""
-        return self._advance(K.MODE_REPLAY, force_N, position_m, compensation, state, solenoid, record)
+        return self._advance(K.MODE_REPLAY, force_N, position_m, compensation, state, solenoid, record)[0]
 
     def _advance(
         self,
@@ -278,7 +268,9 @@ class TwinBatch:
         st: np.ndarray | None,
         sol: np.ndarray | None,
         record: Recording | None,
-    ) -> np.ndarray | None:
+        pos: np.ndarray | None = None,
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """Advance every case through the program; returns the recording and the cycles each case ran."""
         n = self.n
         fc_p = _program(fc, n, "force_N")
         cycles = fc_p.shape[1]
@@ -302,7 +294,7 @@ class TwinBatch:
             slot = np.full(n, -1, dtype=np.int64)
             rec = np.zeros((1, 1, 1))
             truth = False
-        pos = np.zeros(n)
+        pos = np.zeros(n) if pos is None else pos
         status = self._status
         while True:
             status[:] = 0
@@ -344,5 +336,4 @@ class TwinBatch:
             for c in need:
                 self._rngs[c].standard_normal(out=self.noise[c])
                 self.m[c, M_NOISE_ROW] = 0.0
-        self.cycles += cycles
-        return rec if record is not None else None
+        return (rec if record is not None else None), pos

@@ -95,8 +95,8 @@ TRIP_NAMES = {
 }
 
 # Program modes.
-MODE_ARM = 0  # arm every case (ARMING -> ARMED), then hold armed at zero force
-MODE_RUN = 1  # run the program with the supervisor's ramp in (ARMED -> RUNNING)
+MODE_ARM = 0  # each case: ARMING -> ARMED on the supervisor's checks, then one cycle of the run's start
+MODE_RUN = 1  # run the program (from the run's start: the force command ramps in)
 MODE_REPLAY = 2  # replay a log: the program holds each row's state, solenoid and commands as logged
 
 # Return codes per case (the pos array keeps the cycles done).
@@ -272,7 +272,8 @@ def _record(
 
 @njit(cache=True)
 def _sequence(sq: np.ndarray, lim: np.ndarray, s: np.ndarray, mode: int, fc_t: float, xc_t: float, comp_t: float):
-    """This cycle's (enabled, solenoid, loop closed, running) for MODE_ARM and MODE_RUN; sets SQ_FC, SQ_XC."""
+    """This cycle's (enabled, solenoid, loop closed, running) for MODE_ARM and MODE_RUN; sets SQ_FC, SQ_XC
+    (a NaN position setpoint keeps the present one)."""
     state = sq[SQ_STATE]
     t = s[_S_T]
     if math.isnan(sq[SQ_XC]):
@@ -288,9 +289,11 @@ def _sequence(sq: np.ndarray, lim: np.ndarray, s: np.ndarray, mode: int, fc_t: f
         elif t >= lim[LIM_ARM_TIMEOUT]:
             _trip(sq, TRIP_ARMING, t)
             return False, False, False, False
-    if state == ST_ARMED and mode == MODE_RUN:
-        state = ST_RUNNING
+    elif state == ST_ARMED:  # armed last cycle: the run starts (the supervisor's autorun), at zero force;
+        sq[SQ_STATE] = ST_RUNNING  # its rows follow from the next cycle on, through the ramp in
         sq[SQ_RAMP] = 1.0
+        sq[SQ_FC] = 0.0
+        return True, True, True, True
     sq[SQ_STATE] = state
     if state == ST_ARMED:
         sq[SQ_FC] = 0.0
@@ -300,7 +303,8 @@ def _sequence(sq: np.ndarray, lim: np.ndarray, s: np.ndarray, mode: int, fc_t: f
             sq[SQ_COMP] = 1.0 if comp_t > 0.0 else 0.0
         fmax = lim[LIM_FMAX]
         target = max(-fmax, min(fmax, fc_t))
-        sq[SQ_XC] = xc_t
+        if not math.isnan(xc_t):
+            sq[SQ_XC] = xc_t
         if sq[SQ_RAMP] > 0.0:
             fc = sq[SQ_FC]
             step = lim[LIM_RAMP_STEP]
@@ -356,7 +360,7 @@ def _case(
     slot = rec_slot[c]
     k = int(pos[c])
     while k < n:
-        if sqc[SQ_DONE] > 0.5:
+        if sqc[SQ_DONE] > 0.5 or (mode == MODE_ARM and sqc[SQ_STATE] == ST_RUNNING):
             break
         reset = False
         if mode == MODE_REPLAY:
