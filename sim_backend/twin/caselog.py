@@ -161,3 +161,37 @@ def write_case_log(
         writer.submit(e)
     writer.close(status, reason)
     return out
+
+
+def simulate_log(
+    path: str | Path,
+    program: Program,
+    config: RigConfig,
+    *,
+    seed: int | None = None,
+    noise: bool = True,
+    test_name: str = "",
+    overwrite: bool = False,
+) -> Path:
+    """Run one case of the twin through ``program`` (arming first) and write it as a rig log."""
+    from sim_backend.twin.batch import Recording, TwinBatch
+
+    s = config.simulation.seed if seed is None else seed
+    batch = TwinBatch([config], [s], noise=noise)
+    arm, cycles = batch.arm(Recording(LOG_CHANNELS))
+    rec = batch.run(program.force_N, program.position_m, program.compensation, Recording(LOG_CHANNELS))
+    assert arm is not None and rec is not None
+    rows = np.concatenate([arm[0, : int(cycles[0])], rec[0]])
+    env = batch.envelope(0)
+    return write_case_log(
+        path,
+        rows,
+        int(cycles[0]),
+        program,
+        config,
+        seed=s,
+        test_name=test_name or program.name,
+        trip_causes=batch.trip_causes(0),
+        trip_at_s=env["trip_at_s"],
+        overwrite=overwrite,
+    )
