@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "sim": "sim",
     "tui": "tui",
     "demo": "demo",
+    "twin": "twin",
 }
 
 
