@@ -13,6 +13,7 @@ import pytest
 from rig.cli import EXIT_OK, main
 from rig.config import load_config
 from rig.errors import ConfigError, LogError
+from sim_backend.twin.batch import fast
 from sim_backend.twin.caselog import simulate_log
 from sim_backend.twin.fit import fit_log
 from sim_backend.twin.params import parameter, parameters, with_values
@@ -74,7 +75,7 @@ def test_a_log_that_starts_armed_cannot_be_replayed(tmp_path: Path, cfg) -> None
 
 @pytest.fixture(scope="module")
 def identification_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, object]:
-    cfg = load_config().replace(simulation={"integrator": "split"})
+    cfg = fast(load_config())
     names = parameters("bulk_modulus,valve_flow_gain,valve_bandwidth,leakage")
     moved = dict(zip(names, (1.3, 0.7, 1.2, 0.75), strict=True))
     truth = {p: p.value(cfg) * f for p, f in moved.items()}
@@ -100,7 +101,7 @@ def test_parameters_moved_30_percent_are_fitted_back_within_3_percent(identifica
 def test_friction_from_a_test_that_never_moves_is_not_identifiable(
     tmp_path: Path, cfg, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = cfg.replace(simulation={"integrator": "split"})
+    cfg = fast(cfg)
     prog = load_program(IDENTIFICATION / "static.toml", cfg)
     moved = with_values(cfg, {parameter("viscous_friction"): 2400.0, parameter("valve_flow_gain"): 8.7e-4})
     path = simulate_log(tmp_path / "static.h5", prog, moved, seed=4)

@@ -46,18 +46,14 @@ def servovalve_line_flows(
     x > 0 opens supply -> line 1 and line 2 -> return; x < 0 the other pair. Each metering edge passes
     k_edge * |x| * sqrt(drop); a laminar leakage g_leak per edge models the clearance flow at null.
     """
-    xp = x if x > 0.0 else 0.0
-    xn = -x if x < 0.0 else 0.0
-    q1 = (
-        k_edge * xp * orifice_shape(p_supply - p1, p_t)
-        - k_edge * xn * orifice_shape(p1 - p_return, p_t)
-        + g_leak * ((p_supply - p1) - (p1 - p_return))
-    )
-    q2 = (
-        k_edge * xn * orifice_shape(p_supply - p2, p_t)
-        - k_edge * xp * orifice_shape(p2 - p_return, p_t)
-        + g_leak * ((p_supply - p2) - (p2 - p_return))
-    )
+    q1 = g_leak * ((p_supply - p1) - (p1 - p_return))
+    q2 = g_leak * ((p_supply - p2) - (p2 - p_return))
+    if x > 0.0:  # only the open pair of edges passes flow (the closed pair's terms are exactly zero)
+        q1 += k_edge * x * orifice_shape(p_supply - p1, p_t)
+        q2 -= k_edge * x * orifice_shape(p2 - p_return, p_t)
+    elif x < 0.0:
+        q1 -= k_edge * -x * orifice_shape(p1 - p_return, p_t)
+        q2 += k_edge * -x * orifice_shape(p_supply - p2, p_t)
     return q1, q2
 
 

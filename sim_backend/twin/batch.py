@@ -44,6 +44,10 @@ from sim_backend.io_node import (
 from sim_backend.sensors import N_MEASURED, NOISE_WIDTH
 from sim_backend.twin import kernel as K
 
+# The period step batches use unless told otherwise: the split step (rig.plant.split), one plant
+# substep on each side of the I/O delay when armed (more when the state is stiffer). docs/twin.md
+# gives its step-halving figures.
+FAST_SIMULATION = {"integrator": "split", "substeps": 2}
 NOISE_ROWS = 2048  # noise rows per case and refill (a seed's numbers do not depend on it)
 IDEAL_CODES = float(2**40)  # converter codes of an ideal A/D and D/A (fits want a smooth twin)
 HF_WINDOW_S = 0.1  # averaging time of the running high-frequency rms of F - F_c
@@ -75,6 +79,14 @@ class Recording:
     @property
     def wants_truth(self) -> bool:
         return any(c.startswith("truth.") for c in self.channels)
+
+
+def fast(cfg: RigConfig) -> RigConfig:
+    """``cfg`` with the batches' period step (FAST_SIMULATION), recorded as a change of the file."""
+    s = cfg.simulation
+    if all(getattr(s, k) == v for k, v in FAST_SIMULATION.items()):
+        return cfg
+    return cfg.replace(simulation=FAST_SIMULATION)
 
 
 def trip_levels(cfg: RigConfig) -> tuple[float, int, float, int]:

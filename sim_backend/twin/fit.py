@@ -35,6 +35,7 @@ from scipy.optimize import least_squares
 from rig.config import RigConfig
 from rig.config.schema import input_fields
 from rig.errors import ConfigError
+from sim_backend.twin.batch import fast
 from sim_backend.twin.params import Parameter, overlay_text, parameters, with_values
 from sim_backend.twin.replay import LogCommands, read_commands, replay_cases
 
@@ -240,13 +241,18 @@ def fit_log(
     *,
     max_evaluations: int = 400,
     progress: Callable[[str], None] | None = None,
+    step: str = "fast",
 ) -> FitResult:
     """Fit the named parameters to the log (see the module docstring). ``config`` is the twin's
-    configuration before the fit (default: the log's own); ``start`` overrides start values by name."""
+    configuration before the fit (default: the log's own); ``start`` overrides start values by name;
+    ``step``: "fast" replays with the batches' split period step (sim_backend.twin.batch.fast),
+    "config" with the configuration's own."""
     say = progress or (lambda _m: None)
     prms = parameters(list(names) if not isinstance(names, str) else names)
     cmds = read_commands(log_path, config)
-    base = cmds.config
+    if step not in ("fast", "config"):
+        raise ConfigError(f"step = {step!r}: expected fast or config")
+    base = fast(cmds.config) if step == "fast" else cmds.config
     starts: dict[Parameter, float] = {p: p.value(base) for p in prms}
     for name, v in (start or {}).items():
         match = [p for p in prms if name in (p.name, p.path)]

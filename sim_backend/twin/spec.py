@@ -9,6 +9,7 @@
     seed = 1                               # the draws and every case's noise seed derive from it
     noise = true                           # transducer noise on the twin
     integrator = "split"                   # the twin's period step (simulation.integrator)
+    substeps = 2                           # its least substeps per period (split: 2, rk4: the config's)
     batch_cases = 32                       # cases per batch sent to a worker
     oscillation_trip_N = 1000.0            # a case whose running HF rms of F - F_c passes this trips
     logs = [0, 7]                          # case numbers written as rig logs (HDF5)
@@ -53,6 +54,7 @@ SWEEP_KEYS = (
     "seed",
     "noise",
     "integrator",
+    "substeps",
     "batch_cases",
     "oscillation_trip_N",
     "logs",
@@ -226,7 +228,9 @@ def parse_spec(text: str, source: str = "<string>", base_dir: str | Path = ".") 
     integrator = sw.get("integrator", "split")
     if integrator not in ("rk4", "split"):
         raise _fail(source, "sweep.integrator", integrator, "expected rk4 or split")
-    base_cfg = base_cfg.replace(simulation={"integrator": integrator})
+    default_sub = 2 if integrator == "split" else base_cfg.simulation.substeps
+    substeps = _integer(source, "sweep.substeps", sw.get("substeps", default_sub), 1, 1000)
+    base_cfg = base_cfg.replace(simulation={"integrator": integrator, "substeps": substeps})
     if "procedures" not in sw:
         raise _fail(source, "sweep.procedures", "(missing)", "name at least one procedure file")
     procs = []
