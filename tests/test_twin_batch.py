@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from rig.experiments import run_closed_loop
-from sim_backend.twin.batch import Recording, TwinBatch
+from rig.paper import sine_figures
+from sim_backend.twin.batch import Recording, TwinBatch, fast
 from sim_backend.twin.kernel import ST_RUNNING
 
 CHANNELS = ("force", "dp", "position", "velocity", "valve_command", "V_S")
@@ -90,3 +91,13 @@ def test_an_unstable_case_trips_and_is_flagged_not_averaged(cfg):
     assert math.isfinite(t_trip)
     assert np.isnan(rec[1, -1, 0])  # nothing recorded after the trip
     assert np.all(np.isfinite(rec[0]))
+
+
+def test_the_split_step_passes_the_step_halving_check_and_stays_with_rk4(cfg):
+    split = fast(cfg)
+    for force, freq, comp, key in ((0.0, 2.0, False, "dp_Pa"), (33000.0, 1.0, True, "residual_N")):
+        base, _ = sine_figures(split, force, freq, comp)
+        fine, _ = sine_figures(split, force, freq, comp, substep_factor=2)
+        rk4, _ = sine_figures(cfg, force, freq, comp)
+        assert fine[key] == pytest.approx(base[key], rel=0.01)
+        assert base[key] == pytest.approx(rk4[key], rel=0.01)
