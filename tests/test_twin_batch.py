@@ -101,3 +101,18 @@ def test_the_split_step_passes_the_step_halving_check_and_stays_with_rk4(cfg):
         rk4, _ = sine_figures(cfg, force, freq, comp)
         assert fine[key] == pytest.approx(base[key], rel=0.01)
         assert base[key] == pytest.approx(rk4[key], rel=0.01)
+
+
+def test_a_compliant_fixture_yields_to_the_force_as_its_spring_says(quiet_cfg):
+    k_fix = 2.0e7
+    configs = [quiet_cfg, quiet_cfg.replace(rig={"fixture_stiffness_N_m": k_fix, "fixture_damping_N_s_m": 2.0e4})]
+    batch = TwinBatch(configs, seeds=[1, 1])
+    batch.arm()
+    n = 1500
+    rec = batch.run(
+        np.full(n, 10000.0), np.zeros(n), np.ones(n), record=Recording(("force", "truth.car_body_position"))
+    )
+    assert np.all(rec[0, :, 1] == 0.0)  # the demonstrator's fixture is rigid (Figure 10)
+    force, z = rec[1, -1, 0], rec[1, -1, 1]
+    assert force == pytest.approx(10000.0, rel=0.02)
+    assert z == pytest.approx(-force / k_fix, rel=0.05)  # the pair's reaction pushes the fixture back

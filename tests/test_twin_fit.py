@@ -118,8 +118,7 @@ def test_friction_from_a_test_that_never_moves_is_not_identifiable(
 
 
 def test_parameters_the_twin_lacks_or_that_are_not_numbers_are_refused() -> None:
-    with pytest.raises(ConfigError, match="no fixture compliance"):
-        parameter("fixture_stiffness")
+    assert parameter("fixture_stiffness").path == "rig.fixture_stiffness_N_m"
     with pytest.raises(ConfigError, match="not a number"):
         parameter("rig.mode")
     with pytest.raises(ConfigError, match="has no key"):

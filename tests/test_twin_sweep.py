@@ -76,8 +76,8 @@ def test_every_value_is_checked_before_anything_runs(spec_file: Path, change: st
 def test_spec_errors_name_file_key_and_value(spec_file: Path) -> None:
     bad = {
         '[sweep]\nname = "x"\nprocedures = ["short.toml"]\nmethod = "random"\n': "sweep.method = 'random'",
-        '[sweep]\nprocedures = ["short.toml"]\n[[parameter]]\nname = "fixture_stiffness"\nvalues = [1.0]\n': (
-            "no fixture compliance"
+        '[sweep]\nprocedures = ["short.toml"]\n[[parameter]]\nname = "fixture_stiffness"\nvalues = [-1.0]\n': (
+            "rig.fixture_stiffness_N_m = -1.0"
         ),
         '[sweep]\nprocedures = ["short.toml"]\n[[parameter]]\nname = "rig.mode"\nvalues = [1.0]\n': "not a number",
         '[sweep]\nprocedures = ["short.toml"]\nlogs = [9]\n': r"sweep.logs\[0\] = 9",

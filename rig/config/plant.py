@@ -22,6 +22,17 @@ class RigSection:
         "rig: car-body side fixed (Figure 10); vehicle: car body on the passive suspension",
         choices=("rig", "vehicle"),
     )
+    fixture_stiffness_N_m: float = q(
+        "N/m",
+        "rig mode: stiffness of the car-body-side fixture to ground (0: rigid, Figure 10 as drawn)",
+        0.0,
+        1e12,
+        default=0.0,
+    )
+    fixture_mass_kg: float = q("kg", "rig mode: moving mass of a compliant fixture", **POS, hi=1e6, default=500.0)
+    fixture_damping_N_s_m: float = q(
+        "N s/m", "rig mode: damping of a compliant fixture to ground", 0.0, 1e9, default=0.0
+    )
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,10 @@ P_ZR = 37
 P_WVEL = 38
 P_WPOS = 39
 P_TAU_HPU = 40
-N_PARAMS = 41
+P_K_FIX = 41  # rig mode: fixture stiffness to ground, N/m (0: rigid)
+P_M_FIX = 42  # rig mode: fixture moving mass, kg
+P_C_FIX = 43  # rig mode: fixture damping, N s/m
+N_PARAMS = 44
 
 # Assumption (docs/parameters.md): the lab power unit's pressure decays with this time constant on a
 # loss of supply. Not a rig parameter a test engineer sets, so it is not in the configuration.
@@ -118,6 +121,9 @@ def plant_params(cfg: RigConfig) -> np.ndarray:
     p[P_WVEL] = 2.0 * math.pi * s.velocity_bandwidth_Hz
     p[P_WPOS] = 2.0 * math.pi * s.position_bandwidth_Hz
     p[P_TAU_HPU] = HPU_TIME_CONSTANT_S
+    p[P_K_FIX] = cfg.rig.fixture_stiffness_N_m
+    p[P_M_FIX] = cfg.rig.fixture_mass_kg
+    p[P_C_FIX] = cfg.rig.fixture_damping_N_s_m
     return p
 
 

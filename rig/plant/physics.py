@@ -26,6 +26,7 @@ from rig.plant.params import (
     P_B_D,
     P_B_VISC,
     P_BETA,
+    P_C_FIX,
     P_C_STOP,
     P_C_SUSP,
     P_FC,
@@ -33,11 +34,13 @@ from rig.plant.params import (
     P_K_BYPASS,
     P_K_EDGE,
     P_K_EDGE_D,
+    P_K_FIX,
     P_K_ORIFICE,
     P_K_STOP,
     P_K_SUSP,
     P_L_HALF,
     P_M_BODY,
+    P_M_FIX,
     P_M_MOVING,
     P_P_MIN,
     P_P_T_BYPASS,
@@ -215,9 +218,13 @@ def plant_derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarra
     dx[S_VD] = (ad * x[S_PLD] - p[P_B_D] * x[S_VD] + f_on_bogie + f_drive_stop) / p[P_M_MOVING]
 
     # Car body: fixed in rig mode (Figure 10), on the passive suspension in vehicle mode (section 4).
+    # A compliant fixture (rig.fixture_stiffness_N_m > 0) moves its mass on its own spring and damper.
     if p[P_VEHICLE] > 0.5:
         dx[S_Z] = x[S_VZ]
         dx[S_VZ] = -f_on_bogie / p[P_M_BODY]
+    elif p[P_K_FIX] > 0.0:
+        dx[S_Z] = x[S_VZ]
+        dx[S_VZ] = (-f_on_bogie - p[P_K_FIX] * x[S_Z] - p[P_C_FIX] * x[S_VZ]) / p[P_M_FIX]
     else:
         dx[S_Z] = 0.0
         dx[S_VZ] = 0.0
@@ -299,7 +306,11 @@ def plant_stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     a = p[P_A]
     k_hyd = p[P_BETA] * a * a * (1.0 / v1 + 1.0 / v2) + 4.0 * p[P_BETA] * p[P_A_D] ** 2 / p[P_V_D_TOTAL]
     lam_mech = math.sqrt((k_hyd + p[P_K_STOP]) / p[P_M_MOVING])
-    return max(lam_lines, lam_spool, lam_mech, 1.0 / p[P_TAU_VD])
+    lam = max(lam_lines, lam_spool, lam_mech, 1.0 / p[P_TAU_VD])
+    if p[P_VEHICLE] < 0.5 and p[P_K_FIX] > 0.0:  # a compliant fixture: its mass on the spring and the lines
+        k_fix = p[P_K_FIX] + p[P_BETA] * a * a * (1.0 / v1 + 1.0 / v2) + p[P_K_STOP]
+        lam = max(lam, math.sqrt(k_fix / p[P_M_FIX]) + p[P_C_FIX] / p[P_M_FIX])
+    return lam
 
 
 @njit(cache=True)

@@ -34,12 +34,12 @@ ALIASES: dict[str, str] = {
     "io_delay": "simulation.command_delay_s",
     "drive_position_gain": "driving_actuator.position_gain_1_m",
     "moving_mass": "driving_actuator.moving_mass_kg",
+    "fixture_stiffness": "rig.fixture_stiffness_N_m",
+    "fixture_mass": "rig.fixture_mass_kg",
+    "fixture_damping": "rig.fixture_damping_N_s_m",
 }
-# Names the issue asks about that the twin does not model, and why.
-NOT_MODELLED: dict[str, str] = {
-    "fixture_stiffness": "the twin has no fixture compliance: in rig mode the car-body side is rigid (Figure 10, "
-    "rig.plant.physics); vehicle.lateral_stiffness_N_m is the suspension of vehicle mode",
-}
+# Names the twin does not model, and why (none at present: kept so a refusal can say why).
+NOT_MODELLED: dict[str, str] = {}
 
 
 @dataclasses.dataclass(frozen=True)
