@@ -125,3 +125,18 @@ def test_parameters_the_twin_lacks_or_that_are_not_numbers_are_refused() -> None
         parameter("hydraulics.bulk")
     with pytest.raises(ConfigError, match="more than once"):
         parameters("bulk_modulus,hydraulics.bulk_modulus_Pa")
+
+
+def test_a_decimated_log_is_replayed_on_the_control_grid(tmp_path: Path) -> None:
+    proc = tmp_path / "decimated.toml"
+    text = SHORT.replace('kind = "sine_disturbance"', 'kind = "sine_disturbance"\nacquisition_rate_Hz = 250.0')
+    proc.write_text(text.replace('name = "replayed"', 'name = "decimated"'))
+    assert main(["run", str(proc), "--out", str(tmp_path), "--quiet"]) == EXIT_OK
+    cmds = read_commands(tmp_path / "decimated.h5")
+    gaps = np.diff(cmds.rows)
+    assert gaps.max() == 4 and gaps.min() == 1  # rows every 4 cycles in the sine, every cycle elsewhere
+    assert cmds.cycles == cmds.rows[-1] + 1
+    twin = replay(tmp_path / "decimated.h5", noise=True)
+    assert twin.force_N.shape == cmds.measured["force"].shape
+    # commands between rows are interpolated, so the twin follows the log closely, not exactly
+    assert np.sqrt(np.mean((twin.force_N - cmds.measured["force"]) ** 2)) < 100.0

@@ -83,7 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Replay LOG.h5's position setpoints and force commands through the twin and fit the named "
         "parameters to the measured pressures, velocity, force and valve command (scipy least_squares). "
         "Prints each fitted value with its 95 %% interval, or says it is not identifiable from this log, "
-        "and the residual per channel; --overlay writes a configuration overlay with the fitted keys only.",
+        "and the residual per channel; --overlay writes a configuration overlay with the fitted keys only. "
+        "Exit status 1 when no parameter is identifiable from the log.",
         epilog="example: rig twin fit runs/identification.h5 --params bulk_modulus,valve_flow_gain,leakage "
         "--overlay fitted.toml   (procedures/identification/ holds the tests that make them identifiable)",
     )

@@ -16,7 +16,6 @@ rows, in case order) and ``logs/case-NNNNNN.h5``.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -369,8 +368,3 @@ def run_sweep(
         wall_s=time.perf_counter() - t0,
         results=out / "results.parquet",
     )
-
-
-def case_seconds(spec: SweepSpec) -> float:
-    """Simulated seconds of the procedures over every parameter set (arming not counted)."""
-    return spec.sets.shape[0] * math.fsum(p.duration_s for p in spec.programs)
