@@ -259,9 +259,19 @@ def transducer_derivatives(x: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None
     dx[S_SPOS] = p[P_WPOS] * (x[S_XD] - x[S_SPOS])
 
 
+# A state this close to zero is zero: a decaying state (the closed bypass valve's opening, 7 s after
+# arming) would otherwise reach the subnormal floats, where every operation on it costs about a
+# hundred times more, and stay there (RK4's tiny decrement rounds away at the smallest subnormal).
+ZERO_FLOOR = 1e-200
+
+
 @njit(cache=True)
 def project(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
-    """Apply the hard constraints after a step: spool end stops, cavitation floor, forced states."""
+    """Apply the hard constraints after a step: spool end stops, cavitation floor, forced states, and
+    states within ZERO_FLOOR of zero set to zero."""
+    for i in range(x.shape[0]):
+        if abs(x[i]) < ZERO_FLOOR:
+            x[i] = 0.0
     stop = p[P_SPOOL_STOP]
     if not math.isnan(u[U_SPOOL_JAM]):
         x[S_SPOOL] = u[U_SPOOL_JAM]
