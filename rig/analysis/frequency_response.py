@@ -103,7 +103,7 @@ def swept_sine_response(
     t_s: np.ndarray,
     u: np.ndarray,
     y: np.ndarray,
-    frequencies_Hz: Sequence[float],
+    frequencies_Hz: Sequence[float] | np.ndarray,
     segment_s: float | None = None,
     settle_s: float = 0.0,
     window: str = "hann",

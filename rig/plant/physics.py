@@ -26,6 +26,7 @@ from rig.plant.params import (
     P_B_D,
     P_B_VISC,
     P_BETA,
+    P_C_FIX,
     P_C_STOP,
     P_C_SUSP,
     P_FC,
@@ -33,11 +34,13 @@ from rig.plant.params import (
     P_K_BYPASS,
     P_K_EDGE,
     P_K_EDGE_D,
+    P_K_FIX,
     P_K_ORIFICE,
     P_K_STOP,
     P_K_SUSP,
     P_L_HALF,
     P_M_BODY,
+    P_M_FIX,
     P_M_MOVING,
     P_P_MIN,
     P_P_T_BYPASS,
@@ -138,6 +141,17 @@ def end_stop_force(pos: float, vel: float, limit: float, k: float, c: float) -> 
 @njit(cache=True)
 def derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
     """Time derivatives of every state, written into dx."""
+    plant_derivatives(x, u, p, dx)
+    transducer_derivatives(x, p, dx)
+
+
+# The transducer states: outputs only (nothing in the plant reads them), linear filters of plant states.
+TRANSDUCER_STATES = (S_SP1, S_SP1_D, S_SP2, S_SP2_D, S_SVEL, S_SPOS)
+
+
+@njit(cache=True)
+def plant_derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
+    """Time derivatives of every state but the transducers' (TRANSDUCER_STATES are left as they are)."""
     a = p[P_A]
     beta = p[P_BETA]
     y = x[S_XD] - x[S_Z]
@@ -183,9 +197,13 @@ def derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> 
     dx[S_VD] = (ad * x[S_PLD] - p[P_B_D] * x[S_VD] + f_on_bogie + f_drive_stop) / p[P_M_MOVING]
 
     # Car body: fixed in rig mode (Figure 10), on the passive suspension in vehicle mode (section 4).
+    # A compliant fixture (rig.fixture_stiffness_N_m > 0) moves its mass on its own spring and damper.
     if p[P_VEHICLE] > 0.5:
         dx[S_Z] = x[S_VZ]
         dx[S_VZ] = -f_on_bogie / p[P_M_BODY]
+    elif p[P_K_FIX] > 0.0:
+        dx[S_Z] = x[S_VZ]
+        dx[S_VZ] = (-f_on_bogie - p[P_K_FIX] * x[S_Z] - p[P_C_FIX] * x[S_VZ]) / p[P_M_FIX]
     else:
         dx[S_Z] = 0.0
         dx[S_VZ] = 0.0
@@ -202,23 +220,37 @@ def derivatives(x: np.ndarray, u: np.ndarray, p: np.ndarray, dx: np.ndarray) -> 
     else:
         dx[S_BYPASS] = 0.0
 
-    # Transducers: second-order pressure filters, first-order velocity and position.
-    wr = p[P_WR]
-    dx[S_SP1] = x[S_SP1_D]
-    dx[S_SP1_D] = wr * wr * (x[S_P1] - x[S_SP1]) - 2.0 * p[P_ZR] * wr * x[S_SP1_D]
-    dx[S_SP2] = x[S_SP2_D]
-    dx[S_SP2_D] = wr * wr * (x[S_P2] - x[S_SP2]) - 2.0 * p[P_ZR] * wr * x[S_SP2_D]
-    dx[S_SVEL] = p[P_WVEL] * (ydot - x[S_SVEL])
-    dx[S_SPOS] = p[P_WPOS] * (x[S_XD] - x[S_SPOS])
-
     # Power unit.
     ps_target = p[P_PS] if u[U_SUPPLY_ON] > 0.5 else p[P_PR]
     dx[S_PS] = (ps_target - x[S_PS]) / p[P_TAU_HPU]
 
 
 @njit(cache=True)
+def transducer_derivatives(x: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
+    """Time derivatives of the transducer states: second-order pressure filters, first-order velocity
+    and position (their inputs are plant states; they feed nothing back)."""
+    wr = p[P_WR]
+    dx[S_SP1] = x[S_SP1_D]
+    dx[S_SP1_D] = wr * wr * (x[S_P1] - x[S_SP1]) - 2.0 * p[P_ZR] * wr * x[S_SP1_D]
+    dx[S_SP2] = x[S_SP2_D]
+    dx[S_SP2_D] = wr * wr * (x[S_P2] - x[S_SP2]) - 2.0 * p[P_ZR] * wr * x[S_SP2_D]
+    dx[S_SVEL] = p[P_WVEL] * ((x[S_VD] - x[S_VZ]) - x[S_SVEL])
+    dx[S_SPOS] = p[P_WPOS] * (x[S_XD] - x[S_SPOS])
+
+
+# A state this close to zero is zero: a decaying state (the closed bypass valve's opening, 7 s after
+# arming) would otherwise reach the subnormal floats, where every operation on it costs about a
+# hundred times more, and stay there (RK4's tiny decrement rounds away at the smallest subnormal).
+ZERO_FLOOR = 1e-200
+
+
+@njit(cache=True)
 def project(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
-    """Apply the hard constraints after a step: spool end stops, cavitation floor, forced states."""
+    """Apply the hard constraints after a step: spool end stops, cavitation floor, forced states, and
+    states within ZERO_FLOOR of zero set to zero."""
+    for i in range(x.shape[0]):
+        if abs(x[i]) < ZERO_FLOOR:
+            x[i] = 0.0
     stop = p[P_SPOOL_STOP]
     if not math.isnan(u[U_SPOOL_JAM]):
         x[S_SPOOL] = u[U_SPOOL_JAM]
@@ -243,6 +275,13 @@ def project(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
 @njit(cache=True)
 def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     """An upper estimate of the fastest eigenvalue magnitude (1/s), to choose the substep."""
+    lam_sensor = p[P_WR] * (p[P_ZR] + 1.0)
+    return max(plant_stiffness_bound(x, p), lam_sensor, p[P_WPOS], p[P_WVEL])
+
+
+@njit(cache=True)
+def plant_stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
+    """As stiffness_bound, for every state but the transducers' (rig.plant.split solves those exactly)."""
     v1, v2 = line_volumes(x, p)
     cmin = min(v1, v2) / p[P_BETA]
     g = (
@@ -253,11 +292,13 @@ def stiffness_bound(x: np.ndarray, p: np.ndarray) -> float:
     )
     lam_lines = g / cmin
     lam_spool = p[P_WV] * (p[P_ZV] + 1.0)
-    lam_sensor = p[P_WR] * (p[P_ZR] + 1.0)
     a = p[P_A]
     k_hyd = p[P_BETA] * a * a * (1.0 / v1 + 1.0 / v2) + 4.0 * p[P_BETA] * p[P_A_D] ** 2 / p[P_V_D_TOTAL]
     lam_mech = math.sqrt((k_hyd + p[P_K_STOP]) / p[P_M_MOVING])
-    lam = max(lam_lines, lam_spool, lam_sensor, lam_mech, p[P_WPOS], p[P_WVEL], 1.0 / p[P_TAU_VD])
+    lam = max(lam_lines, lam_spool, lam_mech, 1.0 / p[P_TAU_VD])
+    if p[P_VEHICLE] < 0.5 and p[P_K_FIX] > 0.0:  # a compliant fixture: its mass on the spring and the lines
+        k_fix = p[P_K_FIX] + p[P_BETA] * a * a * (1.0 / v1 + 1.0 / v2) + p[P_K_STOP]
+        lam = max(lam, math.sqrt(k_fix / p[P_M_FIX]) + p[P_C_FIX] / p[P_M_FIX])
     return lam
 
 
