@@ -35,6 +35,15 @@ def _commands() -> list[str]:
     return [p.prog for p in _parsers(cli.build_parser())[1:]]
 
 
+def _groups() -> set[str]:
+    """Commands that only hold subcommands (``rig log``, ``rig twin``...): no options of their own."""
+    return {
+        p.prog
+        for p in _parsers(cli.build_parser())[1:]
+        if any(isinstance(a, argparse._SubParsersAction) for a in p._actions)
+    }
+
+
 def test_every_command_has_a_section():
     text = DOC.read_text(encoding="utf-8")
     names = _commands()
@@ -55,7 +64,7 @@ def test_every_option_of_the_help_is_in_the_doc(prog, capsys):
             invocation = re.split(r"\s{2,}", line.strip())[0]
             options |= set(re.findall(r"(?<![\w-])(--?[A-Za-z][\w-]*)", invocation))
     options -= {"-h", "--help"}
-    assert options or prog in ("rig log", "rig config", "rig sim"), prog  # commands of subcommands have none
+    assert options or prog in _groups(), prog
     text = DOC.read_text(encoding="utf-8")
     level = re.search(rf"^(#+) `{re.escape(prog)}`$", text, re.M)
     assert level is not None, prog
