@@ -111,15 +111,17 @@ def test_rows_truth_units_and_time_base_round_trip(tmp_path: Path) -> None:
         assert log.truth["force"].description == "True hydraulic force A (p1 - p2)"
         assert log.duration_s == pytest.approx((n - 1) / 1000.0)
         assert log.rate_Hz == 1000.0
-    with h5py.File(path, "r") as f:  # self-describing with plain h5py, no rig code
+    with h5py.File(path, "r") as f:  # self-describing with plain h5py, no rig code (strings: fixed-length UTF-8)
         ds = f["control/data"]
-        assert list(ds.attrs["columns"]) == [c.name for c in CONTROL_CHANNELS]
-        assert list(ds.attrs["units"]) == [c.unit for c in CONTROL_CHANNELS]
-        assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (64, NC)
-        assert f["control"].attrs["start_time_utc"].endswith("+00:00")
+        assert [c.decode() for c in ds.attrs["columns"]] == [c.name for c in CONTROL_CHANNELS]
+        assert [u.decode() for u in ds.attrs["units"]] == [c.unit for c in CONTROL_CHANNELS]
+        assert ds.compression == "gzip" and ds.shuffle and ds.fletcher32 and ds.chunks == (64, NC)
+        assert f["control"].attrs["start_time_utc"].decode().endswith("+00:00")
         assert f["control/channels"][3]["name"] == b"force"
-        assert "NOT measurements" in f["truth"].attrs["description"]
+        assert "NOT measurements" in f["truth"].attrs["description"].decode()
         assert f["status"][0]["rows"] == n and f["status"][0]["status"] == b"completed"
+        assert json.loads(f["provenance/config_parsed"][()]) == {}  # RunInfo(test_name="t"): nothing parsed
+        np.testing.assert_array_equal(f["control/data"][()], signal(0, n))  # HDF5 checks each chunk's Fletcher-32
 
 
 def test_every_metadata_item_round_trips(tmp_path: Path) -> None:

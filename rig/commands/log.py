@@ -17,7 +17,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from rig.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK
+from rig.cli import EXIT_FAILED, EXIT_INVALID, EXIT_LOG, EXIT_OK
 
 FORMATS = ("csv", "parquet", "mat", "mdf4")  # rig.logs.export.FORMATS, without importing it for --help
 
@@ -63,8 +63,11 @@ def register(subparsers: Any) -> None:
         "info",
         help="what was run, when, how it ended, channels, duration",
         description="Print what a log records: test, procedure, operator, backend, start and "
-        "end, final status, duration, events and channels. Exit status 1 if the log is "
-        "incomplete (its writer never closed it).",
+        "end, final status, duration, events and channels, after checking every chunk and the "
+        "metadata against the checksums written at close. Exit status 0 for a complete log, 1 if it "
+        "is incomplete (its writer never closed it, a recovered copy, rows dropped), 6 if it was lost "
+        "(status failed: disk full, I/O error) or is damaged (what is damaged is listed), or is not "
+        "a readable rig log; --json exits alike.",
     )
     info.add_argument("file", type=Path)
     info.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
@@ -114,59 +117,118 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    """Exit 0 for a complete log, 1 for an incomplete one (never closed, recovered, rows dropped), 6 for
+    a log that was lost (status failed) or is damaged, or a file that is no readable log at all."""
+    from rig.errors import LogError
+    from rig.inputs import printable
     from rig.logs import open_log
 
-    with open_log(args.file) as log:
-        md = log.metadata
+    try:
+        log = open_log(args.file)
+    except LogError as exc:
         if args.json:
-            md = {
-                **md,
-                "rows": log.rows,
-                "duration_s": log.duration_s,
-                "swmr_opened": log.swmr,
-                "channels": [[c.name, c.unit, c.description] for c in log.channel_info],
-                "truth_channels": [[c.name, c.unit, c.description] for c in log.truth_info],
-                "segments": [seg.to_dict() for seg in log.segments()],
-            }
-            md.pop("config_text"), md.pop("procedure_text")
-            print(json.dumps(md, indent=2, default=str))
-            return EXIT_OK if log.complete else EXIT_FAILED
-        events = log.events
-        kinds = Counter(e.kind for e in events)
-        seed = "-" if md["seed"] is None else md["seed"]
-        dirty = " (uncommitted changes)" if md.get("git_dirty") is True else ""
-        status = md["status"] + (f": {md['reason']}" if md["reason"] else "")
-        lines = [
-            f"log        {log.path}",
-            f"status     {status}" + ("" if log.complete else f"\n           INCOMPLETE: {log.incomplete_note}"),
-            f"test       {md['test_name'] or '-'}   campaign {md['campaign'] or '-'}",
-            f"procedure  {md['procedure_name'] or '-'}   sha256 {md['procedure_sha256'][:16]}",
-            f"operator   {md['operator'] or '-'}   backend {md['backend'] or '-'}   seed {seed}",
-            f"started    {md['start_time_utc']}",
-            f"ended      {md['end_time_utc'] or '-'}",
-            f"duration   {log.duration_s:.3f} s   {log.rows} rows at {log.rate_Hz:g} Hz",
-            f"software   rig {md['software_version']}   commit {md['git_commit']}{dirty}",
-            f"host       {md['host_hostname']} ({md['host_platform']})",
-            f"events     {len(events)}"
-            + (f"   ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""),
-        ]
-        segments = log.segments()
-        lines.append(f"segments   {len(segments)}" + ("   (rig log export --segment N|NAME)" if segments else ""))
-        for seg in segments:
+            print(
+                json.dumps(
+                    {"log": str(args.file), "complete": False, "condition": "unreadable", "problems": [str(exc)]}
+                )
+            )
+        print(f"rig: log error: {printable(str(exc))}", file=sys.stderr)
+        return EXIT_LOG
+    with log:
+        ov = log.overview()
+        lost = log.lost
+        condition = "damaged" if ov.problems else log.condition
+        code = EXIT_LOG if condition in ("damaged", "lost") else EXIT_OK if condition == "complete" else EXIT_FAILED
+        if args.json:
+            md = {k: v for k, v in ov.metadata.items() if k not in ("config_text", "procedure_text")}
+            md.update(
+                rows=log.rows,
+                duration_s=ov.duration_s,
+                swmr_opened=log.swmr,
+                channels=[[c.name, c.unit, c.description] for c in log.channel_info],
+                truth_channels=[[c.name, c.unit, c.description] for c in log.truth_info],
+                segments=None if ov.segments is None else [seg.to_dict() for seg in ov.segments],
+                complete=condition == "complete",
+                condition=condition,
+                verified=log.verified,
+                lost=lost,
+                problems=[str(p) for p in ov.problems],
+            )
+            text = json.dumps(md, indent=2, default=str)
+        else:
+            text = "\n".join(printable(line) for line in _info_lines(log, ov, condition))
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:  # the reader went away (| head): the exit status still says what the log is
+        _silence_stdout()
+    return code
+
+
+def _info_lines(log: Any, ov: Any, condition: str) -> list[str]:
+    """The lines of plain ``rig log info``; every value from the log is escaped by the caller."""
+    md = ov.metadata
+    unknown = "(unreadable)"
+
+    def get(key: str) -> str:
+        value = md.get(key, unknown)
+        return "-" if value in ("", None) else str(value)
+
+    said = get("status") + (f": {md['reason']}" if md.get("reason") else "")
+    lines = [f"log        {log.path}"]
+    if condition == "damaged":
+        lines.append(f"status     DAMAGED: not a complete record (the file says {said})")
+    else:
+        lines.append(f"status     {said}")
+        if condition != "complete":
+            lines.append(f"           {condition.upper()}: {log.incomplete_note}")
+    if condition == "damaged":
+        lines.append(f"damaged    {len(ov.problems)} problem(s):")
+        lines += [f"  {p}" for p in ov.problems]
+    elif log.verified:
+        lines.append("integrity  checked: every chunk's Fletcher-32 and the metadata checksums match")
+    elif log.closed:
+        lines.append(f"integrity  not checked: format version {log.format_version} logs carry no checksums")
+    dirty = " (uncommitted changes)" if md.get("git_dirty") is True else ""
+    seed = get("seed") if "seed" in md else unknown
+    sha = md.get("procedure_sha256")
+    duration = "(unreadable)" if ov.duration_s is None else f"{ov.duration_s:.3f} s"
+    rate = "?" if ov.rate_Hz is None else f"{ov.rate_Hz:g}"
+    lines += [
+        f"test       {get('test_name')}   campaign {get('campaign')}",
+        f"procedure  {get('procedure_name')}   sha256 {sha[:16] if isinstance(sha, str) else unknown}",
+        f"operator   {get('operator')}   backend {get('backend')}   seed {seed}",
+        f"started    {get('start_time_utc')}",
+        f"ended      {get('end_time_utc')}",
+        f"duration   {duration}   {log.rows} rows at {rate} Hz",
+        f"software   rig {get('software_version')}   commit {get('git_commit')}{dirty}",
+        f"host       {get('host_hostname')} ({get('host_platform')})",
+    ]
+    if ov.events is None:
+        lines.append(f"events     {unknown}")
+    else:
+        kinds = Counter(e.kind for e in ov.events)
+        lines.append(
+            f"events     {len(ov.events)}"
+            + (f"   ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else "")
+        )
+    if ov.segments is None:
+        lines.append(f"segments   {unknown}")
+    else:
+        lines.append(f"segments   {len(ov.segments)}" + ("   (rig log export --segment N|NAME)" if ov.segments else ""))
+        for seg in ov.segments:
             cut = "" if seg.completed else f"   cut short ({seg.ended_by})"
             lines.append(
                 f"  {seg.index:<3} {seg.t_start_s:9.3f} s to {seg.t_end_s:9.3f} s  {seg.kind:<17} {seg.name}{cut}"
                 + (f"   [{seg.note}]" if seg.note else "")
             )
-        if md.get("dropped_blocks"):
-            lines.append(f"dropped    {md['dropped_blocks']} blocks ({md['dropped_rows']} rows): see overflow events")
-        lines.append(f"channels   {len(log.channel_info)} at the control rate")
-        lines += [f"  {c.name:<20} {c.unit:<7} {c.description}" for c in log.channel_info]
-        if log.truth_info:
-            lines.append(f"truth      {len(log.truth_info)} simulator truth channels (not measurements)")
-            lines += [f"  {c.name:<20} {c.unit:<7} {c.description}" for c in log.truth_info]
-        print("\n".join(lines))
-        return EXIT_OK if log.complete else EXIT_FAILED
+    if md.get("dropped_blocks"):
+        lines.append(f"dropped    {md['dropped_blocks']} blocks ({md['dropped_rows']} rows): see overflow events")
+    lines.append(f"channels   {len(log.channel_info)} at the control rate")
+    lines += [f"  {c.name:<20} {c.unit:<7} {c.description}" for c in log.channel_info]
+    if log.truth_info:
+        lines.append(f"truth      {len(log.truth_info)} simulator truth channels (not measurements)")
+        lines += [f"  {c.name:<20} {c.unit:<7} {c.description}" for c in log.truth_info]
+    return lines
 
 
 def _recover(args: argparse.Namespace) -> int:
@@ -175,8 +237,8 @@ def _recover(args: argparse.Namespace) -> int:
     from rig.logs.recover import default_output, recover
 
     with open_log(args.file) as log:
-        if log.complete:
-            print(f"{args.file}: complete (status {log.status!r}); nothing to recover", file=sys.stderr)
+        if log.closed:
+            print(f"{args.file}: closed (status {log.status!r}); nothing to recover", file=sys.stderr)
             return EXIT_OK
     out = default_output(args.file) if args.out is None else args.out
     if out.is_dir():

@@ -4,15 +4,17 @@ Writes DIR/report.html (self-contained: figures embedded, opens offline), DIR/fi
 DIR/summary.json and CSV tables (summary.csv, pairs.csv, paper.csv, acceptance.csv). A log cut
 short is reported as incomplete; a file that is not a rig log, or is damaged, is named on
 stderr and the others are still reported. Exit 0 when every input was reported, 1 when any
-failed (docs/reports.md).
+failed (docs/reports.md), 6 when a log was lost during its run (status failed) or fails its
+checksums (rig.logs.integrity): each is named on stderr with why, before the report is made.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from rig.cli import EXIT_FAILED, EXIT_OK
+from rig.cli import EXIT_FAILED, EXIT_LOG, EXIT_OK
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,7 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "stiffness), Figure 8 ramp, Figure 9 frequency response, flow, acceptance limits, events and trips, "
         "and the campaign beside the paper's values. A report is a pure function of the logs: the same logs "
         "regenerate the same files. Exit 0 when every input was reported, 1 when any input could not be "
-        "(the message names it; the other logs are still reported).",
+        "(the message names it; the other logs are still reported), 6 when a log was lost during its run "
+        "(status failed: disk full, I/O error) or is damaged (it fails its checksums).",
         epilog="example: rig report runs/paper/ --out reports/paper",
     )
     p.add_argument(
@@ -39,9 +42,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def unsound_logs(inputs: list[str]) -> list[str]:
+    """Why each log among ``inputs`` that was lost (status failed) or is damaged is no complete
+    record: one message per log, naming it. Files that do not open as logs are left to the report."""
+    from rig.errors import LogError
+    from rig.inputs import printable
+    from rig.logs import open_log
+    from rig.report.collect import expand_inputs
+
+    files, _ = expand_inputs(inputs)
+    out: list[str] = []
+    for path in files:
+        try:
+            log = open_log(Path(path))
+        except LogError:
+            continue
+        with log:
+            condition = log.condition
+            if condition in ("lost", "damaged"):
+                out.append(printable(f"{path}: {condition}: {log.incomplete_note}"))
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from rig.report.build import build_report
 
+    unsound = unsound_logs(args.inputs)
+    for message in unsound:
+        print(f"rig report: {message}", file=sys.stderr)
     tty = sys.stderr.isatty() and not args.quiet
 
     def progress(msg: str) -> None:
@@ -58,4 +86,6 @@ def run(args: argparse.Namespace) -> int:
         note = f", {incomplete} incomplete" if incomplete else ""
         failed = f", {len(outcome.failures)} input(s) failed" if outcome.failures else ""
         print(f"{outcome.out_dir / 'report.html'}: {len(outcome.tests)} log(s) reported{note}{failed}")
+    if unsound:
+        return EXIT_LOG
     return EXIT_OK if outcome.ok else EXIT_FAILED

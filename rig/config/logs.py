@@ -48,6 +48,14 @@ class LoggingSettings:
     compress_threads: int = q(
         "", "Threads compressing chunks in parallel; 0 compresses in the writer thread", 0, 16, default=2
     )
+    on_failure: str = q(
+        "",
+        "What the rig does when the log is lost (disk full, I/O error), within one flush interval: stop "
+        "(ramp to zero and de-energise, as the operator's stop), trip (emergency stop) or indicate (run on, "
+        "unrecorded); the test ends as failed whichever is chosen",
+        choices=("stop", "trip", "indicate"),
+        default="stop",
+    )
     bus_capture: str = q(
         "",
         "Raw CAN traffic beside the log: none, blf or asc (<log>.blf / <log>.asc)",

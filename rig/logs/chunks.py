@@ -8,6 +8,10 @@ reader decodes them. Full chunks are written as they fill, compressed once. The 
 chunk is written when a flush asks for it, uncompressed: its filter mask tells readers the
 filters were skipped (standard HDF5, as for partial edge chunks), so a flush costs a copy, not
 a compression; the chunk is compressed when it is full or the log closes.
+
+Every chunk, compressed or not, ends with HDF5's Fletcher-32 of its stored bytes (the
+``fletcher32`` filter, last in the pipeline; computed here by rig.logs.integrity.fletcher32, since
+a direct chunk write bypasses the filters), so any HDF5 reader refuses a damaged chunk.
 """
 
 from __future__ import annotations
@@ -19,14 +23,17 @@ from concurrent.futures import Executor
 import h5py
 import numpy as np
 
-SKIP_ALL_FILTERS = 0b11  # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied
+from rig.logs.integrity import with_fletcher32
+
+SKIP_COMPRESSION = 0b11  # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied;
+# the fletcher32 filter (filter 2) is: an unfiltered tail chunk still carries its checksum
 
 
 STRATEGIES = {"rle": zlib.Z_RLE, "default": zlib.Z_DEFAULT_STRATEGY}
 
 
 def encode_chunk(rows: np.ndarray, compression: str, level: int, strategy: str = "rle") -> tuple[bytes, float]:
-    """The stored bytes of one full chunk, and the CPU seconds spent making them.
+    """The stored bytes of one full chunk (ending with its Fletcher-32), and the CPU seconds spent making them.
 
     Any deflate strategy gives a standard zlib stream, which HDF5's deflate filter reads.
     """
@@ -38,13 +45,14 @@ def encode_chunk(rows: np.ndarray, compression: str, level: int, strategy: str =
         data = z.compress(shuffled) + z.flush()
     else:
         data = raw.tobytes()
-    return data, time.thread_time() - t0
+    return with_fletcher32(data), time.thread_time() - t0
 
 
 def create_table(
     group: h5py.Group, name: str, n_columns: int, chunk_rows: int, compression: str, level: int
 ) -> h5py.Dataset:
-    """An empty, resizable (rows x n_columns) float64 dataset whose unwritten rows read as NaN."""
+    """An empty, resizable (rows x n_columns) float64 dataset whose unwritten rows read as NaN, each
+    chunk checked by HDF5's Fletcher-32 on every read."""
     opts = dict(compression="gzip", compression_opts=level, shuffle=True) if compression == "gzip" else {}
     return group.create_dataset(
         name,
@@ -53,6 +61,7 @@ def create_table(
         dtype="<f8",
         chunks=(chunk_rows, n_columns),
         fillvalue=np.nan,
+        fletcher32=True,
         **opts,
     )
 
@@ -118,8 +127,8 @@ class ChunkAppender:
                 payloads.append(encode_chunk(tail, self.compression, self.level, self.strategy)[0])
                 masks.append(0)
             else:
-                payloads.append(np.ascontiguousarray(tail, dtype="<f8").tobytes())
-                masks.append(SKIP_ALL_FILTERS)
+                payloads.append(with_fletcher32(np.ascontiguousarray(tail, dtype="<f8").tobytes()))
+                masks.append(SKIP_COMPRESSION)
         if payloads:
             extent = self._base + n_full * cr + (len(rest) if write_tail else 0)
             if extent > self.ds.shape[0]:

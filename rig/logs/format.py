@@ -20,7 +20,8 @@ from rig.stream import Event
 __all__ = ["to_json"]  # re-exported: one JSON convention for metadata and event data
 
 FORMAT_NAME = "rig-log"  # root attribute 'format': what marks an HDF5 file as a rig log
-FORMAT_VERSION = 1  # root attribute 'format_version'
+FORMAT_VERSION = 2  # root attribute 'format_version'; 2: per-chunk Fletcher-32 and the metadata digest
+CHECKSUMS_SINCE = 2  # the first format version whose logs carry checksums (rig.logs.integrity)
 LIBVER = ("v110", "v110")  # SWMR needs the 1.10 file format; capping it keeps HDF5 >= 1.10 readers
 
 CONTROL_GROUP = "control"  # channels at the control rate
@@ -36,6 +37,10 @@ TIME_CHANNEL = "time"  # the column holding run time in seconds (monotonic)
 STATUS_RUNNING = "running"  # written at creation; still there after a crash or kill
 STATUS_RECOVERED = "incomplete (recovered)"
 FINAL_STATUSES = ("completed", "stopped", "tripped", "aborted", "error", "failed")  # rig.session.status.RunStatus
+STATUS_FAILED = "failed"  # closed, but the log was lost (disk full, I/O error): rows are missing
+LOST_PREFIX = "log lost"  # the reason of a failed log: "log lost (what went wrong)"
+DIGEST_FIELD = "metadata_sha256"  # /status: rig.logs.integrity.combined_digest of the metadata, written at close
+PARTS_FIELD = "metadata_parts"  # /status: rig.logs.integrity.parts_text, each part's digest (names what changed)
 
 KIND_BYTES = 32  # fixed-length UTF-8 fields: SWMR appends need fixed-size records
 STATE_BYTES = 32
@@ -68,6 +73,8 @@ STATUS_DTYPE = np.dtype(
         ("rejected_blocks", "<i8"),
         ("flushes", "<i8"),
         ("writer_error", h5py.string_dtype("utf-8", 512)),
+        (DIGEST_FIELD, h5py.string_dtype("ascii", 64)),  # hex SHA-256; empty until the writer closes the log
+        (PARTS_FIELD, h5py.string_dtype("ascii", 192)),
     ]
 )
 
@@ -101,11 +108,17 @@ def status_record(**values: Any) -> np.ndarray:
 
 
 def decode_status(rec: np.void) -> dict[str, Any]:
-    """A status row as a plain dict (strings decoded, numbers as Python numbers)."""
-    return {
-        name: _text(rec[name]) if STATUS_DTYPE[name].kind == "S" else rec[name].item()
-        for name in STATUS_DTYPE.names or ()
-    }
+    """A status row as a plain dict (strings decoded, numbers as Python numbers); a field the row
+    lacks (a log of an older format) is empty or zero."""
+    have = rec.dtype.names or ()
+    out: dict[str, Any] = {}
+    for name in STATUS_DTYPE.names or ():
+        text = STATUS_DTYPE[name].kind == "S"
+        if name not in have:
+            out[name] = "" if text else 0
+        else:
+            out[name] = _text(rec[name]) if text else rec[name].item()
+    return out
 
 
 def event_record(event: Event, time_s: float | None = None) -> tuple:

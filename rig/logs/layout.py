@@ -4,6 +4,11 @@ Everything a log will ever hold is created here before SWMR mode starts (HDF5 fo
 objects and attributes afterwards); the writer then only appends rows and events. The run's
 status and counters live in the one-row ``/status`` table, rewritten in place (a raw-data
 write, which SWMR permits) at every flush and at close.
+
+Every string is stored as a fixed-length UTF-8 string, never a variable-length one: those live in
+HDF5's global heap, which has no checksum, and HDF5 (2.0 included) loops forever reading a global
+heap whose object headers were zeroed. Fixed-length strings sit in the object headers (which HDF5
+checksums) or in raw data the metadata checksum covers (rig.logs.integrity).
 """
 
 from __future__ import annotations
@@ -30,6 +35,32 @@ def utc_now() -> str:
     return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
+def fixed_text(value: str | Sequence[str]) -> np.ndarray:
+    """A string, or a list of strings, as a fixed-length UTF-8 HDF5 string (at least 1 byte long:
+    HDF5 has no empty fixed-length type; the empty string reads back empty)."""
+    items = [value] if isinstance(value, str) else list(value)
+    raw = [v.encode("utf-8", errors="replace") for v in items]
+    dtype = h5py.string_dtype("utf-8", max([1, *map(len, raw)]))
+    return np.array(raw[0] if isinstance(value, str) else raw, dtype=dtype)
+
+
+def set_attr(attrs: h5py.AttributeManager, key: str, value: Any) -> None:
+    """``attrs[key] = value``, with text (a str or a list of them) as fixed-length UTF-8 strings."""
+    if isinstance(value, str) or (
+        isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value)
+    ):
+        arr = fixed_text(value)
+        attrs.create(key, arr, dtype=arr.dtype)
+    else:
+        attrs[key] = value
+
+
+def copy_attrs(src: h5py.AttributeManager, dst: h5py.AttributeManager) -> None:
+    """Every attribute of ``src`` onto ``dst`` with its HDF5 type (fixed-length strings stay so)."""
+    for key in src.keys():
+        dst.create(key, src[key], dtype=src.get_id(key).dtype)
+
+
 def _channel_table(
     group: h5py.Group,
     channels: Sequence[Channel],
@@ -54,15 +85,18 @@ def _channel_table(
     ds = create_table(group, fmt.DATA, len(channels), chunk_rows, settings.compression, settings.compression_level)
     for obj in (group, ds):
         obj.attrs["rate_Hz"] = float(rate_Hz)
-        obj.attrs["start_time_utc"] = start_utc
-        obj.attrs["time_channel"] = fmt.TIME_CHANNEL if fmt.TIME_CHANNEL in names else ""
-    group.attrs["description"] = description
-    ds.attrs["columns"] = names
-    ds.attrs["units"] = [c.unit for c in channels]
-    ds.attrs["descriptions"] = [c.description for c in channels]
-    ds.attrs["time_unit"] = "s"
-    ds.attrs["time_reference"] = time_reference or (
-        "run start; monotonic clock (column 'time')" if fmt.TIME_CHANNEL in names else "row i at i / rate_Hz"
+        set_attr(obj.attrs, "start_time_utc", start_utc)
+        set_attr(obj.attrs, "time_channel", fmt.TIME_CHANNEL if fmt.TIME_CHANNEL in names else "")
+    set_attr(group.attrs, "description", description)
+    set_attr(ds.attrs, "columns", names)
+    set_attr(ds.attrs, "units", [c.unit for c in channels])
+    set_attr(ds.attrs, "descriptions", [c.description for c in channels])
+    set_attr(ds.attrs, "time_unit", "s")
+    set_attr(
+        ds.attrs,
+        "time_reference",
+        time_reference
+        or ("run start; monotonic clock (column 'time')" if fmt.TIME_CHANNEL in names else "row i at i / rate_Hz"),
     )
     return ds
 
@@ -75,28 +109,29 @@ def _write_tree(group: h5py.Group, mapping: Mapping[str, Any]) -> None:
         elif isinstance(value, (bool, int, float, str, np.generic)) and not (
             isinstance(value, int) and abs(value) >= 2**63
         ):
-            group.attrs[str(key)] = value
+            set_attr(group.attrs, str(key), value)
         else:
-            group.attrs[str(key)] = fmt.to_json(value)
+            set_attr(group.attrs, str(key), fmt.to_json(value))
 
 
 def _text_dataset(group: h5py.Group, name: str, text: str, **attrs: Any) -> None:
-    ds = group.create_dataset(name, data=text, dtype=h5py.string_dtype("utf-8"))
+    data = fixed_text(text)
+    ds = group.create_dataset(name, data=data, dtype=data.dtype)
     for k, v in attrs.items():
-        ds.attrs[k] = v
+        set_attr(ds.attrs, k, v)
 
 
 def _provenance(root: h5py.File, info: RunInfo, software: Mapping[str, Any]) -> None:
     g = root.create_group(fmt.PROVENANCE)
     for name in RunInfo.text_fields():
-        g.attrs[name] = getattr(info, name)
+        set_attr(g.attrs, name, getattr(info, name))
     g.attrs["seed"] = -1 if info.seed is None else int(info.seed)
     g.attrs["seed_set"] = info.seed is not None
     g.attrs["rate_Hz"] = float(info.rate_Hz)
-    g.attrs["procedure_sha256"] = info.procedure_sha256
-    g.attrs["config_sha256"] = info.config_sha256
+    set_attr(g.attrs, "procedure_sha256", info.procedure_sha256)
+    set_attr(g.attrs, "config_sha256", info.config_sha256)
     for key, value in {**software, **{f"host_{k}": v for k, v in provenance.host().items()}}.items():
-        g.attrs[key] = value
+        set_attr(g.attrs, key, value)
     _text_dataset(g, "procedure_text", info.procedure_text, sha256=info.procedure_sha256)
     _text_dataset(g, "config_text", info.config_text, sha256=info.config_sha256)
     _text_dataset(g, "config_parsed", fmt.to_json(info.config_parsed), encoding="json")
@@ -105,7 +140,7 @@ def _provenance(root: h5py.File, info: RunInfo, software: Mapping[str, Any]) -> 
     _write_tree(g.create_group("parameter_values"), info.parameters)
     libs = g.create_group(fmt.LIBRARIES)
     for key, value in provenance.libraries().items():
-        libs.attrs[key] = value
+        set_attr(libs.attrs, key, value)
 
 
 def create_log_file(
@@ -126,12 +161,12 @@ def create_log_file(
     try:
         start_utc = utc_now()
         software = provenance.software()
-        f.attrs["format"] = fmt.FORMAT_NAME
+        set_attr(f.attrs, "format", fmt.FORMAT_NAME)
         f.attrs["format_version"] = fmt.FORMAT_VERSION
-        f.attrs["created_by"] = f"rig {software['software_version']} (rig.logs)"
-        f.attrs["start_time_utc"] = start_utc
+        set_attr(f.attrs, "created_by", f"rig {software['software_version']} (rig.logs)")
+        set_attr(f.attrs, "start_time_utc", start_utc)
         f.attrs["start_monotonic_s"] = time.monotonic()
-        f.attrs["test_name"] = info.test_name
+        set_attr(f.attrs, "test_name", info.test_name)
         f.attrs["flush_interval_s"] = settings.flush_interval_s
         f.create_dataset(fmt.STATUS, data=fmt.status_record())
         _channel_table(
@@ -163,6 +198,7 @@ def create_log_file(
             compression="gzip",
             compression_opts=4,
             shuffle=True,
+            fletcher32=True,
         )
         _provenance(f, info, software)
         f.swmr_mode = True

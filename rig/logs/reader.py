@@ -6,10 +6,15 @@ opened in HDF5's SWMR-read mode, which accepts a file whose writer never closed 
 reported incomplete. Rows of an interrupted last write read as NaN in the time column (HDF5's
 fill value for rows never written) and are left out. Anything that is not a readable rig log
 raises :class:`rig.errors.LogFormatError` naming the file.
+
+A closed log is checked before it is called complete (:attr:`Log.problems`, rig.logs.integrity):
+every sample chunk against its Fletcher-32 and the metadata against the checksums written at
+close. A log whose writer failed says "failed" with the reason "log lost (...)".
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
@@ -24,6 +29,7 @@ import numpy as np
 from rig.channels import Channel as ChannelInfo
 from rig.errors import LogError, LogFormatError, RigError
 from rig.logs import format as fmt
+from rig.logs.integrity import Problem, chunk_problems, metadata_problems
 from rig.logs.runinfo import RunInfo
 from rig.stream import Event
 
@@ -212,12 +218,16 @@ def _open_h5(path: Path) -> tuple[h5py.File, bool]:
         raise LogError(f"{path}: no such file")
     if path.is_dir():
         raise LogError(f"{path}: is a directory, not a log file")
-    if not h5py.is_hdf5(path):
+    try:
+        hdf5 = h5py.is_hdf5(path)
+    except OSError as exc:
+        raise LogError(f"{path}: cannot be read: {exc}") from exc
+    if not hdf5:
         raise LogFormatError(f"{path}: not an HDF5 file, so not a rig log (no HDF5 signature)")
     try:
         return h5py.File(path, "r"), False
-    except OSError as exc:
-        first = str(exc)
+    except Exception as exc:  # noqa: BLE001 - HDF5 refusing a damaged file is not always an OSError
+        first = _short(exc)
     if "unable to lock file" in first:
         raise LogError(
             f"{path}: locked by another process (a writer creating it, or holding it open outside "
@@ -228,20 +238,53 @@ def _open_h5(path: Path) -> tuple[h5py.File, bool]:
         raise LogFormatError(f"{path}: HDF5 file is {what}: {first}")
     try:  # the writer's SWMR session was not closed: crashed, killed or still running
         return h5py.File(path, "r", swmr=True), True
-    except OSError as exc:
+    except Exception as exc:  # noqa: BLE001
         raise LogFormatError(
-            f"{path}: HDF5 file left open by its writer cannot be read (truncated or damaged): {exc}"
+            f"{path}: HDF5 file left open by its writer cannot be read (truncated or damaged): {_short(exc)}"
         ) from exc
+
+
+def _short(exc: BaseException) -> str:
+    """An exception in one line (HDF5's messages run over several)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
 
 
 def _channel_infos(path: Path, group: h5py.Group) -> tuple[ChannelInfo, ...]:
     try:
         table = group[fmt.CHANNEL_TABLE][()]
-    except (KeyError, OSError) as exc:
-        raise LogFormatError(f"{path}: rig log is damaged: no readable {group.name}/{fmt.CHANNEL_TABLE}") from exc
-    return tuple(
-        ChannelInfo(fmt.attr_text(r["name"]), fmt.attr_text(r["unit"]), fmt.attr_text(r["description"])) for r in table
-    )
+        return tuple(
+            ChannelInfo(fmt.attr_text(r["name"]), fmt.attr_text(r["unit"]), fmt.attr_text(r["description"]))
+            for r in table
+        )
+    except Exception as exc:  # noqa: BLE001 - whatever HDF5 raises for a damaged table
+        raise LogFormatError(
+            f"{path}: rig log is damaged: no readable {group.name}/{fmt.CHANNEL_TABLE} ({_short(exc)})"
+        ) from exc
+
+
+@contextlib.contextmanager
+def damaged(path: Path, part: str) -> Iterator[None]:
+    """Turn whatever a damaged file makes h5py, numpy or json raise while reading ``part`` into a
+    LogFormatError that names the file and the part (errors of our own pass through)."""
+    try:
+        yield
+    except RigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - OSError, KeyError, ValueError, UnicodeDecodeError, ...
+        raise LogFormatError(f"{path}: rig log is damaged: {part} cannot be read ({_short(exc)})") from exc
+
+
+@dataclass(frozen=True)
+class Overview:
+    """A log as far as it can be read (:meth:`Log.overview`): None for a part that could not be."""
+
+    metadata: dict[str, Any]
+    events: list[Event] | None
+    segments: list[Segment] | None
+    rate_Hz: float | None
+    duration_s: float | None
+    problems: list[Problem]
 
 
 class Log:
@@ -251,13 +294,14 @@ class Log:
         self.path = Path(path)
         self.file, self.swmr = _open_h5(self.path)
         try:
-            self._cache: dict[str, Any] = {}
-            self._check_format()
-            self.channel_info = _channel_infos(self.path, self.file[fmt.CONTROL_GROUP])
-            self.truth_info = (
-                _channel_infos(self.path, self.file[fmt.TRUTH_GROUP]) if fmt.TRUTH_GROUP in self.file else ()
-            )
-            self.rows = self._valid_rows()
+            with damaged(self.path, "its layout"):
+                self._cache: dict[str, Any] = {}
+                self._check_format()
+                self.channel_info = _channel_infos(self.path, self.file[fmt.CONTROL_GROUP])
+                self.truth_info = (
+                    _channel_infos(self.path, self.file[fmt.TRUTH_GROUP]) if fmt.TRUTH_GROUP in self.file else ()
+                )
+                self.rows = self._valid_rows()
         except BaseException:
             self.file.close()
             raise
@@ -272,6 +316,7 @@ class Log:
                 f"{name!r}, expected {fmt.FORMAT_NAME!r})"
             )
         version = int(attrs.get("format_version", -1))
+        self.format_version = version
         if version > fmt.FORMAT_VERSION or version < 1:
             raise LogFormatError(
                 f"{self.path}: rig log format version {version}; this reader knows 1 to "
@@ -289,15 +334,14 @@ class Log:
 
     def _status(self) -> dict[str, Any]:
         if "status" not in self._cache:
-            try:
+            with damaged(self.path, f"/{fmt.STATUS}"):
                 self._cache["status"] = fmt.decode_status(self.file[fmt.STATUS][0])
-            except (OSError, ValueError, KeyError, IndexError) as exc:
-                raise LogFormatError(f"{self.path}: rig log is damaged: unreadable /{fmt.STATUS}: {exc}") from exc
         return self._cache["status"]
 
     @property
     def status(self) -> str:
-        """As stored: "running" means the writer never closed the log (crash, kill, or still writing)."""
+        """As stored: "running" means the writer never closed the log (crash, kill, or still writing);
+        "failed" that the log was lost during the run (disk full, I/O error)."""
         return self._status()["status"]
 
     @property
@@ -305,21 +349,119 @@ class Log:
         return self._status()["reason"]
 
     @property
+    def closed(self) -> bool:
+        """True when the writer closed the log with a final status (which may be "failed")."""
+        try:
+            return self.status in fmt.FINAL_STATUSES
+        except LogFormatError:
+            return False
+
+    @property
+    def lost(self) -> str:
+        """Why the log was lost during the run ("log lost (...)", or the writer's error), or "" if it was not."""
+        try:
+            st = self._status()
+        except LogFormatError:
+            return ""
+        if st["status"] == fmt.STATUS_FAILED:
+            return st["reason"] or "log lost (no reason recorded)"
+        if st["writer_error"] and st["status"] != fmt.STATUS_RUNNING:
+            return f"{fmt.LOST_PREFIX} (the writer failed: {st['writer_error']})"
+        return ""
+
+    @property
+    def verified(self) -> bool:
+        """True when the log carries checksums (format 2 on) and was closed (or is a recovered copy), so
+        :attr:`problems` checks it."""
+        return (self.closed or self.recovered) and self.format_version >= fmt.CHECKSUMS_SINCE
+
+    @property
+    def problems(self) -> list[Problem]:
+        """What is damaged: chunks whose Fletcher-32 fails (named by their rows), metadata that no longer
+        matches the checksums written at close, parts HDF5 cannot read. Empty for an intact log.
+
+        A log that was never closed is not checked (a live writer rewrites its last chunk and its
+        status); neither is one of format version 1, which has no checksums. Every chunk is read
+        (not decompressed) once, at the first call."""
+        if "problems" not in self._cache:
+            self._cache["problems"] = self._check()
+        return list(self._cache["problems"])
+
+    def _check(self) -> list[Problem]:
+        try:
+            st = self._status()
+        except LogFormatError as exc:
+            return [Problem(f"/{fmt.STATUS}", f"cannot be read ({_short(exc.__cause__ or exc)})")]
+        if not self.verified:
+            return []
+        out: list[Problem] = []
+        if not st[fmt.DIGEST_FIELD]:
+            out.append(Problem(f"/{fmt.STATUS}", "no metadata checksum: the writer did not finish closing the log"))
+        else:
+            out += metadata_problems(self.file, st[fmt.DIGEST_FIELD], st[fmt.PARTS_FIELD])
+        for group in (fmt.CONTROL_GROUP, fmt.TRUTH_GROUP):
+            if group not in self.file:
+                continue
+            try:
+                ds = self._dataset(group)
+                n = ds.shape[0]
+            except Exception as exc:  # noqa: BLE001 - damage HDF5 reports in its own words
+                out.append(Problem(f"/{group}/{fmt.DATA}", f"cannot be read ({_short(exc)})"))
+                continue
+            if st["status"] == fmt.STATUS_FAILED:  # a write failed: chunks past the status' rows never made it
+                n = min(n, st["rows"])
+            elif n != st["rows"]:
+                out.append(Problem(ds.name, f"holds {n} rows where the status says {st['rows']}"))
+            out += chunk_problems(ds, n)
+        return out
+
+    @property
     def complete(self) -> bool:
-        """True when the writer closed the log with a final status: nothing of the run is missing."""
-        return self.status in fmt.FINAL_STATUSES
+        """True only when nothing of the run's record is missing or damaged: the writer closed the log
+        with a final status other than "failed", no row was dropped and, for a log with checksums,
+        every chunk and the metadata check (:attr:`problems`)."""
+        if not self.closed or self.lost:
+            return False
+        if self._status()["dropped_rows"]:
+            return False
+        return not self.problems
 
     @property
     def recovered(self) -> bool:
-        return self.status == fmt.STATUS_RECOVERED
+        try:
+            return self.status == fmt.STATUS_RECOVERED
+        except LogFormatError:
+            return False
+
+    @property
+    def condition(self) -> str:
+        """ "complete", "incomplete" (never closed, a recovered copy, rows dropped), "lost" (the writer
+        failed: status "failed") or "damaged" (:attr:`problems`)."""
+        if self.problems:
+            return "damaged"
+        if self.lost:
+            return "lost"
+        return "complete" if self.complete else "incomplete"
 
     @property
     def incomplete_note(self) -> str:
-        """Why the log is incomplete, in words; empty for a complete log."""
+        """Why the log is not complete, in words; empty for a complete log."""
         if self.complete:
             return ""
+        problems = self.problems
+        if problems:
+            return f"the file is damaged: {'; '.join(map(str, problems[:5]))}" + (
+                f"; and {len(problems) - 5} more" if len(problems) > 5 else ""
+            )
+        if self.lost:
+            return (
+                f"{self.lost}: only its first {self.rows} rows reached the disk, the rest of the run was not recorded"
+            )
         if self.recovered:
             return "a recovered copy: rows up to the original's last flush; the end of the run is missing"
+        if self.closed:
+            st = self._status()
+            return f"{st['dropped_rows']} rows were dropped (the writer's queue overflowed): see the overflow events"
         return (
             "the writer never closed this log (crash or kill, or the run is still going): rows up to "
             "its last flush are readable; 'rig log recover' writes a clean copy"
@@ -331,8 +473,10 @@ class Log:
 
     def _valid_rows(self) -> int:
         n = self._dataset(fmt.CONTROL_GROUP).shape[0]
-        if self.complete:
+        if self.closed and self.status != fmt.STATUS_FAILED:
             return n
+        if self.closed:  # lost: only the rows its status counts reached the disk, the rest are fill
+            n = min(n, int(self._status()["rows"]))
         if fmt.TRUTH_GROUP in self.file:
             n = min(n, self._dataset(fmt.TRUTH_GROUP).shape[0])
         names = [c.name for c in self.channel_info]
@@ -420,7 +564,8 @@ class Log:
         col = self._time_col()
         if self.rows == 0 or col is None:
             return 0.0
-        return float(self._dataset(fmt.CONTROL_GROUP)[self.rows - 1, col]) + self.dt_s
+        with damaged(self.path, f"the last row of /{fmt.CONTROL_GROUP}/{fmt.DATA}"):
+            return float(self._dataset(fmt.CONTROL_GROUP)[self.rows - 1, col]) + self.dt_s
 
     def segments(self) -> list[Segment]:
         """The run's segments in the order they ran (see :class:`Segment`); [] when none was recorded.
@@ -686,17 +831,18 @@ class Log:
         """The events table as :class:`rig.stream.Event` objects, in the order they were written."""
         try:
             table = self.file[fmt.EVENTS][()]
-        except OSError as exc:
-            raise LogFormatError(f"{self.path}: cannot read /{fmt.EVENTS}: {exc}") from exc
-        n = len(table)
-        while n and not table[n - 1]["kind"]:  # rows an interrupted write left as fill (empty kind)
-            n -= 1
-        return [fmt.decode_event(r) for r in table[:n]]
+            n = len(table)
+            while n and not table[n - 1]["kind"]:  # rows an interrupted write left as fill (empty kind)
+                n -= 1
+            return [fmt.decode_event(r) for r in table[:n]]
+        except Exception as exc:  # noqa: BLE001 - a damaged table: OSError (checksum), ValueError, ...
+            raise LogFormatError(f"{self.path}: cannot read /{fmt.EVENTS}: {_short(exc)}") from exc
 
     # --- provenance --------------------------------------------------------------------------------------
     @property
     def rate_Hz(self) -> float:
-        return float(self.file[fmt.CONTROL_GROUP].attrs["rate_Hz"])
+        with damaged(self.path, f"/{fmt.CONTROL_GROUP} attribute rate_Hz"):
+            return float(self.file[fmt.CONTROL_GROUP].attrs["rate_Hz"])
 
     @property
     def duration_s(self) -> float:
@@ -707,22 +853,24 @@ class Log:
         if fmt.TIME_CHANNEL not in names:
             return self.rows / self.rate_Hz
         ds, col = self._dataset(fmt.CONTROL_GROUP), names.index(fmt.TIME_CHANNEL)
-        return float(ds[self.rows - 1, col] - ds[0, col])
+        with damaged(self.path, f"the time column of /{fmt.CONTROL_GROUP}/{fmt.DATA}"):
+            return float(ds[self.rows - 1, col] - ds[0, col])
 
     @property
     def run_info(self) -> RunInfo:
         """The caller's description of the run, exactly as given to the writer."""
-        g = self.file[fmt.PROVENANCE]
-        a = g.attrs
-        return RunInfo(
-            **{k: fmt.attr_text(a[k]) for k in RunInfo.text_fields()},
-            procedure_text=self._text(g, "procedure_text"),
-            config_text=self._text(g, "config_text"),
-            config_parsed=json.loads(self._text(g, "config_parsed")),
-            parameters=json.loads(self._text(g, "parameters")),
-            seed=int(a["seed"]) if bool(a["seed_set"]) else None,
-            rate_Hz=float(a["rate_Hz"]),
-        )
+        with damaged(self.path, f"/{fmt.PROVENANCE}"):
+            g = self.file[fmt.PROVENANCE]
+            a = g.attrs
+            return RunInfo(
+                **{k: fmt.attr_text(a[k]) for k in RunInfo.text_fields()},
+                procedure_text=self._text(g, "procedure_text"),
+                config_text=self._text(g, "config_text"),
+                config_parsed=json.loads(self._text(g, "config_parsed")),
+                parameters=json.loads(self._text(g, "parameters")),
+                seed=int(a["seed"]) if bool(a["seed_set"]) else None,
+                rate_Hz=float(a["rate_Hz"]),
+            )
 
     @staticmethod
     def _text(group: h5py.Group, name: str) -> str:
@@ -730,22 +878,72 @@ class Log:
 
     @property
     def metadata(self) -> dict[str, Any]:
-        """Everything known about the run: root attributes, provenance, libraries, caller's RunInfo."""
-        out: dict[str, Any] = {k: _plain(v) for k, v in self.file.attrs.items()}
+        """Everything known about the run: root attributes, provenance, libraries, caller's RunInfo, and
+        whether the record is complete (``complete``, ``condition``, ``problems`` as text)."""
+        with damaged(self.path, "the root attributes"):
+            out: dict[str, Any] = {k: _plain(v) for k, v in self.file.attrs.items()}
         out.update(self._status())
-        g = self.file[fmt.PROVENANCE]
-        out.update({k: _plain(v) for k, v in g.attrs.items() if k not in ("seed", "seed_set")})
-        info = self.run_info
-        out.update(
-            seed=info.seed,
-            procedure_text=info.procedure_text,
-            config_text=info.config_text,
-            config_parsed=info.config_parsed,
-            parameters=info.parameters,
-        )
-        out["libraries"] = {k: _plain(v) for k, v in g[fmt.LIBRARIES].attrs.items()}
+        with damaged(self.path, f"/{fmt.PROVENANCE}"):
+            g = self.file[fmt.PROVENANCE]
+            out.update({k: _plain(v) for k, v in g.attrs.items() if k not in ("seed", "seed_set")})
+            info = self.run_info
+            out.update(
+                seed=info.seed,
+                procedure_text=info.procedure_text,
+                config_text=info.config_text,
+                config_parsed=info.config_parsed,
+                parameters=info.parameters,
+            )
+            out["libraries"] = {k: _plain(v) for k, v in g[fmt.LIBRARIES].attrs.items()}
         out["complete"] = self.complete
+        out["condition"] = self.condition
+        out["problems"] = [str(p) for p in self.problems]
         return out
+
+    def overview(self) -> Overview:
+        """What ``rig log info`` shows, each part read on its own: a part a damaged file no longer
+        yields is left out (None, or missing from ``metadata``) and named in ``problems``, after
+        the damage :attr:`problems` found. Never raises for a damaged file."""
+        problems = list(self.problems)
+        seen = {p.part for p in problems}
+
+        def take(part: str, read: Any) -> Any:
+            try:
+                return read()
+            except Exception as exc:  # noqa: BLE001 - damage shows as any exception; it is reported, not raised
+                if part not in seen:
+                    seen.add(part)
+                    problems.append(Problem(part, f"cannot be read ({_short(exc.__cause__ or exc)})"))
+                return None
+
+        md: dict[str, Any] = {}
+        md.update(take("/ (root attributes)", lambda: {k: _plain(v) for k, v in self.file.attrs.items()}) or {})
+        md.update(take(f"/{fmt.STATUS}", self._status) or {})
+        prov = f"/{fmt.PROVENANCE}"
+        md.update(
+            take(prov, lambda: {k: _plain(v) for k, v in self.file[fmt.PROVENANCE].attrs.items() if k != "seed_set"})
+            or {}
+        )
+        info = take(prov, lambda: self.run_info)
+        if info is not None:
+            md.update(
+                seed=info.seed,
+                procedure_text=info.procedure_text,
+                config_text=info.config_text,
+                config_parsed=info.config_parsed,
+                parameters=info.parameters,
+            )
+        libs = take(
+            f"{prov}/{fmt.LIBRARIES}",
+            lambda: {k: _plain(v) for k, v in self.file[fmt.PROVENANCE][fmt.LIBRARIES].attrs.items()},
+        )
+        if libs is not None:
+            md["libraries"] = libs
+        events = take(f"/{fmt.EVENTS}", lambda: self.events)
+        segments = take(f"/{fmt.EVENTS}", self.segments) if events is not None else None
+        rate = take(f"/{fmt.CONTROL_GROUP}", lambda: self.rate_Hz)
+        duration = take(f"/{fmt.CONTROL_GROUP}/{fmt.DATA} (time column)", lambda: self.duration_s)
+        return Overview(md, events, segments, rate, duration, problems)
 
     def close(self) -> None:
         self.file.close()

@@ -15,7 +15,8 @@ import h5py
 
 from rig.errors import LogError, LogFormatError
 from rig.logs import format as fmt
-from rig.logs.layout import utc_now
+from rig.logs.integrity import combined_digest, metadata_digests, parts_text
+from rig.logs.layout import copy_attrs, set_attr, utc_now
 from rig.logs.reader import Log, open_log
 
 
@@ -45,10 +46,10 @@ def _copy_rows(src: h5py.Dataset, dst_group: h5py.Group, rows: int, batch_chunks
         compression=src.compression,
         compression_opts=src.compression_opts,
         shuffle=src.shuffle,
+        fletcher32=True,
         fillvalue=src.fillvalue,
     )
-    for key, value in src.attrs.items():
-        dst.attrs[key] = value
+    copy_attrs(src.attrs, dst.attrs)
     step = chunks[0] * batch_chunks
     for lo in range(0, rows, step):
         dst[lo : min(rows, lo + step)] = src[lo : min(rows, lo + step)]
@@ -63,8 +64,8 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
     if dst_path.exists() and not overwrite:
         raise LogError(f"{dst_path}: exists; refusing to overwrite (use --force)")
     with open_log(src_path) as log:
-        if log.complete:
-            raise LogError(f"{src_path}: log is complete (status {log.status!r}); nothing to recover")
+        if log.closed:
+            raise LogError(f"{src_path}: log is closed (status {log.status!r}); nothing to recover")
         tmp = dst_path.with_name(dst_path.name + ".partial")
         try:
             result = _write_copy(log, tmp, dst_path)
@@ -81,14 +82,12 @@ def _write_copy(log: Log, tmp: Path, final: Path) -> Recovery:
     events = log.events
     try:
         with h5py.File(tmp, "w", libver=fmt.LIBVER) as dst:
-            for key, value in src.attrs.items():
-                dst.attrs[key] = value
+            copy_attrs(src.attrs, dst.attrs)
             for name in (fmt.CONTROL_GROUP, fmt.TRUTH_GROUP):
                 if name not in src:
                     continue
                 g = dst.create_group(name)
-                for key, value in src[name].attrs.items():
-                    g.attrs[key] = value
+                copy_attrs(src[name].attrs, g.attrs)
                 src.copy(src[name][fmt.CHANNEL_TABLE], g, fmt.CHANNEL_TABLE)
                 _copy_rows(src[name][fmt.DATA], g, rows)
             ev = src[fmt.EVENTS]
@@ -100,6 +99,7 @@ def _write_copy(log: Log, tmp: Path, final: Path) -> Recovery:
                 compression="gzip",
                 compression_opts=4,
                 shuffle=True,
+                fletcher32=True,
             )
             src.copy(src[fmt.PROVENANCE], dst, fmt.PROVENANCE)
             original = log.status
@@ -108,20 +108,25 @@ def _write_copy(log: Log, tmp: Path, final: Path) -> Recovery:
                 f"{rows} rows and {len(events)} events up to the last flush kept"
             )
             st = log.metadata
-            dst.create_dataset(
-                fmt.STATUS,
-                data=fmt.status_record(
-                    status=fmt.STATUS_RECOVERED,
-                    reason=reason,
-                    rows=rows,
-                    events=len(events),
-                    duration_s=log.duration_s,
-                    **{k: st[k] for k in ("dropped_blocks", "dropped_rows", "rejected_blocks", "flushes")},
-                ),
+            record = fmt.status_record(
+                status=fmt.STATUS_RECOVERED,
+                reason=reason,
+                rows=rows,
+                events=len(events),
+                duration_s=log.duration_s,
+                **{k: st[k] for k in ("dropped_blocks", "dropped_rows", "rejected_blocks", "flushes")},
             )
-            dst.attrs.update(
-                {"original_status": original, "recovered_from": str(log.path), "recovered_at_utc": utc_now()}
-            )
+            status = dst.create_dataset(fmt.STATUS, data=record)
+            for key, value in (
+                ("original_status", original),
+                ("recovered_from", str(log.path)),
+                ("recovered_at_utc", utc_now()),
+            ):
+                set_attr(dst.attrs, key, value)
+            parts = metadata_digests(dst, record)  # the copy checks like a closed log (rig.logs.integrity)
+            record[fmt.DIGEST_FIELD] = combined_digest(parts).encode("ascii")
+            record[fmt.PARTS_FIELD] = parts_text(parts).encode("ascii")
+            status[0] = record[0]
     except OSError as exc:
         raise LogFormatError(f"{log.path}: recovery failed while copying to {final}: {exc}") from exc
     return Recovery(log.path, final, rows, len(events), original)

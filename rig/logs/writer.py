@@ -10,6 +10,8 @@ other processes can read the log live and a crash loses at most that last interv
 from __future__ import annotations
 
 import math
+import os
+import re
 import threading
 import time
 from collections import deque
@@ -24,6 +26,7 @@ from rig.channels import CONTROL_CHANNELS, Channel
 from rig.errors import LogError
 from rig.logs import format as fmt
 from rig.logs.chunks import ChunkAppender
+from rig.logs.integrity import combined_digest, metadata_digests, parts_text
 from rig.logs.layout import create_log_file, utc_now
 from rig.logs.runinfo import RunInfo
 from rig.logs.settings import LoggingSettings
@@ -63,11 +66,29 @@ class _Inbox:
         return len(self._items)
 
 
+def lost_reason(exc: BaseException) -> str:
+    """The reason a failed log is closed with: "log lost (No space left on device: <what HDF5 did>)"."""
+    errno = getattr(exc, "errno", None)
+    text = str(getattr(exc, "strerror", None) or exc) or type(exc).__name__
+    what = re.split(r" \(|\n", text, maxsplit=1)[0].strip()
+    said = re.search(r"error message = '([^']*)'", text)
+    cause = said[1] if said else (os.strerror(errno) if isinstance(errno, int) and errno > 0 else type(exc).__name__)
+    detail = cause if not what or what == cause else f"{cause}: {what}"
+    return f"{fmt.LOST_PREFIX} ({detail[:400]})"
+
+
 class LogWriter:
     """Writes one run's log. Create, :meth:`start`, feed, :meth:`close` with the final status.
 
     ``on_flush(rows)`` is called in the writer thread after each flush with the number of rows
     then on disk (for progress displays and tests); keep it quick.
+
+    A write that fails (disk full, I/O error) ends the writer at once: from then on :meth:`submit`
+    refuses every item, :attr:`failure` holds the reason ("log lost (...)"), ``on_error(reason)``
+    is called once in the writer thread (the caller stops the rig from there), and the file is
+    closed with status "failed" and that reason if it still can be. If it cannot, the file keeps
+    status "running" and no metadata checksum: no reader calls it complete either way.
+    :meth:`close` with status "failed" acknowledges such a loss; any other status raises LogError.
     """
 
     def __init__(
@@ -80,6 +101,7 @@ class LogWriter:
         settings: LoggingSettings | None = None,
         overwrite: bool = False,
         on_flush: Callable[[int], None] | None = None,
+        on_error: Callable[[str], None] | None = None,
     ) -> None:
         self.path = Path(path)
         self.info = info
@@ -87,6 +109,9 @@ class LogWriter:
         self.channels = tuple(channels)
         self.truth_channels = tuple(truth_channels) if truth_channels else None
         self._on_flush = on_flush
+        self._on_error = on_error
+        self._failure: str | None = None
+        self._file_open = True
         self._file = create_log_file(self.path, info, self.channels, self.truth_channels, self.settings, overwrite)
         s = self.settings
         self._pool = (
@@ -134,6 +159,8 @@ class LogWriter:
         With a subscription attached, the item joins that queue, so the log keeps the order in
         which stream items and submitted items arrived.
         """
+        if self._failure is not None:
+            return False  # the log is lost: nothing more can be recorded
         sub = self._subscription
         if sub is not None:
             before = sub.dropped_blocks
@@ -181,9 +208,19 @@ class LogWriter:
         """What stopped the writer thread, if anything did."""
         return self._error
 
+    @property
+    def failure(self) -> str | None:
+        """None while every row reaches the disk; once a write failed, the reason: "log lost (...)"."""
+        return self._failure
+
     # --- closing -----------------------------------------------------------------------------------------
     def close(self, status: str = "completed", reason: str = "") -> None:
-        """Drain, flush, close, and stamp the final status (one of FINAL_STATUSES) with its reason."""
+        """Drain, flush, close, and stamp the final status (one of FINAL_STATUSES) with its reason and
+        the metadata checksum.
+
+        If the log was lost (see the class docstring) the file already says "failed" with the
+        reason of the loss: closing it with status "failed" acknowledges that; any other status
+        raises LogError, since the caller did not know the record is incomplete."""
         if status not in fmt.FINAL_STATUSES:
             raise LogError(f"{self.path}: final status {status!r}: expected one of {', '.join(fmt.FINAL_STATUSES)}")
         if self._closed:
@@ -197,20 +234,11 @@ class LogWriter:
         self._thread.join()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
-        try:
-            self._write_status(
-                status=status,
-                reason=reason,
-                end_time_utc=utc_now(),
-                writer_error=repr(self._error) if self._error else "",
-            )
-            self._file.close()
-        except Exception as exc:  # noqa: BLE001 - reported below with the file name
-            self._error = self._error or exc
-        if self._error is not None:
+        if self._failure is None:
+            self._finish_file(status, reason)
+        if self._failure is not None and status != fmt.STATUS_FAILED:
             raise LogError(
-                f"{self.path}: log writer failed: {self._error!r}; rows up to the last flush are "
-                f"kept ({self.rows_flushed})"
+                f"{self.path}: {self._failure}; rows up to the last flush are kept ({self.rows_flushed})"
             ) from self._error
 
     def __enter__(self) -> LogWriter:
@@ -246,9 +274,66 @@ class LogWriter:
                     return
                 if not busy:
                     self._stop.wait(min(s.poll_interval_s, max(0.0, next_flush - time.monotonic())))
-        except BaseException as exc:  # noqa: BLE001 - kept and raised by close()
-            self._error = exc
+        except BaseException as exc:  # noqa: BLE001 - the log is lost: said at once, raised by close()
             self._thread_cpu_s = time.thread_time() - cpu0
+            self._fail(exc)
+
+    def _fail(self, exc: BaseException) -> None:
+        """A write failed: refuse everything from now, tell the caller, keep what the file can keep."""
+        self._error = exc
+        self._failure = lost_reason(exc)
+        self._tell_error()
+        self._finish_file(fmt.STATUS_FAILED, self._failure)
+
+    def _tell_error(self) -> None:
+        if self._on_error is not None:
+            try:
+                self._on_error(self._failure or "")
+            except Exception:  # noqa: BLE001 - the caller's handler must not hide the loss itself
+                pass
+
+    def _finish_file(self, status: str, reason: str) -> None:
+        """Stamp the final status and the metadata checksum, flush and close the file.
+
+        Everything else was flushed before, so this rewrites the status record in place. If that
+        fails, the record is written once more as "failed" (without a checksum); if nothing can
+        reach the disk, the file keeps status "running" and no checksum. A failure here is a lost
+        log like any other (:attr:`failure`)."""
+        if not self._file_open:
+            return
+        self._file_open = False
+        try:
+            self._stamp(status, reason, digest=True)
+        except BaseException as exc:  # noqa: BLE001 - the log is lost; said through failure and close()
+            if self._failure is None:
+                self._error = exc
+                self._failure = lost_reason(exc)
+                self._tell_error()
+            try:
+                self._stamp(fmt.STATUS_FAILED, self._failure, digest=False)
+            except BaseException:  # noqa: BLE001, S110 - nothing reaches the disk: it still says running
+                pass
+        try:
+            self._file.close()
+        except BaseException as exc:  # noqa: BLE001
+            if self._failure is None:
+                self._error = exc
+                self._failure = lost_reason(exc)
+                self._tell_error()
+
+    def _stamp(self, status: str, reason: str, *, digest: bool) -> None:
+        rec = self._status_record(
+            status=status,
+            reason=reason,
+            end_time_utc=utc_now(),
+            writer_error=repr(self._error) if self._error else "",
+        )
+        if digest:
+            parts = metadata_digests(self._file, rec)
+            rec[fmt.DIGEST_FIELD] = combined_digest(parts).encode("ascii")
+            rec[fmt.PARTS_FIELD] = parts_text(parts).encode("ascii")
+        self._status_ds[0] = rec[0]
+        self._file.flush()
 
     def _flush(self, final: bool = False) -> None:
         self._control.store(partial=True, compress_partial=final)
@@ -268,9 +353,12 @@ class LogWriter:
             self._on_flush(self.rows_flushed)
 
     def _write_status(self, **values: Any) -> None:
-        """Rewrite the one-row status table in place: counters now, final status at close."""
+        """Rewrite the one-row status table in place: the counters (status still running)."""
+        self._status_ds[0] = self._status_record(**values)[0]
+
+    def _status_record(self, **values: Any) -> np.ndarray:
         duration = self._last_time if math.isfinite(self._last_time) else 0.0
-        self._status_ds[0] = fmt.status_record(
+        return fmt.status_record(
             rows=self._control.stored_rows,
             events=self._events_ds.shape[0],
             duration_s=duration,
@@ -279,7 +367,7 @@ class LogWriter:
             rejected_blocks=self.rejected_blocks,
             flushes=self.flushes,
             **values,
-        )[0]
+        )
 
     def _consume(self, items: list[Item]) -> None:
         for item in items:

@@ -120,6 +120,19 @@ class RunEngine:
         """Let the test running end as it will, and no further test start (an operator's stop)."""
         self._no_more = True
 
+    def _log_lost(self, reason: str) -> None:
+        """The test's log was lost (called from the writer's thread, at once): stop the rig as
+        ``[logging] on_failure`` says (stop, trip: emergency stop, indicate: run on); the test ends failed."""
+        action = self.config.logging.on_failure
+        op = self.supervisor.operator
+        try:  # only queued: the loop acts on it at its next cycle
+            if action == "stop":
+                op.stop(source="log lost")
+            elif action == "trip":
+                op.estop(source="log lost")
+        except RigError:
+            pass
+
     def _interrupted_text(self) -> str:
         return self._describe_interrupt() if self._interrupts else ""
 
@@ -180,6 +193,7 @@ class RunEngine:
                     has_truth=sup.backend.has_truth,
                     listener=self.listener,
                     source=self.source,
+                    on_log_lost=self._log_lost,
                 )
             except BaseException:
                 _discard(log)
@@ -222,7 +236,12 @@ class RunEngine:
         status = run_status(sup_status, interrupted=interrupted, backend_failed=backend_error is not None)
         if other_error is not None:
             status = RunStatus.ABORTED
-        verdicts = active.recording.close(status, reason) if active.recording is not None else []
+        rec = active.recording
+        if rec is not None and rec.lost:  # the record is incomplete, whatever else ended the test
+            status, reason = RunStatus.FAILED, rec.lost
+        verdicts = rec.close(status, reason) if rec is not None else []
+        if rec is not None and rec.lost and status is not RunStatus.FAILED:  # lost at the close itself
+            status, reason, verdicts = RunStatus.FAILED, rec.lost, []
         passed = all(v.passed for v in verdicts) if verdicts else None
         out = TestResult(
             job.number,
@@ -266,7 +285,7 @@ class RunEngine:
     ) -> CampaignResult:
         """Run ``jobs`` in order (a campaign's tests, or one procedure as one job), into ``out_dir``
         under its lock; a campaign resumes from its state file unless ``resume`` is False. Stops
-        after a test that tripped, was aborted, or lost its backend."""
+        after a test that tripped, was aborted, lost its log, or lost its backend."""
         self._no_more = False
         if self.out_dir is None:
             return self._run_jobs(list(jobs), name, None)
@@ -330,7 +349,7 @@ class RunEngine:
                         pass
                 raise
             results.append(result)
-            if result.backend_failed or result.status in (RunStatus.TRIPPED, RunStatus.ABORTED):
+            if result.backend_failed or result.status in (RunStatus.TRIPPED, RunStatus.ABORTED, RunStatus.FAILED):
                 break
         assert self.out_dir is not None or state is None
         return CampaignResult(
@@ -383,6 +402,8 @@ class RunEngine:
         try:
             if log.status != RunStatus.COMPLETED.value:
                 return f"its log {path} says {log.status!r}, not completed"
+            if not log.complete:
+                return f"its log {path} is not a complete record ({log.incomplete_note})"
             info = log.run_info
             if info.procedure_sha256 != sha256_text(job.procedure.text) or info.parameters != json_value(
                 dict(job.parameters)

@@ -17,7 +17,7 @@ reason).
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -160,6 +160,10 @@ class RunRecording:
     the list the checked plan fills as it hands segments over (rig.session.jobs.TestPlan.yielded),
     for each segment's acquisition rate. Whatever ends the test, :meth:`close` stamps the log with
     its final status and a ``result`` event with the acceptance verdicts.
+
+    If the log is lost during the test (a write failed: disk full, I/O error), ``on_log_lost(reason)``
+    is called at once from the writer's thread (the engine stops the rig from there) and :attr:`lost`
+    holds the reason ("log lost (...)"); the test must then end as failed.
     """
 
     def __init__(
@@ -174,6 +178,7 @@ class RunRecording:
         has_truth: bool,
         listener: RunListener | None = None,
         source: str = "rig run",
+        on_log_lost: Callable[[str], None] | None = None,
     ) -> None:
         from rig.logs import LogWriter
 
@@ -192,6 +197,7 @@ class RunRecording:
             truth_channels=TRUTH_CHANNELS if has_truth else None,
             settings=config.logging,
             overwrite=path.exists() and path.stat().st_size == 0,  # the empty file reserved for it
+            on_error=on_log_lost,
         )
         self.writer.start()
         self.tracker = AcceptanceTracker(tuple(acceptance))
@@ -204,6 +210,11 @@ class RunRecording:
     @property
     def closed(self) -> bool:
         return self._closed.is_set()
+
+    @property
+    def lost(self) -> str | None:
+        """None while the log is intact; the reason ("log lost (...)") once a write failed."""
+        return self.writer.failure
 
     def note(self, kind: str, message: str, data: dict[str, Any]) -> None:
         """An event of the front end's own (a signal received), in the log at the latest row's time."""
@@ -218,7 +229,8 @@ class RunRecording:
         """Stop reading, write the result event and close the log with the test's final status.
 
         Returns the acceptance verdicts (none unless the test completed). Closing twice returns the
-        first verdicts. LogError if the log could not be written or the stream not read."""
+        first verdicts. A log lost during the test or at its close raises nothing: :attr:`lost` says
+        so, and the file says "failed" where it still could. LogError if the stream could not be read."""
         with self._lock:
             if self.verdicts is not None:
                 return self.verdicts
@@ -252,6 +264,10 @@ class RunRecording:
                 )
                 try:
                     self.writer.close(status.value, reason)
+                except LogError:
+                    if self.writer.failure is None:
+                        raise
+                    self.verdicts = verdicts = []  # lost at close: the caller reads .lost
                 finally:
                     if self.reader.error is not None:
                         raise LogError(
