@@ -1,6 +1,6 @@
 """Log writer speed: sustained rows/s for 32 channels, and the writer's CPU share at 1 kHz.
 
-    python bench/log_throughput.py [--quick] [--seconds S]
+    python bench/log_throughput.py [--quick] [--json] [--seconds S]
 
 1. Throughput: a producer hands the writer 1024-row blocks of 32 realistic channels (sines,
    noise, 16-bit quantised measurements) as fast as the writer takes them (it waits only when
@@ -10,6 +10,8 @@
 2. CPU share: the supervisor's real channel set (control + truth) at 1 kHz, one row per block
    (the worst case for per-item overhead), paced by the wall clock. The writer's CPU time is
    its thread's time.thread_time() plus that of the compression threads. Target < 2 % of a core.
+3. Check: how fast a reader checks the throughput log's chunks against their Fletcher-32 and its
+   metadata against the checksums written at close (``Log.problems``, what ``rig log info`` does).
 
 The last line printed is one JSON object with the figures.
 """
@@ -75,7 +77,9 @@ def throughput(directory: Path, seconds: float, settings: LoggingSettings, name:
     w.close("completed", "bench")
     elapsed = time.perf_counter() - t0
     size = path.stat().st_size
+    check = check_speed(path) if hasattr(LogWriter, "failure") else {}  # this tree's logs carry checksums
     return {
+        **check,
         "rows_per_s": rows / elapsed,
         "MB_per_s": rows * N_CHANNELS * 8 / elapsed / 1e6,
         "compression_ratio": size / (rows * N_CHANNELS * 8),
@@ -83,6 +87,22 @@ def throughput(directory: Path, seconds: float, settings: LoggingSettings, name:
         "rows": rows,
         "writer_cpu_s": w.cpu_time_s,
         "elapsed_s": elapsed,
+    }
+
+
+def check_speed(path: Path) -> dict[str, float]:
+    """Seconds and MB/s (of the file) to check every chunk and the metadata of a closed log."""
+    from rig.logs import open_log
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    with open_log(path) as log:
+        problems = log.problems
+    elapsed = time.perf_counter() - t0
+    return {
+        "check_s": elapsed,
+        "check_cpu_s": time.process_time() - c0,
+        "check_MB_per_s": path.stat().st_size / elapsed / 1e6,
+        "check_problems": len(problems),
     }
 
 
@@ -128,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs (about 6 s in all)")
     ap.add_argument("--seconds", type=float, help="length of each measurement (default 10, quick 2)")
+    ap.add_argument("--json", action="store_true", help="print only the JSON line")
     args = ap.parse_args(argv)
     seconds = args.seconds or (2.0 if args.quick else 10.0)
     default = LoggingSettings()
@@ -136,15 +157,21 @@ def main(argv: list[str] | None = None) -> int:
         fast = throughput(d, seconds, default, "threads")
         inline = throughput(d, seconds / 2, replace(default, compress_threads=0), "inline")
         rate = cpu_share_1kHz(d, seconds, default)
-    print(
-        f"throughput, {N_CHANNELS} channels: {fast['rows_per_s']:,.0f} rows/s ({fast['MB_per_s']:.0f} MB/s raw, "
-        f"stored {fast['compression_ratio']:.2f} of raw); compression in the writer thread only: "
-        f"{inline['rows_per_s']:,.0f} rows/s"
-    )
-    print(
-        f"1 kHz, {rate['columns']} columns, one row per block: writer CPU {rate['cpu_share_percent']:.2f} % of "
-        f"one core (whole process incl. producer {rate['process_cpu_share_percent']:.1f} %)"
-    )
+    if not args.json:
+        print(
+            f"throughput, {N_CHANNELS} channels: {fast['rows_per_s']:,.0f} rows/s ({fast['MB_per_s']:.0f} MB/s raw, "
+            f"stored {fast['compression_ratio']:.2f} of raw); compression in the writer thread only: "
+            f"{inline['rows_per_s']:,.0f} rows/s"
+        )
+        print(
+            f"1 kHz, {rate['columns']} columns, one row per block: writer CPU {rate['cpu_share_percent']:.2f} % of "
+            f"one core (whole process incl. producer {rate['process_cpu_share_percent']:.1f} %)"
+        )
+        if "check_s" in fast:
+            print(
+                f"check of the {fast['rows']:,} row log (every chunk's Fletcher-32, metadata digests): "
+                f"{fast['check_s']:.2f} s, {fast['check_MB_per_s']:.0f} MB/s of file, {fast['check_problems']} problems"
+            )
     result = {
         "bench": "log_throughput",
         "quick": args.quick,
@@ -160,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_share_target_percent": 2.0,
         "process_cpu_share_1kHz_percent": round(rate["process_cpu_share_percent"], 2),
         "dropped_blocks": fast["dropped_blocks"] + inline["dropped_blocks"] + rate["dropped_blocks"],
+        "check_MB_per_s": round(fast["check_MB_per_s"], 1) if "check_MB_per_s" in fast else None,
+        "check_cpu_s_per_GB": round(fast["check_cpu_s"] / (fast["rows"] * N_CHANNELS * 8 / 1e9), 3)
+        if "check_cpu_s" in fast
+        else None,
         "settings": {
             "compression": default.compression,
             "level": default.compression_level,

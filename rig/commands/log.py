@@ -184,8 +184,13 @@ def _info_lines(log: Any, ov: Any, condition: str) -> list[str]:
     if condition == "damaged":
         lines.append(f"damaged    {len(ov.problems)} problem(s):")
         lines += [f"  {p}" for p in ov.problems]
-    elif log.verified:
+    elif log.verified and log.metadata_checked:
         lines.append("integrity  checked: every chunk's Fletcher-32 and the metadata checksums match")
+    elif log.verified:
+        lines.append(
+            "integrity  every chunk's Fletcher-32 matches; the metadata is not checked: the writer lost the disk "
+            "before it could write its checksum"
+        )
     elif log.closed:
         lines.append(f"integrity  not checked: format version {log.format_version} logs carry no checksums")
     dirty = " (uncommitted changes)" if md.get("git_dirty") is True else ""
@@ -237,7 +242,7 @@ def _recover(args: argparse.Namespace) -> int:
     from rig.logs.recover import default_output, recover
 
     with open_log(args.file) as log:
-        if log.closed:
+        if log.closed and not log.swmr:
             print(f"{args.file}: closed (status {log.status!r}); nothing to recover", file=sys.stderr)
             return EXIT_OK
     out = default_output(args.file) if args.out is None else args.out

@@ -233,15 +233,28 @@ def _open_h5(path: Path) -> tuple[h5py.File, bool]:
             f"{path}: locked by another process (a writer creating it, or holding it open outside "
             f"SWMR mode); try again in a moment"
         )
-    if "already open for write" not in first and "consistency flags" not in first:
+    left_open = "already open for write" in first or "consistency flags" in first
+    if not left_open and not ("truncated file" in first and _marked_swmr_writing(path)):
         what = "truncated" if "truncated" in first else "damaged or unreadable"
         raise LogFormatError(f"{path}: HDF5 file is {what}: {first}")
-    try:  # the writer's SWMR session was not closed: crashed, killed or still running
+    try:  # the writer's SWMR session was not closed: crashed, killed, lost its disk, or still running
         return h5py.File(path, "r", swmr=True), True
     except Exception as exc:  # noqa: BLE001
         raise LogFormatError(
             f"{path}: HDF5 file left open by its writer cannot be read (truncated or damaged): {_short(exc)}"
         ) from exc
+
+
+def _marked_swmr_writing(path: Path) -> bool:
+    """True when the superblock (version 3, at the start of the file) says an SWMR writer has the file
+    open: HDF5 then skips its end-of-file check in SWMR-read mode, since a writer that lost its disk
+    may have allocated more than reached it."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(12)
+    except OSError:
+        return False
+    return len(head) == 12 and head[:8] == b"\x89HDF\r\n\x1a\n" and head[8] >= 3 and bool(head[11] & 0b100)
 
 
 def _short(exc: BaseException) -> str:
@@ -303,7 +316,7 @@ class Log:
                 )
                 self.rows = self._valid_rows()
         except BaseException:
-            self.file.close()
+            self.close()
             raise
 
     # --- what the file is ------------------------------------------------------------------------------
@@ -376,6 +389,15 @@ class Log:
         return (self.closed or self.recovered) and self.format_version >= fmt.CHECKSUMS_SINCE
 
     @property
+    def metadata_checked(self) -> bool:
+        """True when :attr:`problems` compared the metadata with checksums the writer wrote (a log lost
+        during its run may have none: its writer could not write them)."""
+        try:
+            return self.verified and bool(self._status()[fmt.DIGEST_FIELD])
+        except LogFormatError:
+            return False
+
+    @property
     def problems(self) -> list[Problem]:
         """What is damaged: chunks whose Fletcher-32 fails (named by their rows), metadata that no longer
         matches the checksums written at close, parts HDF5 cannot read. Empty for an intact log.
@@ -392,11 +414,19 @@ class Log:
             st = self._status()
         except LogFormatError as exc:
             return [Problem(f"/{fmt.STATUS}", f"cannot be read ({_short(exc.__cause__ or exc)})")]
+        known = (fmt.STATUS_RUNNING, fmt.STATUS_RECOVERED, *fmt.FINAL_STATUSES)
+        if st["status"] not in known:
+            return [
+                Problem(f"/{fmt.STATUS}", f"status {st['status']!r} is none a writer writes: the record is damaged")
+            ]
+        if st["status"] == fmt.STATUS_RUNNING and st[fmt.DIGEST_FIELD]:
+            return [Problem(f"/{fmt.STATUS}", "says running but holds the checksum written at close: it is damaged")]
         if not self.verified:
             return []
         out: list[Problem] = []
         if not st[fmt.DIGEST_FIELD]:
-            out.append(Problem(f"/{fmt.STATUS}", "no metadata checksum: the writer did not finish closing the log"))
+            if st["status"] != fmt.STATUS_FAILED:  # a lost log may have lost the disk before its checksum
+                out.append(Problem(f"/{fmt.STATUS}", "no metadata checksum: the writer did not finish closing the log"))
         else:
             out += metadata_problems(self.file, st[fmt.DIGEST_FIELD], st[fmt.PARTS_FIELD])
         for group in (fmt.CONTROL_GROUP, fmt.TRUTH_GROUP):
@@ -946,7 +976,9 @@ class Log:
         return Overview(md, events, segments, rate, duration, problems)
 
     def close(self) -> None:
-        self.file.close()
+        """Close the file; HDF5 failing to close a damaged file it only read loses nothing, so that is not raised."""
+        with contextlib.suppress(Exception):
+            self.file.close()
 
     def __enter__(self) -> Log:
         return self

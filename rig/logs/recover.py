@@ -64,7 +64,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
     if dst_path.exists() and not overwrite:
         raise LogError(f"{dst_path}: exists; refusing to overwrite (use --force)")
     with open_log(src_path) as log:
-        if log.closed:
+        if log.closed and not log.swmr:  # a log lost during its run is left open by its writer: recoverable
             raise LogError(f"{src_path}: log is closed (status {log.status!r}); nothing to recover")
         tmp = dst_path.with_name(dst_path.name + ".partial")
         try:

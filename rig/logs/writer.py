@@ -9,6 +9,7 @@ other processes can read the log live and a crash loses at most that last interv
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -113,6 +114,8 @@ class LogWriter:
         self._failure: str | None = None
         self._file_open = True
         self._file = create_log_file(self.path, info, self.channels, self.truth_channels, self.settings, overwrite)
+        handle = self._file.id.get_vfd_handle()  # taken now: after a failed flush HDF5 may crash on asking
+        self._fd: int | None = handle if isinstance(handle, int) and handle >= 0 else None
         s = self.settings
         self._pool = (
             ThreadPoolExecutor(s.compress_threads, thread_name_prefix="log-compress")
@@ -298,28 +301,50 @@ class LogWriter:
         Everything else was flushed before, so this rewrites the status record in place. If that
         fails, the record is written once more as "failed" (without a checksum); if nothing can
         reach the disk, the file keeps status "running" and no checksum. A failure here is a lost
-        log like any other (:attr:`failure`)."""
+        log like any other (:attr:`failure`).
+
+        A lost log is not closed by HDF5 (see :meth:`_detach`): after a failed write HDF5 may have
+        given the file more space than the disk did, and closing would record that end of file,
+        which no reader then accepts ("truncated file"). Left as its writer's SWMR session ended,
+        the file opens in SWMR-read mode with everything its last good write left."""
         if not self._file_open:
             return
         self._file_open = False
         try:
             self._stamp(status, reason, digest=True)
         except BaseException as exc:  # noqa: BLE001 - the log is lost; said through failure and close()
-            if self._failure is None:
-                self._error = exc
-                self._failure = lost_reason(exc)
-                self._tell_error()
-            try:
-                self._stamp(fmt.STATUS_FAILED, self._failure, digest=False)
-            except BaseException:  # noqa: BLE001, S110 - nothing reaches the disk: it still says running
-                pass
+            self._lost(exc)
+            with contextlib.suppress(BaseException):  # nothing reaches the disk: it still says running
+                self._stamp(fmt.STATUS_FAILED, self._failure or "", digest=False)
+        if self._failure is not None:
+            self._detach()
         try:
             self._file.close()
         except BaseException as exc:  # noqa: BLE001
-            if self._failure is None:
-                self._error = exc
-                self._failure = lost_reason(exc)
-                self._tell_error()
+            self._lost(exc)
+            self._detach()
+            with contextlib.suppress(BaseException):
+                self._file.close()
+
+    def _lost(self, exc: BaseException) -> None:
+        if self._failure is None:
+            self._error = exc
+            self._failure = lost_reason(exc)
+            self._tell_error()
+
+    def _detach(self) -> None:
+        """Point the file's descriptor at the null device: nothing more reaches the log (it keeps what
+        its last good write left), and HDF5's own clean-up of a file it failed to flush cannot fail
+        again (HDF5 2.0 crashes the process when that clean-up fails, at the next garbage collection)."""
+        fd = self._fd
+        if fd is None:
+            return
+        with contextlib.suppress(OSError):
+            null = os.open(os.devnull, os.O_RDWR)
+            try:
+                os.dup2(null, fd)
+            finally:
+                os.close(null)
 
     def _stamp(self, status: str, reason: str, *, digest: bool) -> None:
         rec = self._status_record(
@@ -352,6 +377,10 @@ class LogWriter:
         if self._on_flush is not None:
             self._on_flush(self.rows_flushed)
 
+    def _stored_rows(self) -> int:
+        """Rows on disk in every rate group (after a failed write, the truth may hold fewer)."""
+        return min(self._control.stored_rows, self._truth.stored_rows) if self._truth else self._control.stored_rows
+
     def _write_status(self, **values: Any) -> None:
         """Rewrite the one-row status table in place: the counters (status still running)."""
         self._status_ds[0] = self._status_record(**values)[0]
@@ -359,7 +388,7 @@ class LogWriter:
     def _status_record(self, **values: Any) -> np.ndarray:
         duration = self._last_time if math.isfinite(self._last_time) else 0.0
         return fmt.status_record(
-            rows=self._control.stored_rows,
+            rows=self._stored_rows(),
             events=self._events_ds.shape[0],
             duration_s=duration,
             dropped_blocks=self.dropped_blocks,
