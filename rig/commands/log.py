@@ -292,8 +292,10 @@ def _export(args: argparse.Namespace) -> int:
         except SelectionError as exc:
             print(f"rig: error: {exc}", file=sys.stderr)
             return EXIT_INVALID
+    from rig.inputs import printable
+
     for warning in result.warnings:
-        print(f"{args.file}: warning: {warning}", file=sys.stderr)
+        print(printable(f"{args.file}: warning: {warning}"), file=sys.stderr)
     if result.path is not None:
         print(f"{result.path}: {result.rows} rows x {len(result.columns)} columns ({result.format})")
     return EXIT_OK

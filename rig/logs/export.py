@@ -489,7 +489,11 @@ def export_log(
             f"{log.duration_s:g} s){'' if path is None else '; nothing written'}"
         )
     if not log.complete:
-        warnings.append(f"incomplete log ({log.status}): exported what it holds")
+        condition = log.condition
+        if condition in ("lost", "damaged"):
+            warnings.append(f"{condition} log: {log.incomplete_note}; exported what it holds")
+        else:
+            warnings.append(f"incomplete log ({log.status}): exported what it holds")
     return ExportResult(path, format, rows, tuple(columns), tuple(warnings))
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +35,15 @@ FLETCHER_BYTES = 4  # the checksum HDF5's fletcher32 filter appends to a chunk, 
 _M = 65535  # Fletcher-32 sums are taken modulo 2**16 - 1
 _BLOCK = 4096  # words per row of the block matrix: every partial sum stays an exact float64
 _WEIGHTS = np.stack([np.ones(_BLOCK), np.arange(_BLOCK, dtype=np.float64)], axis=1)
+_SLAB = 64  # blocks per matrix product: 2 MB of float64 at most
+_SCRATCH = threading.local()  # per thread: the words as float64, kept so that a chunk costs no fresh memory
+
+
+def _scratch(rows: int) -> np.ndarray:
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or buf.shape[0] < rows:
+        buf = _SCRATCH.buf = np.empty((rows, _BLOCK))
+    return buf[:rows]
 
 
 @dataclass(frozen=True)
@@ -62,11 +72,14 @@ def fletcher32(data: bytes | bytearray | memoryview) -> int:
     n = words.size + (n_bytes & 1)  # words, an odd last byte counting as one
     full = words.size // _BLOCK
     s1 = s2 = 0
-    if full:
-        sums = np.dot(words[: full * _BLOCK].reshape(full, _BLOCK).astype(np.float64), _WEIGHTS).astype(np.int64)
-        starts = np.arange(full, dtype=np.int64) * _BLOCK
-        s1 = int(sums[:, 0].sum())
-        s2 = int(((((n - starts) % _M) * (sums[:, 0] % _M)) % _M).sum()) - int((sums[:, 1] % _M).sum())
+    for first in range(0, full, _SLAB):  # slabs of blocks: the float64 copy stays a few MB, reused
+        k = min(_SLAB, full - first)
+        blocks = _scratch(k)
+        np.copyto(blocks, words[first * _BLOCK : (first + k) * _BLOCK].reshape(k, _BLOCK))
+        sums = np.dot(blocks, _WEIGHTS).astype(np.int64)  # per block: sum of w_j, sum of j * w_j
+        starts = (first + np.arange(k, dtype=np.int64)) * _BLOCK
+        s1 += int(sums[:, 0].sum())
+        s2 += int(((((n - starts) % _M) * (sums[:, 0] % _M)) % _M).sum()) - int((sums[:, 1] % _M).sum())
     rest = words[full * _BLOCK :].astype(np.int64)
     if rest.size:
         t = int(rest.sum())
