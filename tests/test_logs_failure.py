@@ -26,14 +26,14 @@ from rig.channels import CONTROL_CHANNELS, TRUTH_CHANNELS
 from rig.cli import EXIT_FAILED, EXIT_LOG, main
 from rig.config import load_config
 from rig.errors import LogError
-from rig.logs import LoggingSettings, LogWriter, RunInfo, open_log
+from rig.logs import LoggingSettings, LogWriter, RunInfo, open_log, recover_log
 from rig.logs import format as fmt
 from rig.stream import Event, SampleBlock
 
 REPO = Path(__file__).resolve().parents[1]
 NC, NT = len(CONTROL_CHANNELS), len(TRUTH_CHANNELS)
 SMALL = LoggingSettings(flush_interval_s=0.05, poll_interval_s=0.005, chunk_rows=256)
-HOLD_S = 120.0  # far longer than the disk lasts: a run that was not stopped would show it
+HOLD_S = 600.0  # far longer than the disk lasts: a run that was not stopped would show it
 PLANNED_S = 0.5 + HOLD_S + 0.5
 PROCEDURE = (
     '[procedure]\nname = "{name}"\n[[segment]]\nkind = "ramp"\nforce_N = 5000\nduration_s = 0.5\n'
@@ -91,7 +91,7 @@ def info(path: Path, *extra: str) -> tuple[int, str]:
     return code, out.getvalue()
 
 
-def test_a_full_disk_ends_the_writer_at_once_and_the_log_says_failed(small_fs: Path) -> None:
+def test_a_full_disk_ends_the_writer_at_once_and_the_log_says_failed(small_fs: Path, tmp_path: Path) -> None:
     path = small_fs / "full.h5"
     told: list[str] = []
     w = LogWriter(
@@ -117,6 +117,10 @@ def test_a_full_disk_ends_the_writer_at_once_and_the_log_says_failed(small_fs: P
     code, out = info(path, "--json")
     md = json.loads(out)
     assert code == EXIT_LOG and md["condition"] == "lost" and md["complete"] is False and md["lost"] == w.failure
+    copy = recover_log(path, tmp_path / "copy.h5").path  # left open by its writer: a clean copy can be made
+    with open_log(copy) as log:
+        assert log.recovered and log.problems == [] and log.rows == len(sent[: log.rows]) > 0
+        assert "'failed'" in log.reason
 
 
 def test_closing_a_lost_log_with_any_other_status_raises(small_fs: Path) -> None:
@@ -163,17 +167,21 @@ def procedure(tmp: Path, name: str = "hold") -> Path:
     return p
 
 
-RESULT = re.compile(r"^test 1/\d+ (\S+): FAILED after ([0-9.]+) s: (log lost \([^\n]*\)); log (\S+)$", re.M)
+RESULT = re.compile(r"^test 1/\d+ (\S+): FAILED after ([0-9.]+) s: (log lost \(.*\)): (rig .*); log (\S+)$", re.M)
 
 
 def check_lost_run(out_text: str, tmp: Path, cause: str) -> Path:
-    """The run's result line says FAILED with the loss, it stopped long before the end, and every
-    reader says the log was lost."""
+    """The run's result line says FAILED with the loss and that the loss stopped the rig (not a run on,
+    unrecorded, to its end), and every reader says the log was lost.
+
+    How much run time passes between the last row on disk and the stop is not asserted: a lockstep
+    simulator outruns the writer thread (the GIL), so the writer meets the full disk late in run time,
+    if promptly in wall-clock time."""
     m = RESULT.search(out_text)
     assert m, out_text
-    duration, reason, log_path = float(m[2]), m[3], Path(m[4])
+    duration, reason, how, log_path = float(m[2]), m[3], m[4], Path(m[5])
     assert cause in reason
-    assert duration < PLANNED_S / 2  # stopped, not run on unrecorded to its end
+    assert how == "rig stopped (stop by log lost)" and duration < PLANNED_S
     with open_log(log_path) as log:
         assert (log.status, log.reason) == ("failed", reason)
         assert not log.complete and log.condition == "lost" and log.problems == []
@@ -245,7 +253,8 @@ def test_the_engine_stops_the_rig_as_on_failure_says(
     finally:
         sup.close()
     assert result.status is RunStatus.FAILED and result.verdict is Verdict.FAILED
-    assert result.reason.startswith("log lost (No space left on device") and result.duration_s < PLANNED_S / 2
+    assert result.reason.startswith("log lost (No space left on device") and result.duration_s < PLANNED_S
+    assert result.reason.endswith(f": rig {supervisor[0]} ({supervisor[1]})")
 
 
 def test_on_failure_indicate_runs_on_to_the_end_and_the_test_still_fails(
@@ -256,10 +265,12 @@ def test_on_failure_indicate_runs_on_to_the_end_and_the_test_still_fails(
     overlay = tmp_path / "indicate.toml"
     overlay.write_text('[logging]\non_failure = "indicate"\n')
     code = main(["run", str(short), "--config", str(overlay), "--out", str(small_fs / "out"), "--quiet"])
-    m = RESULT.search(capsys.readouterr().out)
-    assert code == EXIT_LOG and m
-    assert float(m[2]) >= 9.0 - 0.1  # ran its whole 9 s, unrecorded after the loss
-    with open_log(Path(m[4])) as log:
+    out = capsys.readouterr().out
+    m = RESULT.search(out)
+    assert code == EXIT_LOG and m, out
+    assert m[4] == "rig completed (procedure completed)" and float(m[2]) >= 9.0 - 0.1  # ran on, unrecorded
+    # (a lockstep simulator may finish before the writer meets the full disk: "(found as the log was closed)")
+    with open_log(Path(m[5])) as log:
         assert log.status == "failed" and log.duration_s < 8.0
 
 

@@ -146,6 +146,16 @@ def test_a_damaged_chunk_is_named_by_its_rows_and_hdf5_refuses_it(good: Path, tm
     assert code == EXIT_LOG and "DAMAGED" in out and "rows 128 to 191" in out and "status     completed" not in out
 
 
+def test_rig_report_names_a_damaged_log_and_exits_6(good: Path, tmp_path: Path) -> None:
+    bad = damaged_copy(good, tmp_path / "bad.h5", good.read_bytes().index(b"A. Operator"), b"B")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(["report", str(bad), str(good), "--out", str(tmp_path / "report"), "--quiet"])
+    assert code == EXIT_LOG
+    assert f"rig report: {bad}: damaged: the file is damaged: /provenance" in err.getvalue()
+    assert str(good) not in err.getvalue().replace(str(bad), "")
+
+
 def flip(path: Path, dst: Path, needle: bytes, at: int = 0, bit: int = 0) -> Path:
     raw = path.read_bytes()
     i = raw.index(needle) + at

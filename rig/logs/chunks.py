@@ -23,7 +23,7 @@ from concurrent.futures import Executor
 import h5py
 import numpy as np
 
-from rig.logs.integrity import with_fletcher32
+from rig.logs.integrity import FLETCHER_BYTES, fletcher32, with_fletcher32
 
 SKIP_COMPRESSION = 0b11  # per-chunk filter mask: shuffle (filter 0) and deflate (filter 1) not applied;
 # the fletcher32 filter (filter 2) is: an unfiltered tail chunk still carries its checksum
@@ -127,7 +127,10 @@ class ChunkAppender:
                 payloads.append(encode_chunk(tail, self.compression, self.level, self.strategy)[0])
                 masks.append(0)
             else:
-                payloads.append(with_fletcher32(np.ascontiguousarray(tail, dtype="<f8").tobytes()))
+                data = np.ascontiguousarray(tail, dtype="<f8").tobytes()
+                filled = memoryview(data)[: rest.size * 8]  # the rows; the NaN padding has a closed form
+                check = fletcher32(filled, nan_padding=tail.size - rest.size)
+                payloads.append(data + check.to_bytes(FLETCHER_BYTES, "little"))
                 masks.append(SKIP_COMPRESSION)
         if payloads:
             extent = self._base + n_full * cr + (len(rest) if write_tail else 0)

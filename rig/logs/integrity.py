@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -33,17 +32,9 @@ from rig.logs import format as fmt
 
 FLETCHER_BYTES = 4  # the checksum HDF5's fletcher32 filter appends to a chunk, little-endian
 _M = 65535  # Fletcher-32 sums are taken modulo 2**16 - 1
-_BLOCK = 4096  # words per row of the block matrix: every partial sum stays an exact float64
-_WEIGHTS = np.stack([np.ones(_BLOCK), np.arange(_BLOCK, dtype=np.float64)], axis=1)
-_SLAB = 64  # blocks per matrix product: 2 MB of float64 at most
-_SCRATCH = threading.local()  # per thread: the words as float64, kept so that a chunk costs no fresh memory
-
-
-def _scratch(rows: int) -> np.ndarray:
-    buf = getattr(_SCRATCH, "buf", None)
-    if buf is None or buf.shape[0] < rows:
-        buf = _SCRATCH.buf = np.empty((rows, _BLOCK))
-    return buf[:rows]
+_BLOCK = 4096  # words per row of the block matrix
+_COLUMN_INDEX = np.arange(_BLOCK, dtype=np.int64)
+_NAN_WORDS = np.frombuffer(np.array([np.nan], dtype="<f8").tobytes(), dtype="<u2").astype(np.int64)  # NaN fill
 
 
 @dataclass(frozen=True)
@@ -57,35 +48,45 @@ class Problem:
         return f"{self.part}: {self.what}"
 
 
-def fletcher32(data: bytes | bytearray | memoryview) -> int:
-    """HDF5's Fletcher-32 checksum of ``data`` (``H5_checksum_fletcher32``), as its filter stores it.
+def fletcher32(data: bytes | bytearray | memoryview, nan_padding: int = 0) -> int:
+    """HDF5's Fletcher-32 checksum of ``data`` (``H5_checksum_fletcher32``), as its filter stores it;
+    with ``nan_padding``, of ``data`` followed by that many float64 NaN (``data`` of even length).
 
     HDF5 sums big-endian 16-bit words (an odd last byte as its high byte) with ones'-complement
     reductions: sum1 = sum of words, sum2 = sum of the running sum1, each 0 only for all-zero data
-    and otherwise in 1..65535. Both are computed here in closed form: sum2 = sum of (n - i) * w_i.
-    The words are read little-endian, because 256 * w_le == w_be modulo 65535; the sums come from
-    one matrix product over blocks of 4096 words, exact in float64 (every partial sum < 2**53).
+    and otherwise in 1..65535. Both are computed here in closed form, sum2 = sum of (n - i) * w_i,
+    exactly in integers: the words, read as a matrix of rows of 4096, give sum of i * w_i from the
+    row and the column sums. They are read little-endian, because 256 * w_le == w_be modulo
+    65535. The NaN padding of a partial chunk has a closed form too, so it costs nothing.
     """
     raw = memoryview(data).cast("B")
     n_bytes = raw.nbytes
+    if nan_padding and n_bytes % 2:
+        raise ValueError("fletcher32: NaN padding follows whole 16-bit words only")
     words = np.frombuffer(raw, dtype="<u2", count=n_bytes // 2)
-    n = words.size + (n_bytes & 1)  # words, an odd last byte counting as one
+    m = words.size + (n_bytes & 1)  # words of data, an odd last byte counting as one
+    n = m + _NAN_WORDS.size * nan_padding  # words in all
     full = words.size // _BLOCK
-    s1 = s2 = 0
-    for first in range(0, full, _SLAB):  # slabs of blocks: the float64 copy stays a few MB, reused
-        k = min(_SLAB, full - first)
-        blocks = _scratch(k)
-        np.copyto(blocks, words[first * _BLOCK : (first + k) * _BLOCK].reshape(k, _BLOCK))
-        sums = np.dot(blocks, _WEIGHTS).astype(np.int64)  # per block: sum of w_j, sum of j * w_j
-        starts = (first + np.arange(k, dtype=np.int64)) * _BLOCK
-        s1 += int(sums[:, 0].sum())
-        s2 += int(((((n - starts) % _M) * (sums[:, 0] % _M)) % _M).sum()) - int((sums[:, 1] % _M).sum())
+    s1 = weighted = 0  # sum of w_i, sum of i * w_i
+    if full:
+        blocks = words[: full * _BLOCK].reshape(full, _BLOCK)
+        rows = blocks.sum(axis=1, dtype=np.int64)
+        s1 = int(rows.sum())
+        weighted = _BLOCK * int(np.dot(np.arange(full, dtype=np.int64), rows)) + int(
+            np.dot(blocks.sum(axis=0, dtype=np.int64), _COLUMN_INDEX)
+        )
     rest = words[full * _BLOCK :].astype(np.int64)
     if rest.size:
-        t = int(rest.sum())
-        s1 += t
-        s2 += (n - full * _BLOCK) * t - int(np.dot(np.arange(rest.size, dtype=np.int64), rest))
+        s1 += int(rest.sum())
+        weighted += int(np.dot(np.arange(full * _BLOCK, words.size, dtype=np.int64), rest))
+    s2 = n * s1 - weighted
     nonzero = s1 != 0
+    if nan_padding:  # k NaN: word q of value j sits at m + 4j + q, weight n - i = 4(k - j) - q
+        k = nan_padding
+        q = np.arange(_NAN_WORDS.size, dtype=np.int64)
+        s1 += k * int(_NAN_WORDS.sum())
+        s2 += int((_NAN_WORDS * (2 * k * k + (2 - q) * k)).sum())
+        nonzero = True
     s1, s2 = 256 * s1, 256 * s2  # little-endian words to HDF5's big-endian ones, modulo 65535
     if n_bytes & 1:
         last = raw[n_bytes - 1] << 8  # the last word, weight 1

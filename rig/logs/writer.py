@@ -87,8 +87,9 @@ class LogWriter:
     A write that fails (disk full, I/O error) ends the writer at once: from then on :meth:`submit`
     refuses every item, :attr:`failure` holds the reason ("log lost (...)"), ``on_error(reason)``
     is called once in the writer thread (the caller stops the rig from there), and the file is
-    closed with status "failed" and that reason if it still can be. If it cannot, the file keeps
-    status "running" and no metadata checksum: no reader calls it complete either way.
+    stamped with status "failed", that reason and the metadata checksums if it still can be, then
+    left as its SWMR session ended (see :meth:`_finish_file`). If even the stamp cannot reach the
+    disk, the file keeps status "running" and no checksum: no reader calls it complete either way.
     :meth:`close` with status "failed" acknowledges such a loss; any other status raises LogError.
     """
 

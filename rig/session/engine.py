@@ -238,10 +238,11 @@ class RunEngine:
             status = RunStatus.ABORTED
         rec = active.recording
         if rec is not None and rec.lost:  # the record is incomplete, whatever else ended the test
-            status, reason = RunStatus.FAILED, rec.lost
+            status, reason = RunStatus.FAILED, f"{rec.lost}: rig {sup_status} ({reason})"
         verdicts = rec.close(status, reason) if rec is not None else []
-        if rec is not None and rec.lost and status is not RunStatus.FAILED:  # lost at the close itself
-            status, reason, verdicts = RunStatus.FAILED, rec.lost, []
+        if rec is not None and rec.lost and status is not RunStatus.FAILED:  # found as the log was closed
+            status, verdicts = RunStatus.FAILED, []
+            reason = f"{rec.lost} (found as the log was closed): rig {sup_status} ({reason})"
         passed = all(v.passed for v in verdicts) if verdicts else None
         out = TestResult(
             job.number,
