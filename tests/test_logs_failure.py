@@ -291,3 +291,24 @@ def test_a_campaign_on_a_full_disk_ends_with_a_log_error_not_a_traceback(
     saved = json.loads(state.read_text())["tests"]["a"]["status"] if state.exists() else None
     # the state is saved (there was room for it), or saving it failed with a message naming it
     assert saved == "failed" or f"rig: log error: {state}: cannot save the campaign state" in captured.err
+
+
+def test_a_campaign_runs_again_a_completed_test_whose_log_is_damaged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Resuming skips a completed test only if its log checks: a damaged log is no record of it."""
+    (tmp_path / "a.toml").write_text(PROCEDURE.format(name="a", hold=0.2))
+    camp = tmp_path / "c.toml"
+    camp.write_text('[campaign]\nname = "c"\n[[test]]\nprocedure = "a.toml"\n')
+    out = tmp_path / "out"
+    assert main(["run", str(camp), "--out", str(out), "--quiet"]) == 0
+    log = out / "01-a.h5"
+    raw = bytearray(log.read_bytes())
+    at = raw.index(b"procedure completed")
+    raw[at] ^= 1  # the reason of the final status, which only the metadata checksum guards
+    log.write_bytes(bytes(raw))
+    capsys.readouterr()
+    assert main(["run", str(camp), "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert f"its log {log} is not a complete record (the file is damaged: /status: checksum does not match" in text
+    assert "test 1/1 a: OK" in text and "attempt2" in text
