@@ -123,6 +123,8 @@ class RunEngine:
     def _log_lost(self, reason: str) -> None:
         """The test's log was lost (called from the writer's thread, at once): stop the rig as
         ``[logging] on_failure`` says (stop, trip: emergency stop, indicate: run on); the test ends failed."""
+        if self._recording is None:  # found as the log was closed: the run is over, stop nothing later
+            return
         action = self.config.logging.on_failure
         op = self.supervisor.operator
         try:  # only queued: the loop acts on it at its next cycle
