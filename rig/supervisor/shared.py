@@ -143,7 +143,7 @@ _UNTRACKED = threading.Lock()
 
 
 def _no_register(name: str, rtype: str) -> None:
-    """Stands in for resource_tracker.register while a segment is opened: nothing to track."""
+    """Stands in for resource_tracker.(un)register while a segment is opened: nothing to track."""
 
 
 def _open(name: str, create: bool, size: int) -> SharedMemory:
@@ -152,13 +152,13 @@ def _open(name: str, create: bool, size: int) -> SharedMemory:
     process that needs a real stderr, which a terminal UI has replaced). Unlinking is explicit here."""
     if _TRACK_PARAM:
         return _SharedMemory(name=name, create=create, size=size, track=False)  # type: ignore[call-arg]
-    with _UNTRACKED:
-        register = resource_tracker.register
-        resource_tracker.register = _no_register  # type: ignore[assignment]
+    with _UNTRACKED:  # a failed creation unlinks, which unregisters: neither may reach the tracker
+        register, unregister = resource_tracker.register, resource_tracker.unregister
+        resource_tracker.register = resource_tracker.unregister = _no_register  # type: ignore[assignment]
         try:
             return _SharedMemory(name=name, create=create, size=size)
         finally:
-            resource_tracker.register = register  # type: ignore[assignment]
+            resource_tracker.register, resource_tracker.unregister = register, unregister  # type: ignore[assignment]
 
 
 class Segment:
