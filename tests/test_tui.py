@@ -23,7 +23,7 @@ from rig.tui.bridge import LiveBridge
 from rig.tui.lines import LinesWidget
 from rig.tui.screens import AckResetDialog, FileDialog
 from rig.tui.stepping import SteppedClock
-from rig.tui.widgets import LimitsTable, MessageBar
+from rig.tui.widgets import KeyFooter, LimitsTable, MessageBar
 from sim_backend.backend import SimBackend
 from sim_backend.faults import Fault
 
@@ -376,7 +376,7 @@ async def test_the_emergency_stop_key_works_from_every_screen(config, tmp_path, 
             await pilot.press("3")
             await pilot.press("o")
             assert isinstance(app.screen, FileDialog)
-        assert "E-STOP" in str(app.screen.query_one("#estop-key", Static).content)  # always shown
+        assert app.screen.query_one("#footer", KeyFooter).plain.startswith(" SPACE E-STOP ")  # always shown
         await pilot.press("space")
         rig.reach("estopped")
         assert rig.bridge.supervisor.state is State.ESTOPPED

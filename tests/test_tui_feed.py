@@ -15,7 +15,7 @@ from rig.stream import Event
 from rig.supervisor.lifecycle import State
 from rig.supervisor.limits import DetectorSpec
 from rig.tui.feed import Feed
-from rig.tui.plot import braille_codes, dot_grid, y_range
+from rig.tui.plot import braille_codes, dot_grid, nice_ticks, plot_lines, time_axis, y_range
 from rig.tui.view import limit_views
 
 C = CONTROL_INDEX
@@ -158,8 +158,115 @@ def test_any_series_fits_the_grid(values, width, rows_):
         assert g.any()
 
 
+@given(st.floats(-1e6, 1e6), st.floats(1e-3, 1e6))
+def test_axis_limits_are_round_numbers_that_hold_the_data(lo, span):
+    hi = lo + span
+    a, b, ticks = nice_ticks(lo, hi)
+    step = ticks[1] - ticks[0]
+    assert a <= lo + 1e-6 * step and b >= hi - 1e-6 * step  # within float noise of a step
+    assert 2 <= len(ticks) <= 6 and ticks[0] == a and ticks[-1] == pytest.approx(b)
+    mantissa = step / 10 ** math.floor(math.log10(step) + 1e-12)
+    assert min(abs(mantissa - m) for m in (1.0, 2.0, 2.5, 5.0, 10.0)) < 1e-6
+    assert b - a < 5 * span + 1e-9 * max(abs(a), abs(b))  # round, but not much wider than the data
+
+
+def test_a_plot_has_y_ticks_with_values_at_their_rows_and_its_unit_in_the_title():
+    v = np.linspace(-12.0, 13.0, 5000)  # mm
+    lines = plot_lines(v, None, 5000, 50, 6, "position", "mm", 1.0)
+    title = "".join(t for t, _ in lines[0])
+    assert title.startswith("position [mm]  +13.00 mm")
+    labels = ["".join(t for t, _ in line)[:7] for line in lines[1:]]
+    assert len(labels) == 5 and all(lab.endswith(("┤", "│")) for lab in labels)
+    ticked = [float(lab[:-1]) for lab in labels if lab.endswith("┤")]
+    assert len(ticked) >= 2 and ticked == sorted(ticked, reverse=True)  # top row the largest
+    assert labels[0].endswith("┤") and labels[-1].endswith("┤")  # the limits are labelled
+    assert ticked[0] >= 13.0 and ticked[-1] <= -12.0
+    assert all(len("".join(t for t, _ in line)) == 50 for line in lines[1:])
+
+
+def test_the_time_axis_labels_seconds_before_now_from_left_to_right():
+    runs = time_axis(60, 5.0)
+    text = "".join(t for t, _ in runs)
+    assert len(text) == 60 and text.endswith("0 s")
+    assert [int(w) for w in text.split()[1:-2]] == [-5, -4, -3, -2, -1] and text.split()[-2:] == ["0", "s"]
+    positions = [text.index(f"-{k}") for k in (5, 4, 3, 2, 1)]
+    assert positions == sorted(positions)
+
+
 def test_rig_tui_is_a_subcommand_with_its_options():
     args = build_parser().parse_args(["tui", "p.toml", "--backend", "sim", "--config", "c.toml"])
     assert args.file == "p.toml" and args.backend == "sim" and args.config.paths == ["c.toml"] and args.watch is None
     args = build_parser().parse_args(["tui", "--watch", "run.h5"])
     assert args.watch == "run.h5" and args.file is None
+
+
+# -- the event list: repeats coalesced ----------------------------------------------------------------------------
+def overrun(t: float, late_ms: float) -> Event:
+    data = {"limit": "loop_overrun", "kind": "overrun", "channel": "lateness", "action": "indicate"}
+    return Event(t, "limit", "running", f"loop_overrun: late by {late_ms:.1f} ms -> indicate", data)
+
+
+def test_repeated_indications_of_one_detector_are_one_line_with_a_count_and_the_last_time():
+    feed = Feed()
+    feed.add_event(Event(0.0, "state", "running", "armed -> running", {"to": "running"}))
+    for k in range(312):
+        feed.add_event(overrun(1.0 + 0.13 * k, 1.0 + k % 7))
+        if k == 100:  # other events between the repeats do not split them
+            feed.add_event(Event(14.0, "segment", "running", "segment 1: hold", {"index": 1}))
+    lines = list(feed.lines)
+    assert [ln.event.kind for ln in lines] == ["state", "limit", "segment"]
+    over = lines[1]
+    assert over.count == 312 and over.event.time_s == 1.0 and over.last is not None
+    assert over.text == "loop_overrun: late by 4.0 ms -> indicate x312, last 41.4 s"
+    assert len(feed.events) == 314 and feed.events_seen == 314  # every event is still there (the log has all)
+
+
+def test_a_limit_that_acts_and_different_detectors_are_never_coalesced():
+    feed = Feed()
+    trip = {"limit": "p1_validity", "action": "trip"}
+    for t in (1.0, 2.0):
+        feed.add_event(Event(t, "limit", "running", "p1_validity: nan -> trip", trip))
+    feed.add_event(overrun(3.0, 1.0))
+    other = {"limit": "force_high", "action": "indicate"}
+    feed.add_event(Event(4.0, "limit", "running", "force_high: 80 kN -> indicate", other))
+    feed.add_event(overrun(5.0, 2.0))
+    assert [(ln.event.data["limit"], ln.count) for ln in feed.lines] == [
+        ("p1_validity", 1),
+        ("p1_validity", 1),
+        ("loop_overrun", 2),
+        ("force_high", 1),
+    ]
+
+
+def test_identical_info_events_coalesce_and_a_state_change_starts_a_new_count():
+    feed = Feed()
+    for t in (0.1, 0.2, 0.3):
+        feed.add_event(Event(t, "info", "ready", "realtime: timer slack 1 ns"))
+    feed.add_event(Event(0.35, "info", "ready", "realtime: GIL switch interval 100 us"))
+    feed.add_event(Event(0.4, "state", "armed", "ready -> armed", {"to": "armed"}))
+    feed.add_event(Event(0.5, "info", "armed", "realtime: timer slack 1 ns"))
+    feed.add_event(overrun(0.6, 1.0))
+    feed.add_event(Event(0.7, "state", "running", "armed -> running", {"to": "running"}))
+    feed.add_event(overrun(0.8, 1.0))
+    assert [(ln.event.message[:14], ln.count) for ln in feed.lines] == [
+        ("realtime: time", 3),
+        ("realtime: GIL ", 1),
+        ("ready -> armed", 1),
+        ("realtime: time", 1),
+        ("loop_overrun: ", 1),
+        ("armed -> runni", 1),
+        ("loop_overrun: ", 1),
+    ]
+    assert feed.lines[0].text == "realtime: timer slack 1 ns x3, last 0.3 s"
+
+
+def test_coalescing_follows_its_line_when_old_lines_fall_off_the_list():
+    feed = Feed(max_events=5)
+    feed.add_event(overrun(0.0, 1.0))
+    for k in range(6):  # pushes the overrun's line off the kept lines
+        feed.add_event(Event(1.0 + k, "segment", "running", f"segment {k}", {"index": k}))
+    feed.add_event(overrun(9.0, 1.0))  # a new line: its first one is gone
+    feed.add_event(overrun(9.5, 1.0))
+    assert len(feed.lines) == 5
+    assert (feed.lines[-1].event.time_s, feed.lines[-1].count) == (9.0, 2)
+    assert [ln.event.kind for ln in feed.lines][:4] == ["segment"] * 4

@@ -1,7 +1,7 @@
 """Watch mode: the UI reads the log of a run that 'rig run' is writing in another process.
 
-The run is a real ``rig run`` subprocess on the simulated rig. The UI shows it live, refuses
-every command (it cannot reach that supervisor), and closing it leaves the run going; the run
+The run is a real ``rig run`` subprocess on the simulated rig. The UI shows it live, offers and
+binds no command (it cannot reach that supervisor), and closing it leaves the run going; the run
 is then ended with Ctrl-C (SIGINT) as an engineer would, and its closed log reads as aborted.
 """
 
@@ -18,6 +18,7 @@ from rig.errors import LogError
 from rig.tui.app import RigApp
 from rig.tui.bridge import WatchBridge
 from rig.tui.lines import LinesWidget
+from rig.tui.widgets import KeyFooter
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,15 +82,18 @@ async def test_watching_a_run_in_another_process_shows_it_and_leaves_it_alone(tm
             rows = bridge.feed.rows_seen
             await until(app, lambda: bridge.feed.rows_seen > rows, "more rows as the log grows")
             assert app.view.mode == "watch" and app.view.note == "log running"
-            assert "watching: " in app.screen.query_one("#state-info", LinesWidget).plain
+            assert "watching watched.h5: read-only" in app.screen.query_one("#state-info", LinesWidget).plain
             q = app.view.queue  # the procedure from the log, checked again
             assert q.items[0][:2] == ("watched", "running") and q.segment == "2/2 hold 10 kN (hold)"
             assert 0 < q.progress < 0.01 and 3590 < q.time_left_s < 3600.3
             assert abs(bridge.feed.value("force_command") - 10_000.0) < 1.0
-            for key, cmd in (("s", "stop"), ("space", "estop")):
+            footer = app.screen.query_one("#footer", KeyFooter).plain
+            assert footer.startswith(" WATCHING ") and "read-only" in footer and "E-STOP" not in footer
+            for key in ("s", "space", "a", "h"):  # no control is offered, nor bound: nothing is sent
                 await pilot.press(key)
-                await until(app, lambda c=cmd: app.message[0].startswith(f"{c} refused"), f"{cmd} refused")
-                assert "only watches watched.h5" in app.message[0] and not app.message[1]
+            app.tick()
+            assert not bridge._pending and "refused" not in app.message[0]
+            assert app.view.state == "running"
             await pilot.press("q")  # watching: quits at once, the run goes on
         assert bridge.closed
         time.sleep(0.3)

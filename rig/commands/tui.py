@@ -10,7 +10,6 @@ live; closing leaves that run alone.
 from __future__ import annotations
 
 import argparse
-import signal
 
 from rig.backend import backend_names
 from rig.cli import EXIT_ABORTED, EXIT_OK
@@ -63,6 +62,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rig.tui.app import RigApp
     from rig.tui.bridge import Bridge, LiveBridge, WatchBridge
+    from rig.tui.shutdown import ExitWatchdog, StopSignals
+    from rig.tui.terminal import RigDriver
+
+    app: RigApp | None = None
+    watchdog = ExitWatchdog(lambda: app.bridge if app is not None else None)
+    early: list[str] = []  # a stop signal before the app existed
+
+    def aborted(reason: str) -> None:  # the UI is going (a signal, its terminal lost): the exit must end
+        watchdog.arm(reason, EXIT_ABORTED)
+
+    def stop_signal(reason: str) -> None:  # on the signal thread
+        aborted(reason)
+        if app is None:
+            early.append(reason)
+        else:
+            app.abort_from_thread(reason)
+
+    StopSignals(stop_signal).install()  # before any thread starts (loop, UI): they inherit the mask
 
     config = load_config(args.config) if args.config or not args.watch else None
     bridge: Bridge
@@ -77,16 +94,19 @@ def run(args: argparse.Namespace) -> int:
             return LiveBridge.create(config, name, realtime=realtime, log_dir=args.out, operator=args.operator or "")
 
         bridge = factory(args.backend)
-    app = RigApp(bridge, file=args.file, bridge_factory=factory)
-
-    def _hangup(signum: int, frame: object) -> None:  # SSH dropped, or killed: close the UI, stop the rig
-        app.exit(EXIT_ABORTED)
-
-    previous = {sig: signal.signal(sig, _hangup) for sig in (signal.SIGHUP, signal.SIGTERM)}
+    app = RigApp(bridge, file=args.file, bridge_factory=factory, driver_class=RigDriver, on_abort=aborted)
+    if early:
+        app.abort_from_thread(early[0])  # the UI starts only to leave: the rig is never started
+    code: int | None = None
     try:
         code = app.run()
     finally:
-        app.bridge.close()  # also after a crash of the UI: a live rig is stopped safely
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        try:
+            app.bridge.close(app.abort_reason)  # also after a crash of the UI: a live rig is stopped safely
+        finally:
+            # from here the process only has to end; if something holds it (a thread that does not
+            # finish, a write to a terminal that is gone), the watchdog ends it
+            watchdog.arm(app.abort_reason or "exiting", EXIT_ABORTED if app.abort_reason else EXIT_OK)
+    if app.abort_reason:
+        return EXIT_ABORTED
     return EXIT_OK if code is None else int(code)

@@ -10,9 +10,12 @@ priority at the app level, so it acts from every screen and dialog, whatever has
 
 from __future__ import annotations
 
+import asyncio
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from textual.app import App
 from textual.binding import Binding
@@ -21,8 +24,9 @@ from textual.reactive import var
 from rig.errors import RigError
 from rig.tui.bridge import Bridge, LiveBridge
 from rig.tui.screens import AckResetDialog, LimitsScreen, MonitorScreen, SetupScreen
+from rig.tui.terminal import RigDriver
 from rig.tui.view import RigView
-from rig.tui.widgets import ESTOP_KEY
+from rig.tui.widgets import ESTOP_KEY, RIG_ACTIONS
 
 UI_RATE_HZ = 10.0  # drain, view and redraw: plots move by about one dot column per tick
 QUIT_TIMEOUT_S = 15.0  # after asking for a safe stop on quit, leave anyway (closing makes it an estop)
@@ -36,6 +40,7 @@ class RigApp(App[int]):
     CSS_PATH = "rig.tcss"
     TITLE = "rig"
     ENABLE_COMMAND_PALETTE = False
+    AUTO_FOCUS = None  # keys act on the rig: no field takes focus by itself (also when a screen comes back)
     MODES = {"monitor": MonitorScreen, "limits": LimitsScreen, "setup": SetupScreen}
     DEFAULT_MODE = "monitor"
     BINDINGS = [
@@ -46,11 +51,11 @@ class RigApp(App[int]):
         Binding("c", "command('resume')", "resume"),
         Binding("s", "command('stop')", "stop"),
         Binding("d", "command('disarm')", "disarm"),
-        Binding("k", "reset", "ack+reset"),
+        Binding("k", "reset", "reset"),
+        Binding("1", "switch_mode('monitor')", "monitor"),
+        Binding("2", "switch_mode('limits')", "limits & events"),
+        Binding("3", "switch_mode('setup')", "setup"),
         Binding("q", "quit", "quit"),
-        Binding("1", "switch_mode('monitor')", "monitor", show=False),
-        Binding("2", "switch_mode('limits')", "limits", show=False),
-        Binding("3", "switch_mode('setup')", "setup", show=False),
     ]
 
     # var: the screens watch these and redraw their own widgets; the app itself never repaints for them
@@ -68,8 +73,13 @@ class RigApp(App[int]):
         file: str | None = None,
         bridge_factory: BridgeFactory | None = None,
         poll: bool = True,
+        driver_class: type[Any] | None = None,
+        on_abort: Callable[[str], None] | None = None,
     ) -> None:
-        super().__init__()
+        """``driver_class``: the terminal driver (``rig tui`` gives :class:`~rig.tui.terminal.RigDriver`;
+        headless tests use textual's own). ``on_abort(reason)``: told first when the UI aborts (its
+        terminal lost, or :meth:`abort_from_thread` for a stop signal)."""
+        super().__init__(driver_class=driver_class)
         self.bridge: Bridge = bridge
         self.ui_rate_Hz = ui_rate_Hz
         self.file_path = file or ""
@@ -79,6 +89,22 @@ class RigApp(App[int]):
         self.polling = poll
         self._quit_deadline: float | None = None
         self.exit_code = 0
+        self.on_abort = on_abort
+        if self.watching:
+            self.message = (f"watching {bridge.source}: read-only; this UI sends nothing to the rig", True)
+        self.abort_reason = ""  # why the UI was aborted (a signal, the terminal lost), or ""
+        self._event_loop: asyncio.AbstractEventLoop | None = None
+        self._pending_abort = ""  # an abort asked for before the event loop ran
+        self._abort_lock = threading.Lock()
+
+    @property
+    def watching(self) -> bool:
+        """A UI that only reads a log: it offers (and binds) no control of the rig."""
+        return self.bridge.mode == "watch"
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """Watching: no rig command is bound or shown (the banner says where the run is controlled)."""
+        return not (self.watching and action in RIG_ACTIONS)
 
     @property
     def window_rows(self) -> int:
@@ -86,7 +112,14 @@ class RigApp(App[int]):
         return int(round(f.window_s * f.rate_Hz))
 
     # -- life ------------------------------------------------------------------------------------
-    def on_mount(self) -> None:
+    async def on_mount(self) -> None:
+        await self._build_screens()
+        with self._abort_lock:
+            self._event_loop = asyncio.get_running_loop()
+            pending = self._pending_abort
+        if pending:  # a stop signal before the UI ran: the rig was never started
+            self.abort(pending)
+            return
         self.bridge.start()
         if self.bridge.queue is not None:  # loaded before the UI started
             self.plan_text = self.bridge.queue.plan_text
@@ -96,11 +129,49 @@ class RigApp(App[int]):
         if self._initial_file:
             self.load_file(self._initial_file)
 
+    async def _build_screens(self) -> None:
+        """Build every screen once, at start, without drawing them: a switch then only shows a screen.
+        textual re-reads the whole stylesheet (about 0.1 s, more on a busy machine) when it first shows
+        a mode's screen, twice on the first switch; done here, no switch pays for it."""
+        others = [mode for mode in self.MODES if mode != self.DEFAULT_MODE]
+        with self.batch_update():
+            for mode in others + others:  # built on the first pass, styled once mounted on the second
+                await self.switch_mode(mode)
+            await self.switch_mode(self.DEFAULT_MODE)
+
     def on_unmount(self) -> None:
-        self.bridge.close()  # live: stops the rig safely; watch: leaves the run alone
+        self.bridge.close(self.abort_reason)  # live: stops the rig safely; watch: leaves the run alone
+
+    def abort(self, reason: str) -> None:
+        """Leave at once: a stop signal, or the terminal went away. Closing the bridge then stops the
+        rig safely (the loop's own shutdown) and closes a running test's log as aborted."""
+        if not self.abort_reason:
+            self.abort_reason = reason
+            if self.on_abort is not None:
+                self.on_abort(reason)
+        if self.is_running:
+            self.exit(self.exit_code)
+
+    def abort_from_thread(self, reason: str) -> None:
+        """:meth:`abort` from any thread or a signal handler: at the event loop's next turn."""
+        with self._abort_lock:
+            loop = self._event_loop
+            if loop is None:
+                self._pending_abort = self._pending_abort or reason
+                return
+        try:
+            loop.call_soon_threadsafe(self.abort, reason)
+        except RuntimeError:  # the loop is closed: the app has gone, and the bridge with it
+            self.abort_reason = self.abort_reason or reason
 
     def tick(self) -> None:
         """Drain the bridge, show what changed, finish a quit once the rig is safe."""
+        driver = self._driver
+        if isinstance(driver, RigDriver) and not self.abort_reason:
+            lost = driver.terminal_lost()
+            if lost:
+                self.abort(lost)
+                return
         if not self.polling:
             return
         view = self.bridge.poll()

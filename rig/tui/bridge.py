@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import threading
 from collections import deque
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -195,6 +196,7 @@ class LiveBridge:
         self._loop_error_shown = False
         self.started = False
         self.closed = False
+        self.shut_down = threading.Event()  # set when close() has finished: rig safe, logs closed
 
     @classmethod
     def create(cls, config: RigConfig, backend_name: str, **kw: Any) -> LiveBridge:
@@ -215,16 +217,17 @@ class LiveBridge:
         if self.timing_note:
             self.messages.append(Message(self.timing_note, True))
 
-    def close(self) -> None:
+    def close(self, why: str = "") -> None:
         """Stop the rig safely and disconnect; safe to call twice. A test still running is stopped
-        and its log closed as 'aborted', with the reason."""
+        and its log closed as 'aborted', with the reason (``why``: e.g. "signal SIGHUP", in it)."""
         if self.closed:
             return
         self.closed = True
         campaign = self._campaign
         if campaign is not None and not campaign.done.is_set():
             if self.supervisor.state not in SAFE_STATES:
-                self.engine.interrupt(f"{SOURCE} closed during the run", send=False)  # the shutdown stops it
+                what = f"{SOURCE} closed during the run" + (f" ({why})" if why else "")
+                self.engine.interrupt(what, send=False)  # the shutdown stops it
             self.engine.stop_after_this()
         if self.clock is not None:
             self.clock.release()  # let a stepped loop run its safe stop to the end
@@ -238,6 +241,7 @@ class LiveBridge:
                 self.supervisor.stream.unsubscribe(self._sub)
                 if self._switch_interval is not None:
                     sys.setswitchinterval(self._switch_interval)
+                self.shut_down.set()
 
     @property
     def setup_notes(self) -> tuple[str, ...]:
@@ -404,6 +408,8 @@ class LiveBridge:
             plots=_plots(feed),
             events=tuple(feed.events),
             events_seen=feed.events_seen,
+            event_lines=tuple(feed.lines),
+            event_lines_version=feed.lines_version,
             limits=limit_views(lim.detectors, feed.state, feed.fired, lim.pending_cycles()),
             queue=queue,
             health=feed.health(),
@@ -461,6 +467,7 @@ class WatchBridge:
         self._view: RigView | None = None
         self.started = False
         self.closed = False
+        self.shut_down = threading.Event()  # set when close() has finished
 
     def start(self) -> None:
         self.started = True
@@ -469,11 +476,14 @@ class WatchBridge:
     def setup_notes(self) -> tuple[str, ...]:
         return (f"watching {self.path}: read-only; its log is written by the process that runs the test",)
 
-    def close(self) -> None:
+    def close(self, why: str = "") -> None:
         """Close the log file; the run that writes it goes on."""
         if not self.closed:
             self.closed = True
-            self.log.close()
+            try:
+                self.log.close()
+            finally:
+                self.shut_down.set()
 
     @property
     def safe(self) -> bool:
@@ -558,6 +568,8 @@ class WatchBridge:
             plots=_plots(feed),
             events=tuple(feed.events),
             events_seen=feed.events_seen,
+            event_lines=tuple(feed.lines),
+            event_lines_version=feed.lines_version,
             limits=limit_views(self._limits.detectors, feed.state, feed.fired, None),
             queue=queue,
             health=feed.health(),

@@ -9,6 +9,7 @@ is tested alone and costs the UI thread a few numpy calls per tick.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from collections.abc import Iterable
@@ -68,13 +69,46 @@ class PlotSpec:
     min_span: float  # smallest y span shown (display units): noise is not blown up to full height
 
 
+# The pressure differential is not plotted: it is the force over the piston area (F = A dp, section 3),
+# the same shape as the force plot. The valve command is: what the force loop asks of the servovalve
+# (its saturation at +/-100 %, the speed compensation's feed-forward, an oscillation of the loop), the
+# one signal of the loop not otherwise on screen; the driving actuator's position has its own plot.
 PLOTS: tuple[PlotSpec, ...] = (
     PlotSpec("force", "kN", 1e-3, "force", "force_command", 2.0),
-    PlotSpec("dp", "MPa", 1e-6, "dp", None, 0.2),
+    PlotSpec("valve cmd", "%", 100.0, "valve_command", None, 2.0),
     PlotSpec("position", "mm", 1e3, "position", "position_command", 1.0),
 )
 
 PLOT_COLUMNS: tuple[int, ...] = tuple(sorted({_I[c] for p in PLOTS for c in (p.channel, p.reference) if c}))
+
+
+@dataclass(frozen=True, slots=True)
+class EventLine:
+    """One line of the event list: an event, or the repeats of it shown as one (count, last time)."""
+
+    event: Event  # the first of them (its time is the line's time)
+    count: int = 1
+    last: Event | None = None  # the latest repeat, when count > 1
+
+    @property
+    def text(self) -> str:
+        if self.count == 1 or self.last is None:
+            return self.event.message
+        return f"{self.last.message} x{self.count}, last {self.last.time_s:.1f} s"
+
+
+def repeat_key(ev: Event) -> tuple[str, str] | None:
+    """What makes an event a repeat of an earlier one, or None for an event that is always a line of its
+    own: a limit that only indicates (the same detector), or an info event (the same message)."""
+    data = ev.data or {}
+    if ev.kind == "limit" and data.get("action") == "indicate":
+        return ("limit", str(data.get("limit", "")))
+    if ev.kind == "info":
+        return ("info", ev.message)
+    return None
+
+
+_VERSIONS = itertools.count(1)  # every change of any feed's event lines: a widget never mistakes two feeds
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +150,12 @@ class Feed:
         self.latest: np.ndarray | None = None
         self.events: deque[Event] = deque(maxlen=max_events)
         self.events_seen = 0
+        # the event list as shown: repeats of an indicating limit or an info event coalesced into the
+        # line of the first, until the next state change (every event is still in the log and in events)
+        self.lines: deque[EventLine] = deque(maxlen=max_events)
+        self.lines_version = 0
+        self._lines_added = 0
+        self._repeat_at: dict[tuple[str, str], int] = {}  # key -> number of its line (since the last state)
         self.state = State.OFF.label
         self.trip_reason = ""  # why the last trip or emergency stop happened
         self.trip_state = ""  # "tripped" or "estopped" for that reason
@@ -186,6 +226,7 @@ class Feed:
     def add_event(self, ev: Event) -> None:
         self.events.append(ev)
         self.events_seen += 1
+        self._add_line(ev)
         kind, data = ev.kind, ev.data or {}
         if kind == "state":
             self.state = str(data.get("to", ev.state)) or self.state
@@ -217,6 +258,22 @@ class Feed:
             self.run_ends.append(dict(data))
         elif kind == "overflow":
             self.dropped_rows = max(self.dropped_rows, int(data.get("dropped_rows", 0)))
+
+    def _add_line(self, ev: Event) -> None:
+        self.lines_version = next(_VERSIONS)
+        if ev.kind == "state":
+            self._repeat_at.clear()  # repeats are counted between state changes
+        key = repeat_key(ev)
+        at = self._repeat_at.get(key) if key is not None else None
+        index = at - (self._lines_added - len(self.lines)) if at is not None else -1
+        if index >= 0:
+            line = self.lines[index]
+            self.lines[index] = EventLine(line.event, line.count + 1, ev)
+            return
+        self.lines.append(EventLine(ev))
+        if key is not None:
+            self._repeat_at[key] = self._lines_added
+        self._lines_added += 1
 
     # -- output ----------------------------------------------------------------------------------
     @property

@@ -1,8 +1,9 @@
 """The UI's screens: monitor, limits and events, setup; and the trip-acknowledge and file dialogs.
 
-Every screen shows the screen tabs, the state banner, the message line and the footer with the
-emergency-stop key; each draws its body from the app's latest :class:`~rig.tui.view.RigView`
-(a reactive attribute of the app), and only while it is the screen on show.
+Every screen shows the state banner, the message line and the two-line footer: the emergency-stop
+key and the rig's commands, then the screens (the one on show highlighted), the screen's own keys
+and quit; every key that acts is on it, at 80 columns. Each screen draws its body from the app's
+latest :class:`~rig.tui.view.RigView` (a reactive attribute of the app), only while it is on show.
 """
 
 from __future__ import annotations
@@ -22,16 +23,15 @@ from rig.backend import backend_names
 from rig.tui.view import RigView
 from rig.tui.widgets import (
     ESTOP_KEY,
-    EstopFooter,
     EventList,
     HealthBar,
+    KeyFooter,
     LimitsTable,
     MessageBar,
     Plots,
     QueueList,
     QueuePanel,
     Readouts,
-    ScreenTabs,
     StateBanner,
 )
 
@@ -43,18 +43,16 @@ class RigScreen(Screen):
     """Tabs, banner, a body, the message line and the footer; redrawn from the app's view."""
 
     MODE = ""
-    AUTO_FOCUS = None  # keys act on the rig, not on a field, until a field is chosen
 
     @property
     def rig_app(self) -> RigApp:
         return self.app  # type: ignore[return-value]
 
     def compose(self) -> ComposeResult:
-        yield ScreenTabs(self.MODE, id="tabs")
         yield StateBanner(id="banner")
         yield from self.body()
         yield MessageBar(id="message")
-        yield EstopFooter(id="footer")
+        yield KeyFooter(id="footer")
 
     def body(self) -> Iterable[Any]:
         return ()
@@ -89,7 +87,7 @@ class MonitorScreen(RigScreen):
     def body(self) -> Iterable[Any]:
         with Horizontal(id="monitor-main"):
             yield Readouts(id="readouts")
-            yield Plots(id="plots")
+            yield Plots(window_s=self.rig_app.bridge.feed.window_s, id="plots")
         yield QueuePanel(id="queue")
         yield HealthBar(id="health")
 
@@ -105,11 +103,21 @@ class LimitsScreen(RigScreen):
     """Every limit detector and its state; the event list."""
 
     MODE = "limits"
+    BINDINGS = [
+        Binding("up", "scroll('#limits', -1)", "limits"),
+        Binding("down", "scroll('#limits', 1)", "limits"),
+        Binding("pageup", "scroll('#events', -10)", "events"),
+        Binding("pagedown", "scroll('#events', 10)", "events"),
+    ]
+
+    def action_scroll(self, pane: str, rows: int) -> None:
+        """Both lists may be longer than the screen; the keys scroll them with no field focused."""
+        self.query_one(pane).scroll_relative(y=rows, animate=False)
 
     def body(self) -> Iterable[Any]:
         with Horizontal(id="limits-main"):
             yield LimitsTable(id="limits")
-            yield EventList(id="events", wrap=True, min_width=20, max_lines=1000)
+            yield EventList(id="events")
 
     def show_view(self, view: RigView) -> None:
         super().show_view(view)
@@ -131,6 +139,10 @@ class SetupScreen(RigScreen):
     BINDINGS = [
         Binding("f", "focus_file", "file"),
         Binding("o", "browse", "browse"),
+        Binding("up", "scroll_plan(0, -1)", "plan"),
+        Binding("down", "scroll_plan(0, 1)", "plan"),
+        Binding("left", "scroll_plan(-8, 0)", "plan"),
+        Binding("right", "scroll_plan(8, 0)", "plan"),
     ]
 
     def body(self) -> Iterable[Any]:
@@ -141,6 +153,7 @@ class SetupScreen(RigScreen):
                 placeholder="procedure or campaign file; enter: load and check",
                 id="file",
                 compact=True,
+                disabled=app.watching,
             )
             names = backend_names()
             yield Select(
@@ -172,6 +185,14 @@ class SetupScreen(RigScreen):
         text = "\n".join(self.rig_app.bridge.setup_notes)  # the bridge changes with the backend
         if str(note.content) != text:
             note.update(text)
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """Watching: no file is loaded here (the run and its procedure are the other process's)."""
+        return not (self.rig_app.watching and action in ("focus_file", "browse"))
+
+    def action_scroll_plan(self, dx: int, dy: int) -> None:
+        """The plan table is wider and may be longer than the screen: the arrows move over it."""
+        self.query_one("#plan-box", VerticalScroll).scroll_relative(dx, dy, animate=False)
 
     def action_focus_file(self) -> None:
         self.query_one("#file", Input).focus()
@@ -215,7 +236,7 @@ class AckResetDialog(ModalScreen[bool]):
             yield Static(f"{self.state_label.upper()}: acknowledge before reset", id="ack-title")
             yield Static(self.reason or "(no reason recorded)", id="ack-reason", markup=False)
             yield Static("Enter: I have read this, reset    Esc: cancel", id="ack-keys")
-        yield EstopFooter(id="footer")
+        yield KeyFooter(id="footer")
 
     def action_ack(self) -> None:
         self.dismiss(True)
@@ -235,6 +256,7 @@ class FileDialog(ModalScreen[Path | None]):
     """Pick a procedure or campaign file."""
 
     BINDINGS = [Binding("escape", "cancel", "cancel")]
+    AUTO_FOCUS = "#file-tree"  # the arrows move in the tree
 
     def __init__(self, root: Path) -> None:
         super().__init__()
@@ -244,7 +266,7 @@ class FileDialog(ModalScreen[Path | None]):
         with Vertical(id="file-dialog"):
             yield Static("choose a procedure or campaign file (Enter), Esc: cancel", id="file-title")
             yield ProcedureTree(self.root, id="file-tree")
-        yield EstopFooter(id="footer")
+        yield KeyFooter(id="footer")
 
     @on(DirectoryTree.FileSelected)
     def _selected(self, event: DirectoryTree.FileSelected) -> None:

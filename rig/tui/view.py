@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.stream import Event
 from rig.supervisor.limits import DetectorSpec
-from rig.tui.feed import Health, PlotSpec
+from rig.tui.feed import EventLine, Health, PlotSpec
 from rig.tui.queue import EMPTY_QUEUE, QueueView
 
 LIMIT_STATUSES = ("off", "armed", "warning", "fired")
@@ -55,6 +55,8 @@ class RigView:
     plots: tuple[PlotData, ...] = ()
     events: tuple[Event, ...] = ()
     events_seen: int = 0
+    event_lines: tuple[EventLine, ...] = ()  # the event list as shown: repeats coalesced
+    event_lines_version: int = 0  # changes whenever event_lines does
     limits: tuple[LimitView, ...] = ()
     queue: QueueView = EMPTY_QUEUE
     health: Health | None = None

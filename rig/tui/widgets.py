@@ -8,15 +8,20 @@ are in ``rig.tcss``; these classes only say what is written.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 from rich.text import Text
 from textual.app import ComposeResult
+from textual.binding import ActiveBinding, Binding
 from textual.containers import Horizontal
-from textual.widgets import DataTable, Footer, RichLog, Static
+from textual.geometry import Size
+from textual.scroll_view import ScrollView
+from textual.strip import Strip
+from textual.widgets import DataTable, Static
 
 from rig.stream import Event
 from rig.supervisor.lifecycle import State
-from rig.tui.feed import PLOTS
+from rig.tui.feed import PLOTS, EventLine
 from rig.tui.lines import LinesWidget, Run
 from rig.tui.plot import BraillePlots
 from rig.tui.queue import QueueView
@@ -46,24 +51,6 @@ def _fmt_s(seconds: float) -> str:
     return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
 
 
-class ScreenTabs(Static):
-    """Which screen is shown, and the keys that switch (1, 2, 3)."""
-
-    TABS = (("1", "monitor", "Monitor"), ("2", "limits", "Limits & events"), ("3", "setup", "Setup"))
-
-    def __init__(self, current: str, **kw: object) -> None:
-        super().__init__(**kw)  # type: ignore[arg-type]
-        self.current = current
-
-    def on_mount(self) -> None:
-        t = Text(no_wrap=True, overflow="crop")
-        for key, mode, title in self.TABS:
-            style = "bold reverse" if mode == self.current else "dim"
-            t.append(f" {key} {title} ", style=style)
-            t.append(" ")
-        self.update(t)
-
-
 class StateBanner(Horizontal):
     """The supervisor state, large and coloured, with the source, the test and the last trip reason."""
 
@@ -79,8 +66,8 @@ class StateBanner(Horizontal):
             word.remove_class(*STATE_CLASSES)
             word.add_class(cls)
         set_text(word, " ".join(label.upper()))
-        mode = "live" if view.mode == "live" else "watching"
-        t = f"{mode}: {view.source}"  # the run time is on the queue line: this line stays still
+        # the run time is on the queue line: this line stays still
+        t = f"live: {view.source}" if view.mode == "live" else f"watching {view.source}: read-only"
         if view.note:
             t += f"   {view.note}"
         q = view.queue
@@ -110,10 +97,10 @@ class Readouts(LinesWidget):
 
 
 class Plots(BraillePlots):
-    """The last seconds of force (and its command), pressure differential and position (and its setpoint)."""
+    """The last seconds of force (and its command), valve command and position (and its setpoint)."""
 
-    def __init__(self, **kw: object) -> None:
-        super().__init__(PLOTS, **kw)  # type: ignore[arg-type]
+    def __init__(self, window_s: float = 5.0, **kw: object) -> None:
+        super().__init__(PLOTS, window_s=window_s, **kw)  # type: ignore[arg-type]
 
     def show_view(self, view: RigView, capacity: int) -> None:
         self.show([(pd.values, pd.reference) for pd in view.plots], capacity)
@@ -235,8 +222,10 @@ class LimitsTable(DataTable):
             self._shown[lim.name] = lim.status
 
 
-class EventList(RichLog):
-    """The event list, newest at the bottom."""
+class EventList(ScrollView):
+    """The event list, newest at the bottom; repeats of an indicating limit or an info event are one
+    line with their count and the time of the last (rig.tui.feed.EventLine). Lines wrap to the
+    pane's width; the list follows the newest unless scrolled back."""
 
     KIND_STYLE = {
         "state": "bold",
@@ -248,35 +237,167 @@ class EventList(RichLog):
         "overflow": "yellow",
         "procedure": "red",
         "segment": "",
+        "info": "dim",
     }
 
-    def on_mount(self) -> None:
-        self._seen = 0
+    def __init__(self, *, name: str | None = None, id: str | None = None, classes: str | None = None) -> None:
+        super().__init__(name=name, id=id, classes=classes)
+        self._entries: tuple[EventLine, ...] = ()
+        self._version = -1
+        self._strips: list[Strip] = []
+        self._wrapped: dict[tuple[object, ...], list[Strip]] = {}
+        self._width = 0
+
+    @property
+    def plain(self) -> str:
+        """The lines as shown (wrapped), for tests."""
+        return "\n".join(s.text.rstrip() for s in self._strips)
 
     def show(self, view: RigView) -> None:
-        if view.events_seen < self._seen:  # another bridge (backend changed): start again
-            self.clear()
-            self._seen = 0
-        new = view.events_seen - self._seen
-        if new <= 0:
+        if view.event_lines_version == self._version:
             return
-        for ev in view.events[-min(new, len(view.events)) :]:
-            self.write(event_text(ev, self.KIND_STYLE.get(ev.kind, "")))
-        self._seen = view.events_seen
+        self._version = view.event_lines_version
+        self._entries = view.event_lines
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        width = self.scrollable_content_region.width
+        if width <= 0:
+            return
+        if width != self._width:
+            self._wrapped.clear()
+            self._width = width
+        strips: list[Strip] = []
+        keep: dict[tuple[object, ...], list[Strip]] = {}
+        console = self.app.console
+        for line in self._entries:
+            ev = line.event
+            key = (ev.time_s, ev.kind, line.text)
+            wrapped = self._wrapped.get(key)
+            if wrapped is None:
+                text = event_text(ev, self.KIND_STYLE.get(ev.kind, ""), line.text)
+                wrapped = [Strip(part.render(console), part.cell_len) for part in text.wrap(console, width)]
+            keep[key] = wrapped
+            strips += wrapped
+        self._wrapped = keep
+        self._strips = strips
+        self.virtual_size = Size(width, len(strips))  # anchored: stays at the newest unless scrolled back
+        self.refresh()
+
+    def on_mount(self) -> None:
+        self.anchor()
+
+    def render_line(self, y: int) -> Strip:
+        i = self.scroll_offset.y + y
+        width = self.scrollable_content_region.width
+        if i >= len(self._strips):
+            return Strip.blank(width, self.rich_style)
+        return self._strips[i].crop_extend(0, width, self.rich_style).apply_style(self.rich_style)
+
+    def on_resize(self) -> None:
+        self._rebuild()
 
 
-def event_text(ev: Event, style: str = "") -> Text:
-    t = Text(no_wrap=False)
+def event_text(ev: Event, style: str = "", message: str | None = None) -> Text:
+    t = Text(no_wrap=False, overflow="fold")
     when = f"{ev.time_s:8.3f}" if math.isfinite(ev.time_s) else "       -"
     t.append(when, style="dim")
     t.append(f" {ev.kind:<9} ", style=style)
-    t.append(ev.message)
+    t.append(ev.message if message is None else message)
     return t
 
 
-class EstopFooter(Horizontal):
-    """The emergency-stop key, always at the left of the footer, then the screen's other keys."""
+RIG_ACTIONS = ("estop", "command", "reset")  # act on the rig: never offered by a UI that only watches
+KEY_NAMES = {
+    "space": "SPACE",
+    "escape": "esc",
+    "enter": "enter",
+    "up": "↑",
+    "down": "↓",
+    "left": "←",
+    "right": "→",
+    "pageup": "PgUp",
+    "pagedown": "PgDn",
+}
+TAB_TITLES = {"monitor": "monitor", "limits": "limits & events", "setup": "setup"}
 
-    def compose(self) -> ComposeResult:
-        yield Static(f" {ESTOP_KEY.upper()} E-STOP ", id="estop-key")
-        yield Footer(show_command_palette=False, compact=True)
+
+def key_name(binding: Binding) -> str:
+    return binding.key_display or KEY_NAMES.get(binding.key, binding.key)
+
+
+def footer_lines(
+    active: Mapping[str, ActiveBinding], current_mode: str, watching: str = "", estop: bool = True
+) -> list[list[Run]]:
+    """Two lines of keys: the emergency stop and the rig's commands (or a dialog's keys), then the
+    screens, the screen's own keys and quit. ``watching``: the log a read-only UI watches, whose
+    banner then takes the first line (it offers no control it would refuse)."""
+    rig: list[Run] = []
+    tabs: list[Run] = []
+    nav: list[Run] = []
+    quit_: list[Run] = []
+    merged: dict[tuple[int, str], list[str]] = {}  # (node id, description) -> keys: arrows shown once
+    order: list[tuple[object, Binding]] = []
+    for node, binding, _enabled, _tip in active.values():
+        if not binding.show:
+            continue
+        k = (id(node), binding.description)
+        if k not in merged:
+            merged[k] = []
+            order.append((node, binding))
+        merged[k].append(key_name(binding))
+    for node, binding in order:
+        names = merged[(id(node), binding.description)]
+        keys = ("" if all(len(n) == 1 for n in names) else "/").join(names)  # ↑↓←→, esc/n
+        action = binding.action
+        item: list[Run] = [(" ", ""), (keys, ".key-footer--key"), (f" {binding.description} ", "")]
+        if action.startswith("switch_mode("):
+            mode = action[len("switch_mode('") : -2]
+            style = ".key-footer--tab-current" if mode == current_mode else ".key-footer--tab"
+            tabs += [(" ", ""), (f"{keys} {TAB_TITLES.get(mode, binding.description)}", style)]
+        elif action == "quit":
+            quit_ += item
+        elif action.startswith(RIG_ACTIONS) or getattr(node, "is_modal", False):
+            rig += item
+        else:
+            nav += item
+    first: list[Run]
+    if watching:
+        first = [
+            (f" WATCHING {watching}: read-only ", ".key-footer--watch"),
+            (" stop the run at its own terminal (Ctrl-C) or the rig's emergency-stop button", ""),
+        ]
+    else:
+        first = ([(f" {KEY_NAMES[ESTOP_KEY]} E-STOP ", ".key-footer--estop")] if estop else []) + rig
+    second = tabs + ([(" ", "")] if tabs else []) + nav + quit_
+    return [first, second]
+
+
+class KeyFooter(LinesWidget):
+    """Every key that acts here, in two lines (module docstring of screens); the emergency stop
+    first, in red. Built from the screen's active bindings, so a key disabled by the app's
+    ``check_action`` (every rig command, when watching) is neither shown nor bound."""
+
+    COMPONENT_CLASSES = {
+        "key-footer--estop",
+        "key-footer--key",
+        "key-footer--tab",
+        "key-footer--tab-current",
+        "key-footer--watch",
+    }
+
+    def on_mount(self) -> None:
+        self.screen.bindings_updated_signal.subscribe(self, self._bindings_changed)
+        self.update_keys()
+
+    def on_unmount(self) -> None:
+        self.screen.bindings_updated_signal.unsubscribe(self)
+
+    def _bindings_changed(self, _screen: object) -> None:
+        self.update_keys()
+
+    def update_keys(self) -> None:
+        app = self.app
+        bridge = getattr(app, "bridge", None)
+        watching = str(getattr(bridge, "path", "")) if getattr(bridge, "mode", "live") == "watch" else ""
+        self.show_lines(footer_lines(self.screen.active_bindings, app.current_mode, watching))
