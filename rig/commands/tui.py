@@ -1,8 +1,9 @@
 """``rig tui [FILE]``: the terminal UI: watch the rig, check and run procedures, stop at once.
 
 Live (default): opens the backend, runs the supervisor on its own thread and shows it; closing
-the UI during a run (q, a hang-up of the SSH session, SIGTERM) stops the rig safely. Every test
-it runs is logged as ``rig run`` logs it: one HDF5 log per test in ``--out`` (default out/tui).
+the UI during a run (q; SIGHUP, SIGTERM, SIGQUIT, SIGINT; its terminal gone) stops the rig safely,
+and the process then ends within 5 s (rig.tui.shutdown). Every test it runs is logged as
+``rig run`` logs it: one HDF5 log per test in ``--out`` (default out/tui).
 ``--watch LOG``: shows a run that ``rig run`` is logging in another terminal, by reading its log
 live; closing leaves that run alone.
 """
