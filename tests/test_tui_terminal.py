@@ -173,7 +173,7 @@ class Exits:
         self.called.set()
 
 
-def running_bridge(config):
+def running_bridge(config, tmp_path: Path):
     from rig.supervisor.lifecycle import State
     from rig.tui.bridge import LiveBridge
     from rig.tui.stepping import SteppedClock
@@ -182,22 +182,24 @@ def running_bridge(config):
     clock = SteppedClock(config.control.rate_Hz)
     bridge = LiveBridge(config, SimBackend(config), backend_name="sim", clock=clock)
     bridge.start()
-    bridge.load(str(ROOT / "procedures" / "paper" / "fig08_ramp.toml"))
+    proc = tmp_path / "long.toml"
+    proc.write_text(PROCEDURE)  # 600 s: released to run free, the loop cannot finish it meanwhile
+    bridge.load(str(proc))
     clock.step(10)
     bridge.command("arm")
     clock.step(400)
     assert bridge.supervisor.state is State.ARMED
     bridge.command("run")
-    clock.step(1500)  # on the ramp to 55 kN
+    clock.step(1500)  # holding 10 kN
     assert bridge.supervisor.state is State.RUNNING
     return bridge, clock
 
 
-def test_the_watchdog_makes_a_hung_exit_safe_with_an_emergency_stop_then_ends_it(cfg):
+def test_the_watchdog_makes_a_hung_exit_safe_with_an_emergency_stop_then_ends_it(cfg, tmp_path):
     from rig.supervisor.lifecycle import State
     from rig.tui.shutdown import ExitWatchdog
 
-    bridge, clock = running_bridge(cfg)
+    bridge, clock = running_bridge(cfg, tmp_path)
     exits = Exits()
     try:
         clock.release()  # the loop runs on; the UI thread "hangs": nothing closes the bridge
@@ -211,10 +213,10 @@ def test_the_watchdog_makes_a_hung_exit_safe_with_an_emergency_stop_then_ends_it
         bridge.close()
 
 
-def test_the_watchdog_waits_for_a_clean_shutdown_and_sends_nothing(cfg):
+def test_the_watchdog_waits_for_a_clean_shutdown_and_sends_nothing(cfg, tmp_path):
     from rig.tui.shutdown import ExitWatchdog
 
-    bridge, clock = running_bridge(cfg)
+    bridge, clock = running_bridge(cfg, tmp_path)
     exits = Exits()
     dog = ExitWatchdog(lambda: bridge, budget_s=20.0, safe_by_s=15.0, linger_s=0.1, exit_process=exits)
     dog.arm("signal SIGHUP", 4)
