@@ -1,8 +1,9 @@
 """``rig tui [FILE]``: the terminal UI: watch the rig, check and run procedures, stop at once.
 
 Live (default): opens the backend, runs the supervisor on its own thread and shows it; closing
-the UI during a run (q, a hang-up of the SSH session, SIGTERM) stops the rig safely. Every test
-it runs is logged as ``rig run`` logs it: one HDF5 log per test in ``--out`` (default out/tui).
+the UI during a run (q; SIGHUP, SIGTERM, SIGQUIT, SIGINT; its terminal gone) stops the rig safely,
+and the process then ends within 5 s (rig.tui.shutdown). Every test it runs is logged as
+``rig run`` logs it: one HDF5 log per test in ``--out`` (default out/tui).
 ``--watch LOG``: shows a run that ``rig run`` is logging in another terminal, by reading its log
 live; closing leaves that run alone.
 """
@@ -10,7 +11,6 @@ live; closing leaves that run alone.
 from __future__ import annotations
 
 import argparse
-import signal
 
 from rig.backend import backend_names
 from rig.cli import EXIT_ABORTED, EXIT_OK
@@ -63,6 +63,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rig.tui.app import RigApp
     from rig.tui.bridge import Bridge, LiveBridge, WatchBridge
+    from rig.tui.shutdown import ExitWatchdog, StopSignals
+    from rig.tui.terminal import RigDriver
+
+    app: RigApp | None = None
+    watchdog = ExitWatchdog(lambda: app.bridge if app is not None else None)
+    early: list[str] = []  # a stop signal before the app existed
+
+    def aborted(reason: str) -> None:  # the UI is going (a signal, its terminal lost): the exit must end
+        watchdog.arm(reason, EXIT_ABORTED)
+
+    def stop_signal(reason: str) -> None:  # on the signal thread
+        aborted(reason)
+        if app is None:
+            early.append(reason)
+        else:
+            app.abort_from_thread(reason)
+
+    StopSignals(stop_signal).install()  # before any thread starts (loop, UI): they inherit the mask
 
     config = load_config(args.config) if args.config or not args.watch else None
     bridge: Bridge
@@ -77,16 +95,19 @@ def run(args: argparse.Namespace) -> int:
             return LiveBridge.create(config, name, realtime=realtime, log_dir=args.out, operator=args.operator or "")
 
         bridge = factory(args.backend)
-    app = RigApp(bridge, file=args.file, bridge_factory=factory)
-
-    def _hangup(signum: int, frame: object) -> None:  # SSH dropped, or killed: close the UI, stop the rig
-        app.exit(EXIT_ABORTED)
-
-    previous = {sig: signal.signal(sig, _hangup) for sig in (signal.SIGHUP, signal.SIGTERM)}
+    app = RigApp(bridge, file=args.file, bridge_factory=factory, driver_class=RigDriver, on_abort=aborted)
+    if early:
+        app.abort_from_thread(early[0])  # the UI starts only to leave: the rig is never started
+    code: int | None = None
     try:
         code = app.run()
     finally:
-        app.bridge.close()  # also after a crash of the UI: a live rig is stopped safely
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        try:
+            app.bridge.close(app.abort_reason)  # also after a crash of the UI: a live rig is stopped safely
+        finally:
+            # from here the process only has to end; if something holds it (a thread that does not
+            # finish, a write to a terminal that is gone), the watchdog ends it
+            watchdog.arm(app.abort_reason or "exiting", EXIT_ABORTED if app.abort_reason else EXIT_OK)
+    if app.abort_reason:
+        return EXIT_ABORTED
     return EXIT_OK if code is None else int(code)
