@@ -42,6 +42,7 @@ from numba import njit
 
 from rig.backend import COMMAND_INDEX, SAMPLE_INDEX, STATUS_OUTPUTS_DISABLED, STATUS_SENSOR_FAULT, STATUS_WATCHDOG
 from rig.config import RigConfig
+from rig.control.position import PositionParams, flow_gain_correction
 from rig.plant.params import P_A
 from rig.plant.physics import (
     N_INPUTS,
@@ -50,6 +51,7 @@ from rig.plant.physics import (
     S_P2,
     S_PSV,
     S_SPOOL,
+    S_PLD,
     S_SPOS,
     S_VD,
     S_VZ,
@@ -100,7 +102,8 @@ Q_LO = 10  # A/D range low end per measured channel (N_MEASURED entries), SI uni
 Q_HI = Q_LO + N_MEASURED  # high end
 Q_STD = Q_HI + N_MEASURED  # noise standard deviation
 Q_INTEGRATOR = Q_STD + N_MEASURED  # INTEGRATOR_CODES: 0 RK4 (rig.plant.physics), 1 split (rig.plant.split)
-N_NODE_PARAMS = Q_INTEGRATOR + 1
+Q_PRESSURE_SPAN = Q_INTEGRATOR + 1  # driving actuator's valve: p_s - p_r its edges share, Pa (flow-gain correction)
+N_NODE_PARAMS = Q_PRESSURE_SPAN + 1
 INTEGRATOR_CODES = {"rk4": 0.0, "split": 1.0}
 
 # Node memory (m): what the node carries from one period to the next. Flags are 1.0 / 0.0.
@@ -151,6 +154,7 @@ def node_params(config: RigConfig, substep_factor: int = 1, watchdog_periods: in
     q[Q_POSITION_FEEDFORWARD] = d.velocity_feedforward_s_m
     q[Q_ADC_LEVELS] = adc_levels(s.adc_bits)
     q[Q_INTEGRATOR] = INTEGRATOR_CODES[config.simulation.integrator]
+    q[Q_PRESSURE_SPAN] = PositionParams.from_config(config).pressure_span_Pa
     ranges = (
         (s.pressure_min_Pa, s.pressure_max_Pa, s.pressure_noise_Pa),  # p1
         (s.pressure_min_Pa, s.pressure_max_Pa, s.pressure_noise_Pa),  # p2
@@ -209,8 +213,10 @@ def _clamp(value: float, lo: float, hi: float) -> float:
 
 
 @njit(cache=True)
-def position_loop(q: np.ndarray, m: np.ndarray, measured_m: float) -> float:
-    """The driving actuator's position loop, u = K (r - x) + K_ff dr/dt clamped to +/-1.
+def position_loop(q: np.ndarray, m: np.ndarray, measured_m: float, load_pressure_Pa: float) -> float:
+    """The driving actuator's position loop, u = c (K (r - x) + K_ff dr/dt) clamped to +/-1, where c
+    (rig.control.position.flow_gain_correction) gives the loaded valve its no-load flow per command on
+    the side it opens, so the drive tracks its disturbance alike at every force the specimen pushes with.
 
     The compiled twin of rig.control.position.PositionController (the same law, the same first
     period without feed-forward); tests hold the two together.
@@ -220,6 +226,7 @@ def position_loop(q: np.ndarray, m: np.ndarray, measured_m: float) -> float:
     m[M_SETPOINT_PREV] = r
     m[M_HAS_SETPOINT_PREV] = 1.0
     v = q[Q_POSITION_GAIN] * (r - measured_m) + q[Q_POSITION_FEEDFORWARD] * (r - r_prev) / q[Q_PERIOD]
+    v *= flow_gain_correction(v, load_pressure_Pa, q[Q_PRESSURE_SPAN])
     return _clamp(v, -1.0, 1.0)
 
 
@@ -326,7 +333,7 @@ def node_step(
         u_old[i] = u_new[i]
     u_new[U_VALVE] = valve
     u_new[U_SOLENOID] = m[M_SOLENOID]
-    u_new[U_DRIVE_VALVE] = position_loop(q, m, x[S_SPOS])
+    u_new[U_DRIVE_VALVE] = position_loop(q, m, x[S_SPOS], x[S_PLD])
     u_new[U_SUPPLY_ON] = 0.0 if _any_active(faults, FK_SUPPLY_LOSS, t) else 1.0
     u_new[U_SPOOL_JAM] = _first_active_value(faults, FK_VALVE_JAMMED, t)
     if _any_active(faults, FK_BYPASS_STUCK_OPEN, t):

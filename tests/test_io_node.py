@@ -313,14 +313,17 @@ def test_the_dac_is_a_twos_complement_converter(value, bits):
 
 
 @given(
-    steps=st.lists(st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02)), min_size=1, max_size=30),
+    steps=st.lists(
+        st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-25e6, 25e6)), min_size=1, max_size=30
+    ),
 )
 def test_the_compiled_position_loop_is_the_drives_controller(cfg, steps):
+    """The same law, including the flow-gain correction for the drive's load pressure on either side."""
     ref = PositionController(PositionParams.from_config(cfg))
     q, m = node_params(cfg), initial_memory(node_params(cfg))
-    for setpoint, measured in steps:
+    for setpoint, measured, load_Pa in steps:
         m[M_SETPOINT] = setpoint
-        assert position_loop(q, m, measured) == ref.step(setpoint, measured)
+        assert position_loop(q, m, measured, load_Pa) == pytest.approx(ref.step(setpoint, measured, load_Pa), rel=1e-12)
 
 
 def test_a_stuck_sensor_holds_what_it_reported_last_then_lets_go(cfg):
