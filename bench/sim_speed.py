@@ -9,6 +9,14 @@ wall second: ``realtime_factor``, the bare twin + law. Then the same run over th
 cycle (read_into -> law.step_array -> write_array), and the commands that run wrote replayed
 through the array path alone (write_array + read_into: one compiled I/O node and plant period), so
 the cost of the twin itself shows apart from the law and the object glue.
+
+Then the same test in lockstep through the whole supervisor, as `rig run` runs it: the procedure
+checked and streamed by the front end (this process), the loop in its own process (limits,
+interlocks, publishing), the recorder in its own writing the HDF5 log. ``supervisor_realtime_factor``
+is the run's simulated seconds per wall second, from its start event to its end event as the front
+end receives them (the processes' start and the log's closing are not counted: they are per test,
+not per cycle), on the same single core (the children inherit this process's CPU affinity);
+``supervisor_over_bare`` divides it by ``realtime_factor`` (target >= 0.5).
 """
 
 from __future__ import annotations
@@ -105,6 +113,57 @@ def run_node_alone(cfg: RigConfig, cmds: np.ndarray) -> tuple[float, np.ndarray]
     return wall, s
 
 
+def procedure_text(seconds: float) -> str:
+    """The paper's 0 N, +/-12.5 mm, 2 Hz test with speed compensation, ``seconds`` long."""
+    return (
+        '[procedure]\nname = "sim-speed"\n'
+        f'[[segment]]\nkind = "sine_disturbance"\namplitude_m = 0.0125\nfrequency_Hz = 2.0\n'
+        f"cycles = {max(1, int(round(seconds * 2.0)))}\ntaper_cycles = 0.5\nspeed_compensation = true\n"
+    )
+
+
+def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, str]:
+    """(simulated s, wall s, status) of the test run in lockstep through the supervisor, recorded: the
+    run from its start event to its end event (arming, the ramp, the stop), as the front end sees them."""
+    import tempfile
+    import threading
+
+    from rig.procedure import Envelope, check, load
+    from rig.recorder.client import recorder_for
+    from rig.session.engine import RunEngine
+    from rig.session.jobs import jobs_for
+    from rig.stream import Event
+    from rig.supervisor import Supervisor
+
+    with tempfile.TemporaryDirectory(prefix="rig-sim-speed-") as tmp:
+        work = Path(tmp)
+        (work / "p.toml").write_text(procedure_text(seconds))
+        target = load(work / "p.toml", cfg)
+        (job,) = jobs_for(target, check(target, cfg, Envelope.from_config(cfg)))
+        sup = Supervisor(cfg, "sim")
+        seen: dict[str, tuple[float, float]] = {}
+        try:
+            sup.open()
+            recorder_for(sup)  # both processes started before anything is timed
+            sub = sup.stream.subscribe("bench", maxsize=1_000_000)
+
+            def watch() -> None:
+                while "run_end" not in seen and not sub.closed:
+                    for it in sub.get_all(timeout=0.01):
+                        if isinstance(it, Event) and it.kind in ("run_start", "run_end"):
+                            seen.setdefault(it.kind, (time.perf_counter(), it.time_s))
+
+            t = threading.Thread(target=watch, daemon=True)
+            t.start()
+            engine = RunEngine(sup, cfg, out_dir=work, operator="bench", backend_name="sim", source="bench")
+            result = engine.run_test(job)
+            t.join(10.0)
+        finally:
+            sup.close()
+        (w0, t0), (w1, t1) = seen["run_start"], seen["run_end"]
+        return t1 - t0, w1 - w0, result.status.value
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="2 s of simulated time instead of 10 s")
@@ -136,6 +195,17 @@ def main(argv: list[str] | None = None) -> int:
         "replay_identical": bool(np.array_equal(last_obj, last_node, equal_nan=True)),
         "target": 50,
     }
+    run_supervised(cfg, 0.5)  # the loop's and the recorder's processes load their compiled code
+    sim_s, wall_sup, status = run_supervised(cfg, seconds)
+    sup_rtf = sim_s / wall_sup
+    figures.update(
+        supervisor_simulated_s=round(sim_s, 3),
+        supervisor_wall_s=round(wall_sup, 4),
+        supervisor_status=status,
+        supervisor_realtime_factor=round(sup_rtf, 2),
+        supervisor_over_bare=round(sup_rtf / rtf, 3),
+        supervisor_over_bare_target=0.5,
+    )
     if not args.json:
         print(f"{seconds:g} s simulated in {wall_obj:.3f} s wall: {rtf:.1f} x real time (target >= 50)")
         rows = (
@@ -145,6 +215,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         for label, key in rows:
             print(f"  {label:48s} {figures[key]:8.2f} us per period")
+        print(
+            f"through the supervisor (lockstep, loop and recorder processes, log written): {sim_s:.2f} s simulated "
+            f"in {wall_sup:.3f} s: {sup_rtf:.1f} x real time, {sup_rtf / rtf:.2f} of the bare loop (target >= 0.5)"
+        )
     print(json.dumps(figures))
     return 0
 

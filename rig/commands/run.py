@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rig.backend import backend_names, make_backend
+from rig.backend import backend_names
 from rig.cli import EXIT_ABORTED, EXIT_BACKEND, EXIT_FAILED, EXIT_INVALID, EXIT_LOG, EXIT_OK, EXIT_TRIPPED
 from rig.commands.config import add_config_options, add_procedure_dir_option, operator_name
 from rig.config import load_config
@@ -142,8 +142,7 @@ def run(args: argparse.Namespace) -> int:
     stops = SignalStops()
     stops.install()
     try:
-        backend = make_backend(args.backend, config)
-        sup = Supervisor(config, backend)
+        sup = Supervisor(config, args.backend)  # the loop in a process of its own, the backend opened there
         try:
             engine = RunEngine(
                 sup,

@@ -189,7 +189,7 @@ class RunEngine:
             )
             try:
                 rec = RunRecording(
-                    sup.stream,
+                    sup,
                     log,
                     info,
                     self.config,
@@ -209,7 +209,9 @@ class RunEngine:
         self.listener.test_started(job, total, str(log) if log is not None else "")
         active = ActiveTest(job, total, log, rec)
         if sup.runs_on_thread:
-            active.pending = sup.start_run(plan, name=job.name, source=self.source, auto_arm=auto_arm)
+            active.pending = sup.start_run(
+                plan, name=job.name, source=self.source, auto_arm=auto_arm, recorded=rec is not None
+            )
         else:
             active.outcome = self._outcome_of(lambda: sup.run(plan, name=job.name))
         return active

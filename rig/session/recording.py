@@ -7,7 +7,7 @@ procedure text, operator, backend, seed, campaign, parameters), the same accepta
 closing ``result`` event, and the same final status (a rig.session.status.RunStatus value, with the
 reason).
 
-    rec = RunRecording(sup.stream, path, run_info(proc, config, ...), config, proc.acceptance, yielded,
+    rec = RunRecording(sup, path, run_info(proc, config, ...), config, proc.acceptance, yielded,
                        has_truth=...)
     ... the supervisor runs the test ...
     rec.stop_reading()                        # after sup.flush(): every row and event is in
@@ -16,6 +16,7 @@ reason).
 
 from __future__ import annotations
 
+import json
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -23,20 +24,20 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
+from rig.channels import CONTROL_INDEX, TRUTH_CHANNELS
 from rig.errors import LogError
 from rig.procedure.acceptance import AcceptanceTracker, Criterion, Verdict
-from rig.procedure.protocol import Segment, acquisition_rate_Hz_of
+from rig.procedure.protocol import Segment
 from rig.session.status import RunStatus, verdict_for
-from rig.stream import Event, SampleBlock, Stream, Subscription
+from rig.stream import Event, SampleBlock, Subscription
 from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
     from rig.logs.runinfo import RunInfo
-    from rig.logs.writer import LogWriter
     from rig.procedure.loader import Procedure
     from rig.session.listener import RunListener
+    from rig.supervisor.frontend import Supervisor
 
 I_TIME, I_FC, I_F, I_STATE = (CONTROL_INDEX[n] for n in ("time", "force_command", "force", "state"))
 IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
@@ -73,29 +74,24 @@ def run_info(
 
 
 class StreamReader(threading.Thread):
-    """Drains the supervisor's stream for one test: to the log writer (decimated per segment's
-    acquisition rate), the acceptance tracker and the listener's progress."""
+    """Drains the supervisor's stream for one test: the acceptance tracker and the listener's
+    progress (the log itself is written by the recorder, from the loop's rings)."""
 
     def __init__(
         self,
         sub: Subscription,
-        writer: LogWriter,
         tracker: AcceptanceTracker,
         listener: RunListener | None,
         segments: list[Segment],
-        rate_Hz: float,
         *,
         source: str = "rig run",
     ) -> None:
         super().__init__(name=f"{source.replace(' ', '-')}-reader", daemon=True)
-        self.sub, self.writer, self.tracker, self.listener = sub, writer, tracker, listener
+        self.sub, self.tracker, self.listener = sub, tracker, listener
         self.segments = segments
-        self.rate_Hz = rate_Hz
         self.source = source
         self._stop_flag = threading.Event()
         self.segment = -1
-        self._seg_start = 0.0
-        self._ratio = 1
         self.last_time = 0.0
         self.run_end: Event | None = None
         self.error: BaseException | None = None
@@ -128,15 +124,11 @@ class StreamReader(threading.Thread):
             f_max = data.get("max_frequency_Hz")
             f_max = float(f_max) if isinstance(f_max, (int, float)) and not isinstance(f_max, bool) else None
             self.segment = self.tracker.start_segment(str(data.get("name", "")), item.time_s, f_max)
-            self._seg_start = item.time_s
             index = int(data.get("index", self.segment))
-            rate = acquisition_rate_Hz_of(self.segments[index]) if index < len(self.segments) else None
-            self._ratio = max(1, int(round(self.rate_Hz / rate))) if rate else 1
             if self.listener is not None:
                 self.listener.segment_started(index, str(data.get("name", "")), item.time_s)
         elif item.kind == "run_end":
             self.run_end = item
-        self.writer.submit(item)
 
     def _block(self, block: SampleBlock) -> None:
         rows = block.rows
@@ -146,32 +138,29 @@ class StreamReader(threading.Thread):
         inside = np.isin(rows[:, I_STATE], IN_PROCEDURE)
         if self.segment >= 0 and inside.any():
             self.tracker.add(self.segment, t[inside], rows[inside, I_FC], rows[inside, I_F])
-        if self._ratio > 1 and self.segment >= 0:
-            k = (t - self._seg_start) * self.rate_Hz / self._ratio
-            keep = ~inside | (np.abs(k - np.round(k)) < 1e-6)
-            block = SampleBlock(rows[keep], None if block.truth is None else block.truth[keep])
-        self.writer.submit(block)
         self.last_time = float(t[-1])
         if self.listener is not None:
             self.listener.progress(self.last_time)
 
 
 class RunRecording:
-    """One test's HDF5 log, fed from the supervisor's stream from now until it is closed.
+    """One test's HDF5 log, written by the supervisor's recorder from now until it is closed.
 
-    Create it just before the supervisor starts the test (it subscribes at once); ``segments`` is
-    the list the checked plan fills as it hands segments over (rig.session.jobs.TestPlan.yielded),
-    for each segment's acquisition rate. Whatever ends the test, :meth:`close` stamps the log with
-    its final status and a ``result`` event with the acceptance verdicts.
+    Create it just before the supervisor starts the test: the recorder (rig.recorder, a process of
+    its own beside the loop's) opens the log and writes every row and event the loop publishes,
+    decimated to each segment's acquisition rate; this front end reads the same rows from the
+    stream for the acceptance verdicts and the listener's progress. Whatever ends the test,
+    :meth:`close` stamps the log with its final status and a ``result`` event with the verdicts.
 
-    If the log is lost during the test (a write failed: disk full, I/O error), ``on_log_lost(reason)``
-    is called at once from the writer's thread (the engine stops the rig from there) and :attr:`lost`
-    holds the reason ("log lost (...)"); the test must then end as failed.
+    If the log is lost during the test (a write failed: disk full, I/O error; the recorder fell
+    behind a paced loop, died or went silent), ``on_log_lost(reason)`` is called at once from the
+    recorder client's thread (the engine stops the rig from there) and :attr:`lost` holds the
+    reason ("log lost (...)"); the test must then end as failed.
     """
 
     def __init__(
         self,
-        stream: Stream,
+        supervisor: Supervisor,
         path: Path,
         info: RunInfo,
         config: RigConfig,
@@ -183,31 +172,33 @@ class RunRecording:
         source: str = "rig run",
         on_log_lost: Callable[[str], None] | None = None,
     ) -> None:
-        from rig.logs.writer import LogWriter
+        from rig.recorder.client import recorder_for
 
         self.path = path
         self.info = info
         self.source = source
-        self.stream = stream
+        self.supervisor = supervisor
+        self.stream = supervisor.stream
         self.verdicts: list[Verdict] | None = None  # set when closed
         self.error: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = threading.Event()
-        self.writer = LogWriter(
+        # what the log begins with: what the stream delivers from now on (as a subscriber made now
+        # gets); a supervisor opened for this test: everything since its loop began
+        start = supervisor.published_counts() if supervisor.is_open else (0, 0)
+        self.recorder = recorder_for(supervisor)
+        self.recorder.open(
             path,
             info,
-            channels=CONTROL_CHANNELS,
-            truth_channels=TRUTH_CHANNELS if has_truth else None,
-            settings=config.logging,
+            config.logging,
+            has_truth=has_truth,
             overwrite=path.exists() and path.stat().st_size == 0,  # the empty file reserved for it
-            on_error=on_log_lost,
+            start=start,
+            on_lost=on_log_lost,
         )
-        self.writer.start()
         self.tracker = AcceptanceTracker(tuple(acceptance))
-        self.sub = stream.subscribe(f"{source} {info.test_name}", maxsize=SUBSCRIPTION_BLOCKS)
-        self.reader = StreamReader(
-            self.sub, self.writer, self.tracker, listener, segments, config.control.rate_Hz, source=source
-        )
+        self.sub = self.stream.subscribe(f"{source} {info.test_name}", maxsize=SUBSCRIPTION_BLOCKS)
+        self.reader = StreamReader(self.sub, self.tracker, listener, segments, source=source)
         self.reader.start()
 
     @property
@@ -216,12 +207,12 @@ class RunRecording:
 
     @property
     def lost(self) -> str | None:
-        """None while the log is intact; the reason ("log lost (...)") once a write failed."""
-        return self.writer.failure
+        """None while the log is intact; the reason ("log lost (...)") once it is not."""
+        return self.recorder.lost
 
     def note(self, kind: str, message: str, data: dict[str, Any]) -> None:
         """An event of the front end's own (a signal received), in the log at the latest row's time."""
-        self.writer.submit(Event(self.reader.last_time, kind, "", message, data))
+        self.recorder.note(kind, message, data)
 
     def stop_reading(self) -> None:
         """Read what the stream holds for this test, then stop reading it."""
@@ -229,7 +220,8 @@ class RunRecording:
         self.stream.unsubscribe(self.sub)
 
     def close(self, status: RunStatus, reason: str) -> list[Verdict]:
-        """Stop reading, write the result event and close the log with the test's final status.
+        """Stop reading, have the recorder write the result event and close the log with the test's
+        final status once it has every row and event the stream delivered.
 
         Returns the acceptance verdicts (none unless the test completed). Closing twice returns the
         first verdicts. A log lost during the test or at its close raises nothing: :attr:`lost` says
@@ -238,42 +230,41 @@ class RunRecording:
             if self.verdicts is not None:
                 return self.verdicts
             try:
+                self.supervisor.flush()
+                through = self.supervisor.read_counts()
                 self.stop_reading()
                 verdicts = self.tracker.verdicts() if status is RunStatus.COMPLETED else []
                 self.verdicts = verdicts
                 passed = all(v.passed for v in verdicts) if verdicts else None
                 verdict = verdict_for(status, passed)
-                self.writer.submit(
-                    Event(
-                        self.reader.last_time,
-                        "result",
-                        "",
-                        f"{self.source}: {verdict.value}: {reason}",
-                        {
-                            "verdict": verdict.value,
-                            "status": status.value,
-                            "acceptance": [
-                                {
-                                    "segment": v.segment,
-                                    "passed": v.passed,
-                                    "message": v.message,
-                                    "residual_force_N": v.residual_force_N,
-                                    "rms_force_error_N": v.rms_force_error_N,
-                                    "raw_half_peak_to_peak_N": v.raw_half_peak_to_peak_N,
-                                    "hf_rms_N": v.hf_rms_N,
-                                    "oscillating": v.oscillating,
-                                    "oscillation_Hz": v.oscillation_Hz,
-                                }
-                                for v in verdicts
-                            ],
-                        },
-                    )
+                result = Event(
+                    self.reader.last_time,
+                    "result",
+                    "",
+                    f"{self.source}: {verdict.value}: {reason}",
+                    {
+                        "verdict": verdict.value,
+                        "status": status.value,
+                        "acceptance": [
+                            {
+                                "segment": v.segment,
+                                "passed": v.passed,
+                                "message": v.message,
+                                "residual_force_N": v.residual_force_N,
+                                "rms_force_error_N": v.rms_force_error_N,
+                                "raw_half_peak_to_peak_N": v.raw_half_peak_to_peak_N,
+                                "hf_rms_N": v.hf_rms_N,
+                                "oscillating": v.oscillating,
+                                "oscillation_Hz": v.oscillation_Hz,
+                            }
+                            for v in verdicts
+                        ],
+                    },
                 )
+                final = RunStatus.FAILED.value if self.lost else status.value
                 try:
-                    self.writer.close(status.value, reason)
+                    self.recorder.close(final, self.lost or reason, _jsonable_event(result), through)
                 except LogError:
-                    if self.writer.failure is None:
-                        raise
                     self.verdicts = verdicts = []  # lost at close: the caller reads .lost
                 finally:
                     if self.reader.error is not None:
@@ -286,6 +277,14 @@ class RunRecording:
                 raise
             finally:
                 self._closed.set()
+
+
+def _jsonable_event(ev: Event) -> Event:
+    """The event with its data made plain JSON values (numpy scalars and arrays as numbers and lists),
+    to travel to the recorder."""
+    from rig.supervisor.event_ring import _jsonable
+
+    return Event(ev.time_s, ev.kind, ev.state, ev.message, json.loads(json.dumps(ev.data, default=_jsonable)))
 
 
 __all__ = ["TRUTH_CHANNELS", "RunRecording", "StreamReader", "run_info"]

@@ -54,6 +54,11 @@ class ChannelSetSpec:
     parties: tuple[str, ...] = DEFAULT_PARTIES
     status_width: int = 0  # 0: no status ring (the loop's latest state, counters and limit counts)
     recorder_channel: bool = False  # a second command channel: front end -> recorder
+    # A log's open request carries its provenance: the configuration and procedure texts (each at most
+    # rig.inputs.MAX_FILE_BYTES) and the parsed configuration, as JSON. The pages of /dev/shm are only
+    # taken as they are written, so the size costs nothing until a request uses it.
+    recorder_capacity: int = 16
+    recorder_record_bytes: int = 8 << 20
 
 
 class ChannelSet:
@@ -114,8 +119,8 @@ class ChannelSet:
                 recorder = None
                 if spec.recorder_channel:
                     recorder = CommandChannel.create(
-                        spec.command_capacity,
-                        spec.command_record_bytes,
+                        spec.recorder_capacity,
+                        spec.recorder_record_bytes,
                         f"{base}-rec-requests",
                         f"{base}-rec-replies",
                     )

@@ -20,6 +20,7 @@ import itertools
 import json
 import os
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
@@ -167,6 +168,10 @@ class CommandClient:
         self._id_base = os.getpid() << 32  # ids of a restarted front end never meet its predecessor's
         self.lost_replies = 0
         self.undecodable = 0
+        # Replies that answer no request (a server's own notice, such as the recorder's "log lost"):
+        # kept here, and handed to ``on_notice`` in the polling thread when it is set.
+        self.notices: list[CommandReply] = []
+        self.on_notice: Callable[[CommandReply], None] | None = None
 
     def send(self, command: str, payload: dict[str, Any] | None = None) -> Future[str]:
         """Queue a request for the loop; its Future resolves when a ``poll`` sees the reply."""
@@ -202,6 +207,7 @@ class CommandClient:
             payloads, lost = read_records(self._replies)
             self.lost_replies += lost
             resolved = []
+            notices = []
             for raw in payloads:
                 try:
                     obj = json.loads(raw.decode("utf-8"))
@@ -215,6 +221,12 @@ class CommandClient:
                     fut = self._futures.pop(reply.id, None)
                 if fut is not None:
                     resolved.append((fut, reply))
+                else:
+                    notices.append(reply)
+            self.notices.extend(notices)
+        for reply in notices:
+            if self.on_notice is not None:
+                self.on_notice(reply)
         for fut, reply in resolved:
             if reply.accepted:
                 fut.set_result(reply.message)

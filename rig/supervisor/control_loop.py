@@ -995,6 +995,7 @@ class ControlLoop:
                     "speed_compensation": bool(self._w[W_COMP]),
                     "max_frequency_Hz": freq,
                     "parameters": info.get("parameters", {}),
+                    "acquisition_rate_Hz": info.get("acquisition_rate_Hz"),
                 },
             )
             return

@@ -146,6 +146,11 @@ class EventReader:
         return self._r.lost
 
     @property
+    def read_count(self) -> int:
+        """Events this reader has consumed (its next event's count)."""
+        return self._r.read_count
+
+    @property
     def available(self) -> int:
         return self._r.available
 

@@ -86,6 +86,7 @@ PUMP_S = 1e-3  # the pump's period when idle
 OPEN_TIMEOUT_S = 60.0  # the loop process's start: imports and compiled code loading
 CLOSE_TIMEOUT_S = 30.0  # the loop's safe stop and exit
 SAMPLE_READER = "front"
+LOOP_CANNOT_START = 2  # the loop process's exit status when its spec or backend could not be used
 
 
 @dataclass
@@ -253,7 +254,7 @@ class BackendInfo:
     has_truth: bool
 
 
-def _backend_kind(name: str) -> BackendInfo:
+def backend_kind(name: str) -> BackendInfo:
     """Whether a backend by name is paced and has truth, without building it here."""
     sim = name == "sim"
     virtual = name.endswith("-virtual")
@@ -293,7 +294,7 @@ class Supervisor:
         if isinstance(backend, str):
             if backend not in backend_names():
                 raise BackendError(f"unknown backend {backend!r} (known: {', '.join(backend_names())})")
-            info = _backend_kind(backend)
+            info = backend_kind(backend)
             self.backend: Any = info
             self._backend_obj: Backend | None = None
         else:
@@ -336,8 +337,40 @@ class Supervisor:
         self._free = False
         self._loop: Any = None  # the loop object itself, when it runs on a thread here
         self._sp: SetpointWriter | None = None
+        self._closers: list[Callable[[], None]] = []  # peers to end before the channel set goes
 
     # -- state -------------------------------------------------------------------------------------
+    @property
+    def channel_set(self) -> ChannelSet | None:
+        """The shared-memory channels to the loop (None until open): peers such as the recorder attach."""
+        return self._cs
+
+    @property
+    def loop_on_thread(self) -> bool:
+        """The loop runs on a thread of this process (a backend object), not in a process of its own."""
+        return self._in_process
+
+    def add_closer(self, closer: Callable[[], None]) -> None:
+        """``closer()`` is called when the supervisor closes, before its channel set is removed."""
+        self._closers.append(closer)
+
+    def published_counts(self) -> tuple[int, int]:
+        """(rows, events) of the loop's rings already delivered to the stream: a subscriber made now
+        receives the rows and events from these counts on."""
+        if self._cs is None:
+            return (0, 0)
+        with self._pump_lock:
+            held = sum(p.shape[0] for p in self._pending)
+            return (self._s_reader.read_count - held, self._e_reader.read_count)
+
+    def read_counts(self) -> tuple[int, int]:
+        """(rows, events) this front end has read from the loop's rings: what a peer must reach to
+        have seen everything delivered to the stream so far."""
+        if self._cs is None:
+            return (0, 0)
+        with self._pump_lock:
+            return (self._s_reader.read_count, self._e_reader.read_count)
+
     @property
     def runs_on_thread(self) -> bool:
         """Runs are queued to the loop (it always runs elsewhere): the run engine starts them with start_run."""
@@ -521,14 +554,22 @@ class Supervisor:
             self._loop_thread.join(5.0)
         cs = self._cs
         if cs is not None:
-            try:
-                cs.heartbeats.leave("front")
-            except (RigError, OSError, ValueError):
-                pass
             if self._client is not None:
                 self._client.fail_pending(RigError("the supervisor is closed"))
             for run in list(self._runs):
                 self._end_run_lost(run, self._loop_dead or "the supervisor was closed during the run")
+            # Peers (the recorder) end now: after every run has ended (whoever waits for one closes its
+            # log meanwhile) and before the channels go.
+            for closer in reversed(self._closers):
+                try:
+                    closer()
+                except (RigError, OSError, ValueError):
+                    pass
+            self._closers = []
+            try:
+                cs.heartbeats.leave("front")
+            except (RigError, OSError, ValueError):
+                pass
             self.stream.close()
             cs.close()
             cs.unlink()
@@ -553,12 +594,15 @@ class Supervisor:
         return RigError(str(err.message))
 
     def _check_alive(self) -> None:
-        """RigError if the loop is gone (and why)."""
+        """RigError if the loop is gone (and why); BackendError if its process could not start (exit 2:
+        the backend could not be opened, or the spec was refused)."""
         if self._loop_dead:
             raise RigError(f"the control loop is gone: {self._loop_dead}")
         why = self._loop_gone()
         if why:
             self._lost_loop(why)
+            if self._proc is not None and self._proc.returncode == LOOP_CANNOT_START:
+                raise BackendError(f"backend {self.backend_info.name!r}: {why}")
             raise RigError(f"the control loop is gone: {why}")
 
     def _loop_gone(self) -> str:
@@ -786,6 +830,8 @@ class Supervisor:
         if not self._loop_dead:
             why = self._loop_gone()
             if why:
+                with self._pump_lock:
+                    self._pump_once()  # what it published before it ended (a run's end among it)
                 self._lost_loop(why)
         return moved
 

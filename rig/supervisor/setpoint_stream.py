@@ -22,7 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from rig.errors import ProcedureError
-from rig.procedure.protocol import Segment, SegmentResult, Setpoint
+from rig.procedure.protocol import Segment, SegmentResult, Setpoint, acquisition_rate_Hz_of
 from rig.supervisor.outputs import (
     SP_COMP,
     SP_FC,
@@ -52,6 +52,7 @@ class SegmentInfo:
     max_frequency_Hz: float
     parameters: dict[str, Any]
     cycles: int
+    acquisition_rate_Hz: float | None = None  # the log's sample rate in the segment (None: the control rate)
 
 
 def _parameters(seg: Segment) -> dict[str, Any]:
@@ -262,6 +263,7 @@ class SetpointStream:
             float(getattr(seg, "max_frequency_Hz", 0.0) or 0.0),
             _parameters(seg),
             n,
+            acquisition_rate_Hz_of(seg),
         )
 
     def _start_segment(self, seg: Segment, n: int) -> None:
@@ -320,6 +322,7 @@ class SetpointStream:
             "max_frequency_Hz": info.max_frequency_Hz,
             "parameters": info.parameters,
             "cycles": info.cycles,
+            "acquisition_rate_Hz": info.acquisition_rate_Hz,
         }
 
     def abort(self) -> None:

@@ -49,6 +49,7 @@ from rig.session.listener import RunListener
 from rig.session.results import TestResult, result_line
 from rig.stream import Event, SampleBlock
 from rig.supervisor import Supervisor
+from rig.supervisor.frontend import backend_kind
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, Lifecycle, State
 from rig.supervisor.limits import LimitChecker
 from rig.supervisor.settings import SupervisorSettings, supervisor_settings
@@ -131,7 +132,7 @@ class LiveBridge:
     def __init__(
         self,
         config: RigConfig,
-        backend: Backend,
+        backend: Backend | str,
         *,
         backend_name: str | None = None,
         realtime: bool | None = None,
@@ -148,17 +149,19 @@ class LiveBridge:
         ``timing_limits``: the supervisor's (act | indicate); default: indicate on a backend that is
         not paced (the in-process simulator), act on every other."""
         self.config = config
-        self.backend = backend
-        self.source = backend_name or backend.name
+        kind = backend_kind(backend) if isinstance(backend, str) else backend  # what it is, before it runs
+        self.source = backend_name or kind.name
         self.clock = clock
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.operator = operator
         pacer_factory = None
         if clock is not None:  # the thread runs only the cycles granted (headless tests, frozen snapshots)
+            if isinstance(backend, str):
+                raise TypeError("a stepped clock drives a loop on a thread here: give a backend object")
             realtime, pacer_factory = True, clock.pacer
             settings = clock.settings(settings or supervisor_settings(config))
         if timing_limits is None:
-            timing_limits = "act" if backend.paced else "indicate"
+            timing_limits = "act" if kind.paced else "indicate"
         self.supervisor = Supervisor(
             config,
             backend,
@@ -167,6 +170,7 @@ class LiveBridge:
             pacer_factory=pacer_factory,
             timing_limits=timing_limits,
         )
+        self.backend = self.supervisor.backend
         relaxed = self.supervisor.relaxed_limits
         self.timing_note = (
             f"sim: timing limits only indicate ({', '.join(relaxed)}); its plant waits for late cycles"
@@ -200,8 +204,11 @@ class LiveBridge:
 
     @classmethod
     def create(cls, config: RigConfig, backend_name: str, **kw: Any) -> LiveBridge:
-        """A bridge on the backend registered under ``backend_name`` (rig.backend.BACKENDS)."""
-        return cls(config, make_backend(backend_name, config), backend_name=backend_name, **kw)
+        """A bridge on the backend registered under ``backend_name`` (rig.backend.BACKENDS): its loop runs
+        in a process of its own; with a stepped ``clock`` (headless tests) on a thread here."""
+        if kw.get("clock") is not None:
+            return cls(config, make_backend(backend_name, config), backend_name=backend_name, **kw)
+        return cls(config, backend_name, backend_name=backend_name, **kw)
 
     # -- life ------------------------------------------------------------------------------------------
     def start(self) -> None:

@@ -1,0 +1,322 @@
+"""The recorder: reads the loop's sample and event rings and writes each test's HDF5 log.
+
+It runs in a process of its own (rig.recorder.main), or on a thread when the loop does, and talks
+to the front end only through the channel set's ``recorder`` command channel (rig.recorder.client
+is the other end). No HDF5 call is made in the loop's process, so a disk that stalls can never
+make a cycle late.
+
+Requests (JSON payloads) and what the recorder does:
+
+  open   {path, info, settings, has_truth, overwrite,  create the log; rows from ``from_row`` and events
+          from_row, from_event}                        from ``from_event`` on go into it (those read before
+                                                       the open were kept), decimated per segment's
+                                                       acquisition rate
+  note   {kind, message, data}                         an event of the front end's own, at the latest row
+  close  {status, reason, result, through_rows,        read the rings up to the counts the front end had
+          through_events}                              read, write the result event, close the log
+  shutdown {}                                          close an open log as aborted and end
+
+Unsolicited replies (id 0, not accepted) tell the front end the log was lost: a write failed, or a
+paced loop overwrote rows the recorder had not read (it fell behind: that is a lost log, never a
+silent gap). In lockstep the recorder's slot is a blocking reader, so the loop waits for it.
+
+If the front end goes silent (killed) the recorder reads on until the loop has stopped the rig
+(its samples writer closed or silent), closes the log as aborted with the reason, and ends.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
+from rig.errors import LogError, RigError
+from rig.logs.runinfo import RunInfo
+from rig.logs.settings import LoggingSettings
+from rig.logs.writer import LogWriter
+from rig.stream import Event, SampleBlock
+from rig.supervisor.channel_set import ChannelSet
+from rig.supervisor.command_channel import CommandRequest, CommandServer
+from rig.supervisor.lifecycle import State
+
+READER = "recorder"
+NOTICE_ID = 0  # the id of an unsolicited reply: the log was lost
+IDLE_S = 1e-3  # the recorder's sleep when nothing came
+CLOSE_TIMEOUT_S = 30.0  # longest wait for the rows a close asks for (the loop is alive: they come)
+FRONT_GONE_TAIL_S = 10.0  # after the front end is gone: longest wait for the loop's safe stop
+
+I_TIME, I_STATE = CONTROL_INDEX["time"], CONTROL_INDEX["state"]
+IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
+N_CONTROL = len(CONTROL_CHANNELS)
+
+
+class _OpenLog:
+    """The log being written and the decimation state of its current segment."""
+
+    def __init__(self, writer: LogWriter, rate_Hz: float) -> None:
+        self.writer = writer
+        self.rate_Hz = rate_Hz
+        self.segment = -1
+        self.seg_start = 0.0
+        self.ratio = 1
+        self.last_time = 0.0
+        self.lost_notified = False
+
+
+class Recorder:
+    """The recorder's loop over one channel set; :meth:`serve` until shutdown or the front end is gone."""
+
+    def __init__(self, cs: ChannelSet, *, lockstep: bool, front_grace_s: float = 1.0) -> None:
+        if cs.recorder is None:
+            raise RigError("the channel set has no recorder channel")
+        self.cs = cs
+        self.lockstep = lockstep
+        self.front_grace_s = front_grace_s
+        self.server = CommandServer(cs.recorder)
+        cs.heartbeats.join("recorder")
+        # from the oldest held: the first log begins with the loop's first row, before this process ran
+        self.samples = cs.samples.reader(READER, blocking=lockstep, start="oldest")
+        self.events = cs.events.reader(READER, start="oldest")
+        self.log: _OpenLog | None = None
+        self.ended = False
+        self._pending_close: tuple[CommandRequest, float] | None = None
+        self._kept_rows: deque[tuple[int, np.ndarray]] = deque()  # read while no log was open
+        self._kept_n = 0
+        self._kept_events: deque[tuple[int, Event]] = deque(maxlen=cs.events.ring.capacity)
+        self._front_gone_at: float | None = None
+
+    # -- the loop ------------------------------------------------------------------------------------
+    def serve(self) -> None:
+        try:
+            while not self.ended:
+                self.cs.heartbeats.beat("recorder")
+                for req in self.server.drain():
+                    self._request(req)
+                moved = self._read()
+                if self._pending_close is not None:
+                    self._try_close()
+                self._watch_front()
+                if not moved:
+                    self.samples.stamp()
+                    time.sleep(IDLE_S)
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
+        if self.log is not None:
+            self._close_log("aborted", "the recorder ended with the log open")
+        try:
+            self.cs.heartbeats.leave("recorder")
+        except (RigError, OSError, ValueError):
+            pass
+        self.samples.close()
+        self.server.close()
+
+    # -- rings -> log --------------------------------------------------------------------------------
+    def _read(self) -> bool:
+        events, _lost_events = self.events.read()
+        rows, lost = self.samples.read()
+        if lost and self.log is not None:
+            self._lost(f"log lost (the recorder fell behind: {lost} rows were overwritten before it read them)")
+        first = self.samples.read_count - rows.shape[0]
+        if self.log is None:  # kept a while: the next log may begin before its open arrived
+            self._keep(events, self.events.read_count - len(events), rows, first)
+        else:
+            self._dispatch(events, rows, first)
+        return bool(events) or rows.shape[0] > 0
+
+    def _dispatch(self, events: list[Event], rows: np.ndarray, first: int) -> None:
+        """Rows and events into the open log in the loop's order (an event after the rows before it)."""
+        i = 0
+        for ev in events:
+            k = ev.row - first if ev.row >= 0 else 0
+            if k > i:
+                j = min(k, rows.shape[0])
+                self._rows(rows[i:j])
+                i = j
+            self._event(ev)
+        if i < rows.shape[0]:
+            self._rows(rows[i:])
+
+    def _keep(self, events: list[Event], first_event: int, rows: np.ndarray, first_row: int) -> None:
+        if rows.shape[0]:
+            self._kept_rows.append((first_row, rows))
+            self._kept_n += rows.shape[0]
+            while self._kept_n - self._kept_rows[0][1].shape[0] >= self.samples.ring.capacity:
+                self._kept_n -= self._kept_rows.popleft()[1].shape[0]
+        for i, ev in enumerate(events):
+            self._kept_events.append((first_event + i, ev))
+
+    def _replay_kept(self, from_row: int, from_event: int) -> None:
+        """What a new log owns of what was read before its open: rows from ``from_row`` on, events
+        from ``from_event`` on (the counts of what the front end had delivered when it asked)."""
+        events = [ev for k, ev in self._kept_events if k >= from_event]
+        blocks = [(f, r) for f, r in self._kept_rows if f + r.shape[0] > from_row]
+        if blocks:
+            start = max(from_row, blocks[0][0])
+            self._dispatch(events, np.vstack([r for _, r in blocks])[start - blocks[0][0] :], start)
+        else:
+            self._dispatch(events, np.empty((0, self.samples.ring.width)), 0)
+        self._kept_rows.clear()
+        self._kept_events.clear()
+        self._kept_n = 0
+
+    def _rows(self, rows: np.ndarray) -> None:
+        log = self.log
+        if log is None or rows.shape[0] == 0:
+            return
+        control = rows[:, :N_CONTROL]
+        t = control[:, I_TIME]
+        if log.ratio > 1 and log.segment >= 0:
+            inside = np.isin(control[:, I_STATE], IN_PROCEDURE)
+            k = (t - log.seg_start) * log.rate_Hz / log.ratio
+            keep = ~inside | (np.abs(k - np.round(k)) < 1e-6)
+            rows, control = rows[keep], control[keep]
+        truth = rows[:, N_CONTROL:].copy() if rows.shape[1] > N_CONTROL else None
+        log.writer.submit(SampleBlock(control.copy(), truth))
+        log.last_time = float(t[-1])
+        self._check_writer()
+
+    def _event(self, ev: Event) -> None:
+        log = self.log
+        if log is None:
+            return
+        if ev.kind == "segment":
+            data = ev.data or {}
+            log.segment = int(data.get("index", log.segment + 1))
+            log.seg_start = ev.time_s
+            rate = data.get("acquisition_rate_Hz")
+            log.ratio = 1
+            if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) and rate > 0:
+                log.ratio = max(1, int(round(log.rate_Hz / float(rate))))
+        log.writer.submit(ev)
+        self._check_writer()
+
+    def _check_writer(self) -> None:
+        log = self.log
+        if log is not None and log.writer.failure is not None and not log.lost_notified:
+            self._lost(log.writer.failure)
+
+    def _lost(self, reason: str) -> None:
+        log = self.log
+        if log is None or log.lost_notified:
+            return
+        log.lost_notified = True
+        self.server.reply(NOTICE_ID, False, reason)
+
+    # -- requests ------------------------------------------------------------------------------------
+    def _request(self, req: CommandRequest) -> None:
+        try:
+            if req.command == "open":
+                self._open(req.payload)
+                self.server.reply(req.id, True, "opened")
+            elif req.command == "note":
+                self._note(req.payload)
+                self.server.reply(req.id, True, "noted")
+            elif req.command == "close":
+                self._pending_close = (req, time.monotonic())
+                self._try_close()
+            elif req.command == "shutdown":
+                self.ended = True
+                self.server.reply(req.id, True, "ending")
+            else:
+                self.server.reply(req.id, False, f"recorder: unknown request {req.command!r}")
+        except (RigError, OSError, ValueError, TypeError, KeyError) as exc:
+            self.server.reply(req.id, False, f"{type(exc).__name__}: {exc}")
+
+    def _open(self, p: dict[str, Any]) -> None:
+        if self.log is not None:
+            raise LogError(f"{p.get('path')}: the recorder already writes {self.log.writer.path}")
+        info = RunInfo(**dict(p["info"]))
+        settings = LoggingSettings(**dict(p.get("settings") or {}))
+        writer = LogWriter(
+            Path(str(p["path"])),
+            info,
+            channels=CONTROL_CHANNELS,
+            truth_channels=TRUTH_CHANNELS if p.get("has_truth") else None,
+            settings=settings,
+            overwrite=bool(p.get("overwrite", False)),
+        )
+        writer.start()
+        self.log = _OpenLog(writer, float(info.rate_Hz))
+        self._replay_kept(int(p.get("from_row", 1 << 62)), int(p.get("from_event", 1 << 62)))
+
+    def _note(self, p: dict[str, Any]) -> None:
+        log = self.log
+        if log is None:
+            return
+        log.writer.submit(Event(log.last_time, str(p["kind"]), "", str(p["message"]), dict(p.get("data") or {})))
+
+    def _try_close(self) -> None:
+        assert self._pending_close is not None
+        req, since = self._pending_close
+        p = req.payload
+        through_rows, through_events = int(p.get("through_rows", 0)), int(p.get("through_events", 0))
+        caught_up = self.samples.read_count >= through_rows and self.events.read_count >= through_events
+        waited = time.monotonic() - since
+        if not caught_up and waited < CLOSE_TIMEOUT_S and not self._loop_gone():
+            return
+        self._pending_close = None
+        log = self.log
+        if log is None:
+            self.server.reply(req.id, False, "recorder: no log is open")
+            return
+        if not caught_up:
+            self._lost(
+                f"log lost (rows up to {through_rows} and events up to {through_events} never reached the recorder)"
+            )
+        result = p.get("result")
+        if isinstance(result, dict):
+            log.writer.submit(
+                Event(log.last_time, "result", "", str(result.get("message", "")), dict(result.get("data") or {}))
+            )
+        ok, message = self._close_log(str(p.get("status", "aborted")), str(p.get("reason", "")))
+        self.server.reply(req.id, ok, message)
+
+    def _close_log(self, status: str, reason: str) -> tuple[bool, str]:
+        """Close the open log with ``status`` (failed when it was lost); (closed intact, message)."""
+        log = self.log
+        assert log is not None
+        self.log = None
+        writer = log.writer
+        try:
+            writer.close("failed" if writer.failure is not None else status, reason)
+        except (LogError, OSError) as exc:
+            return False, writer.failure or f"log lost ({exc})"
+        if writer.failure is not None:
+            if not log.lost_notified:
+                self.server.reply(NOTICE_ID, False, writer.failure)
+            return False, writer.failure
+        return True, f"closed: {writer.rows_flushed} rows"
+
+    # -- the peers -------------------------------------------------------------------------------------
+    def _loop_gone(self) -> bool:
+        hb = self.cs.heartbeats
+        return self.cs.samples.writer_closed or hb.left("loop") or not hb.alive("loop", max(self.front_grace_s, 1.0))
+
+    def _watch_front(self) -> None:
+        hb = self.cs.heartbeats
+        if hb.left("front"):
+            if self.log is None:
+                self.ended = True  # the front end closed the supervisor
+            return
+        if hb.alive("front", self.front_grace_s):
+            self._front_gone_at = None
+            return
+        now = time.monotonic()
+        if self._front_gone_at is None:
+            self._front_gone_at = now
+        # read on until the loop has made the rig safe (it stops on its own when the front end is gone)
+        if self.log is not None and not self._loop_gone() and now - self._front_gone_at < FRONT_GONE_TAIL_S:
+            return
+        if self.log is not None:
+            self._close_log("aborted", "the front end is gone (no sign of life); the loop stopped the rig")
+        self.ended = True
+
+
+__all__ = ["NOTICE_ID", "READER", "Recorder"]
