@@ -13,10 +13,12 @@ the cost of the twin itself shows apart from the law and the object glue.
 Then the same test in lockstep through the whole supervisor, as `rig run` runs it: the procedure
 checked and streamed by the front end (this process), the loop in its own process (limits,
 interlocks, publishing), the recorder in its own writing the HDF5 log. ``supervisor_realtime_factor``
-is the run's simulated seconds per wall second, from its start event to its end event as the front
-end receives them (the processes' start and the log's closing are not counted: they are per test,
-not per cycle), on the same single core (the children inherit this process's CPU affinity);
-``supervisor_over_bare`` divides it by ``realtime_factor`` (target >= 0.5).
+is the run's simulated seconds (from its start event to the last row of its log, the recorded tail
+after its end included) per wall second from its start event, as the front end receives it, until
+its log is closed with every row on disk (the processes' start is not counted: a warm-up test runs
+first on the same supervisor). The loop, the recorder and
+the front end are processes of their own, on the machine's cores (the bare loop above is pinned to
+one); ``supervisor_over_bare`` divides it by ``realtime_factor`` (target >= 0.5).
 """
 
 from __future__ import annotations
@@ -122,14 +124,17 @@ def procedure_text(seconds: float) -> str:
     )
 
 
-def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, str]:
-    """(simulated s, wall s, status) of the test run in lockstep through the supervisor, recorded: the
-    run from its start event to its end event (arming, the ramp, the stop), as the front end sees them."""
+def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, float, str]:
+    """(simulated s, wall s of the run, wall s closing its log, status) of the test run in lockstep
+    through the supervisor, recorded.
+
+    One supervisor (its loop's and its recorder's processes) runs a short warm-up test first (their
+    compiled code and lazy imports load), then the test: timed from its start event, as the front end
+    receives it, until its log is closed (every row on disk: the recorder's work is all counted)."""
     import tempfile
     import threading
 
     from rig.procedure import Envelope, check, load
-    from rig.recorder.client import recorder_for
     from rig.session.engine import RunEngine
     from rig.session.jobs import jobs_for
     from rig.stream import Event
@@ -137,14 +142,16 @@ def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, str]:
 
     with tempfile.TemporaryDirectory(prefix="rig-sim-speed-") as tmp:
         work = Path(tmp)
-        (work / "p.toml").write_text(procedure_text(seconds))
-        target = load(work / "p.toml", cfg)
-        (job,) = jobs_for(target, check(target, cfg, Envelope.from_config(cfg)))
+        jobs = []
+        for name, length in (("warm-up", 0.5), ("timed", seconds)):
+            (work / f"{name}.toml").write_text(procedure_text(length))
+            target = load(work / f"{name}.toml", cfg)
+            jobs.extend(jobs_for(target, check(target, cfg, Envelope.from_config(cfg))))
         sup = Supervisor(cfg, "sim")
         seen: dict[str, tuple[float, float]] = {}
         try:
-            sup.open()
-            recorder_for(sup)  # both processes started before anything is timed
+            engine = RunEngine(sup, cfg, out_dir=work, operator="bench", backend_name="sim", source="bench")
+            engine.run_test(jobs[0])
             sub = sup.stream.subscribe("bench", maxsize=1_000_000)
 
             def watch() -> None:
@@ -155,13 +162,18 @@ def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, str]:
 
             t = threading.Thread(target=watch, daemon=True)
             t.start()
-            engine = RunEngine(sup, cfg, out_dir=work, operator="bench", backend_name="sim", source="bench")
-            result = engine.run_test(job)
+            result = engine.run_test(jobs[1])
+            closed = time.perf_counter()
             t.join(10.0)
         finally:
             sup.close()
-        (w0, t0), (w1, t1) = seen["run_start"], seen["run_end"]
-        return t1 - t0, w1 - w0, result.status.value
+        (w0, t0), (w1, _t1) = seen["run_start"], seen["run_end"]
+        from rig.logs import open_log
+
+        assert result.log is not None
+        with open_log(result.log) as log:  # the run and its recorded tail (the depressurisation)
+            t_last = float(log.channels["time"].values[-1])
+        return t_last - t0, w1 - w0, closed - w1, result.status.value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,12 +207,16 @@ def main(argv: list[str] | None = None) -> int:
         "replay_identical": bool(np.array_equal(last_obj, last_node, equal_nan=True)),
         "target": 50,
     }
-    run_supervised(cfg, 0.5)  # the loop's and the recorder's processes load their compiled code
-    sim_s, wall_sup, status = run_supervised(cfg, seconds)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))  # the supervisor's processes on every core
+    sim_s, wall_run, wall_close, status = run_supervised(cfg, seconds)
+    wall_sup = wall_run + wall_close
     sup_rtf = sim_s / wall_sup
     figures.update(
         supervisor_simulated_s=round(sim_s, 3),
         supervisor_wall_s=round(wall_sup, 4),
+        supervisor_run_wall_s=round(wall_run, 4),
+        supervisor_log_close_wall_s=round(wall_close, 4),
         supervisor_status=status,
         supervisor_realtime_factor=round(sup_rtf, 2),
         supervisor_over_bare=round(sup_rtf / rtf, 3),
