@@ -22,7 +22,7 @@ import json
 import os
 import shutil
 import subprocess
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from itertools import count
 from typing import Any
 
@@ -152,6 +152,9 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
         self.bitrate_note = bitrate_rule(self.interface)  # what became of the configured bit rate (at open)
         self.codec = RigCodec(s.io_node_id, s.supervisor_node_id)
         self._io_ids = {self.codec.ids[n]: n for n in IO_MESSAGES}
+        # Called with every frame sent or received (arbitration_id, data, rx=..., timestamp=..., ...):
+        # the supervisor sets it to feed the recorder's bus capture. It must not block.
+        self.frame_tap: Callable[..., None] | None = None
         super().__init__(config, s, lockstep)
 
     @property
@@ -222,6 +225,9 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
             self._fault = f"send failed: {exc}"
             raise TransportError(f"{self._where()}: send failed: {exc}") from exc
         self._tx += 1
+        tap = self.frame_tap
+        if tap is not None:
+            tap(frame.arbitration_id, frame.data, rx=False)
 
     def _heartbeat_frame(self, state: int) -> Frame:
         return self.codec.encode_heartbeat("supervisor", state, self.lockstep, next(self._hb))
@@ -239,6 +245,17 @@ class CanBackend(LinkBackend[can.BusABC, Frame]):
             self._fault = f"receive failed: {exc}"
 
     def _handle(self, msg: can.Message) -> None:
+        tap = self.frame_tap
+        if tap is not None:
+            tap(
+                msg.arbitration_id,
+                msg.data,
+                rx=True,
+                timestamp=msg.timestamp,
+                extended=msg.is_extended_id,
+                error=msg.is_error_frame,
+                remote=msg.is_remote_frame,
+            )
         if msg.is_error_frame:
             self._errors += 1
             self._fault = describe_error_frame(msg)

@@ -32,16 +32,29 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
 from rig.channels import CONTROL_CHANNELS, CONTROL_INDEX, TRUTH_CHANNELS
 from rig.errors import LogError, RigError
+from rig.logs.bus_capture import FORMATS, BusCapture
 from rig.logs.runinfo import RunInfo
 from rig.logs.settings import LoggingSettings
 from rig.logs.writer import LogWriter
 from rig.stream import Event, SampleBlock
 from rig.supervisor.channel_set import ChannelSet
 from rig.supervisor.command_channel import CommandRequest, CommandServer
+from rig.supervisor.frames import (
+    FLAG_ERROR,
+    FLAG_EXTENDED,
+    FLAG_REMOTE,
+    FLAG_RX,
+    FR_DATA,
+    FR_DLC,
+    FR_FLAGS,
+    FR_ID,
+    FR_TIME,
+)
 from rig.supervisor.lifecycle import State
 
 READER = "recorder"
@@ -55,6 +68,22 @@ IN_PROCEDURE = (State.RUNNING.code, State.HOLDING.code)
 N_CONTROL = len(CONTROL_CHANNELS)
 
 
+def message_of(row: np.ndarray) -> can.Message:
+    """A frames-ring row (rig.supervisor.frames) as the python-can message it was."""
+    flags = int(row[FR_FLAGS])
+    n = int(row[FR_DLC])
+    return can.Message(
+        timestamp=float(row[FR_TIME]),
+        arbitration_id=int(row[FR_ID]),
+        is_extended_id=bool(flags & FLAG_EXTENDED),
+        is_error_frame=bool(flags & FLAG_ERROR),
+        is_remote_frame=bool(flags & FLAG_REMOTE),
+        is_rx=bool(flags & FLAG_RX),
+        dlc=n,
+        data=bytes(int(b) for b in row[FR_DATA : FR_DATA + n]),
+    )
+
+
 class _OpenLog:
     """The log being written and the decimation state of its current segment."""
 
@@ -66,6 +95,8 @@ class _OpenLog:
         self.ratio = 1
         self.last_time = 0.0
         self.lost_notified = False
+        self.capture: BusCapture | None = None  # the raw bus traffic beside the log ([logging] bus_capture)
+        self.frames_lost = 0
 
 
 class Recorder:
@@ -82,6 +113,7 @@ class Recorder:
         # from the oldest held: the first log begins with the loop's first row, before this process ran
         self.samples = cs.samples.reader(READER, blocking=lockstep, start="oldest")
         self.events = cs.events.reader(READER, start="oldest")
+        self.frames = cs.frames.reader(READER, start="next") if cs.frames is not None else None
         self.log: _OpenLog | None = None
         self.ended = False
         self._pending_close: tuple[CommandRequest, float] | None = None
@@ -128,7 +160,20 @@ class Recorder:
             self._keep(events, self.events.read_count - len(events), rows, first)
         else:
             self._dispatch(events, rows, first)
-        return bool(events) or rows.shape[0] > 0
+        return bool(events) or rows.shape[0] > 0 or self._read_frames()
+
+    def _read_frames(self) -> bool:
+        """The bus's frames to the open log's capture (dropped when there is none)."""
+        if self.frames is None:
+            return False
+        log = self.log
+        if log is None or log.capture is None:
+            return self.frames.drop() > 0
+        rows, lost = self.frames.read()
+        log.frames_lost += lost
+        for row in rows:
+            log.capture.on_message_received(message_of(row))
+        return rows.shape[0] > 0
 
     def _dispatch(self, events: list[Event], rows: np.ndarray, first: int) -> None:
         """Rows and events into the open log in the loop's order (an event after the rows before it)."""
@@ -244,6 +289,13 @@ class Recorder:
         )
         writer.start()
         self.log = _OpenLog(writer, float(info.rate_Hz))
+        if settings.bus_capture in FORMATS and self.frames is not None:
+            try:
+                self.log.capture = BusCapture.for_log(writer.path, settings.bus_capture)
+            except LogError as exc:
+                writer.submit(Event(0.0, "error", "", f"bus capture not written: {exc}", {}))
+            if self.log.capture is not None:
+                self.frames.drop()  # the capture begins with the log
         self._replay_kept(int(p.get("from_row", 1 << 62)), int(p.get("from_event", 1 << 62)))
 
     def _note(self, p: dict[str, Any]) -> None:
@@ -282,6 +334,9 @@ class Recorder:
         """Close the open log with ``status`` (failed when it was lost); (closed intact, message)."""
         log = self.log
         assert log is not None
+        if log.capture is not None:
+            self._read_frames()
+            self._stop_capture(log)
         self.log = None
         writer = log.writer
         try:
@@ -293,6 +348,27 @@ class Recorder:
                 self.server.reply(NOTICE_ID, False, writer.failure)
             return False, writer.failure
         return True, f"closed: {writer.rows_flushed} rows"
+
+    def _stop_capture(self, log: _OpenLog) -> None:
+        capture, log.capture = log.capture, None
+        assert capture is not None
+        try:
+            capture.stop()
+            error = ""
+        except LogError as exc:
+            error = f"; {exc}"
+        lost = log.frames_lost + capture.dropped
+        log.writer.submit(
+            Event(
+                log.last_time,
+                "info",
+                "",
+                f"bus capture: {capture.written} frames written to {capture.path.name}"
+                + (f", {lost} lost" if lost else "")
+                + error,
+                {"bus_capture": str(capture.path.name), "frames": capture.written, "frames_lost": lost},
+            )
+        )
 
     # -- the peers -------------------------------------------------------------------------------------
     def _loop_gone(self) -> bool:

@@ -16,6 +16,7 @@ from typing import Any
 from rig.supervisor import command_channel, event_ring
 from rig.supervisor.command_channel import CommandChannel
 from rig.supervisor.event_ring import EventRing
+from rig.supervisor.frames import FRAME_WIDTH
 from rig.supervisor.heartbeats import DEFAULT_PARTIES, Heartbeats
 from rig.supervisor.rings import RowRing
 from rig.supervisor.shared import LAYOUT_VERSION, SegmentLayoutError, SegmentNotFoundError, new_base_name
@@ -31,8 +32,9 @@ PARTS = (
     "status",
     "rec-requests",
     "rec-replies",
+    "frames",
 )
-OPTIONAL_PARTS = ("truth", "status", "rec-requests", "rec-replies")
+OPTIONAL_PARTS = ("truth", "status", "rec-requests", "rec-replies", "frames")
 SETPOINT_READER = "cycle"  # the compiled cycle's slot on the setpoint ring
 
 
@@ -59,6 +61,9 @@ class ChannelSetSpec:
     # taken as they are written, so the size costs nothing until a request uses it.
     recorder_capacity: int = 16
     recorder_record_bytes: int = 8 << 20
+    # Raw bus frames (a CAN backend's, both directions) for the recorder's bus capture: 0 = no ring.
+    # 16384 rows hold about 5 s of the rig's traffic (about 3 frames per 1 kHz cycle).
+    frame_capacity: int = 16384
 
 
 class ChannelSet:
@@ -76,6 +81,7 @@ class ChannelSet:
         owner: bool,
         status: RowRing | None = None,
         recorder: CommandChannel | None = None,
+        frames: RowRing | None = None,
     ) -> None:
         self.base = base
         self.samples = samples
@@ -87,6 +93,7 @@ class ChannelSet:
         self.owner = owner
         self.status = status
         self.recorder = recorder
+        self.frames = frames
 
     @classmethod
     def create(cls, spec: ChannelSetSpec) -> ChannelSet:
@@ -124,13 +131,18 @@ class ChannelSet:
                         f"{base}-rec-requests",
                         f"{base}-rec-replies",
                     )
+                    made.append(recorder)
+                frames = None
+                if spec.frame_capacity:
+                    frames = RowRing.create(FRAME_WIDTH, spec.frame_capacity, 2, f"{base}-frames")
+                    made.append(frames)
             except FileExistsError:  # pragma: no cover - a name clash of the random part: try another
                 _discard(made)
                 continue
             except BaseException:
                 _discard(made)
                 raise
-            return cls(base, samples, truth, events, commands, setpoints, heartbeats, True, status, recorder)
+            return cls(base, samples, truth, events, commands, setpoints, heartbeats, True, status, recorder, frames)
         raise FileExistsError("could not find free shared-memory names for a channel set")  # pragma: no cover
 
     @classmethod
@@ -191,11 +203,18 @@ class ChannelSet:
                 except SegmentNotFoundError:
                     if "rec-requests" not in optional:
                         raise
+            frames = None
+            if names.get("frames") is not None:
+                try:
+                    frames = ring("frames")
+                except SegmentNotFoundError:
+                    if "frames" not in optional:
+                        raise
         except BaseException:
             for m in made:
                 m.close()
             raise
-        return cls(base, samples, truth, events, commands, setpoints, heartbeats, False, status, recorder)
+        return cls(base, samples, truth, events, commands, setpoints, heartbeats, False, status, recorder, frames)
 
     def description(self) -> dict[str, Any]:
         """What another process needs to attach: base and every segment's name."""
@@ -210,6 +229,7 @@ class ChannelSet:
             "status": None if self.status is None else self.status.name,
             "rec-requests": None if self.recorder is None else self.recorder.requests.name,
             "rec-replies": None if self.recorder is None else self.recorder.replies.name,
+            "frames": None if self.frames is None else self.frames.name,
         }
         return {"base": self.base, "layout_version": LAYOUT_VERSION, "segments": segs}
 
@@ -226,6 +246,7 @@ class ChannelSet:
             self.heartbeats,
             self.status,
             self.recorder,
+            self.frames,
         ]
         return [p for p in parts if p is not None]
 

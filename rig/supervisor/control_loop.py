@@ -42,6 +42,7 @@ from rig.errors import BackendError, ConfigError, RigError, TransitionError
 from rig.stream import Event
 from rig.supervisor import interlocks
 from rig.supervisor.channel_set import SETPOINT_READER, ChannelSet
+from rig.supervisor.frames import FrameTap
 from rig.supervisor.kernel import apply_transition, commit_row, cycle_step, fill_commands
 from rig.supervisor.lifecycle import (
     OPERATOR_TRIGGERS,
@@ -221,6 +222,12 @@ class ControlLoop:
         self.config = config
         self.backend = backend
         self.cs = channels
+        # A backend with a bus (CAN) hands its raw frames to the recorder's bus capture through the
+        # frames ring; the tap pushes a row and never waits.
+        self._frame_tap: FrameTap | None = None
+        if channels.frames is not None and hasattr(backend, "frame_tap"):
+            self._frame_tap = FrameTap(channels.frames)
+            backend.frame_tap = self._frame_tap
         self.pacing = pacing
         self.settings = settings if settings is not None else supervisor_settings(config)
         self.timing_limits = timing_limits
