@@ -240,13 +240,23 @@ BUILTIN_BACKENDS: dict[str, str] = {
 }
 
 
+ENV_BACKENDS = "RIG_BACKENDS"  # "name=module:callable[;name=module:callable...]": backends not installed
+
+
 def _registry() -> dict[str, str]:
-    """Every backend by name: the built-in table, overridden and extended by installed entry points."""
+    """Every backend by name: the built-in table, overridden and extended by installed entry points,
+    then by $RIG_BACKENDS (a site's own driver, or a test's, without packaging it; the loop's process
+    inherits the variable, so it finds the same backends as the front end)."""
+    import os
     from importlib.metadata import entry_points
 
     table = dict(BUILTIN_BACKENDS)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         table[ep.name] = ep.value
+    for item in os.environ.get(ENV_BACKENDS, "").split(";"):
+        name, sep, target = item.strip().partition("=")
+        if sep and name.strip() and ":" in target:
+            table[name.strip()] = target.strip()
     return table
 
 

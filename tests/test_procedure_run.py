@@ -105,7 +105,8 @@ def test_trip_stops_the_campaign_with_exit_3(tmp_path: Path, capsys: pytest.Capt
 
 
 class FailingBackend(Backend):
-    """A link that dies after a few hundred cycles."""
+    """A link that dies a few hundred cycles after arming (found by name in the loop's process, which
+    may cycle for a while before the run: only armed cycles count)."""
 
     name = "failing"
 
@@ -114,6 +115,7 @@ class FailingBackend(Backend):
 
         self.sim = SimBackend(config)
         self.reads = 0
+        self.armed = False
 
     def open(self) -> None:
         self.sim.open()
@@ -122,7 +124,7 @@ class FailingBackend(Backend):
         self.sim.close()
 
     def read(self) -> Sample:
-        self.reads += 1
+        self.reads += self.armed
         if self.reads > 600:
             raise BackendError("failing backend: link lost (test)")
         return self.sim.read()
@@ -131,6 +133,7 @@ class FailingBackend(Backend):
         self.sim.write(command)
 
     def arm(self) -> None:
+        self.armed = True
         self.sim.arm()
 
     def disarm(self) -> None:
@@ -144,6 +147,10 @@ def test_backend_error_exits_5_with_the_log_closed(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setitem(BACKENDS, "failing", f"{__name__}:FailingBackend")
+    # the loop's process finds it as a site's own backend (rig.backend.ENV_BACKENDS)
+    monkeypatch.setenv("RIG_BACKENDS", f"failing={__name__}:FailingBackend")
+    here = str(Path(__file__).resolve().parent)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH", "")) if p))
     proc = short(tmp_path, "p", hold=5.0)
     out = tmp_path / "out"
     assert run_rig(str(proc), "--out", str(out), "--backend", "failing") == EXIT_BACKEND

@@ -15,10 +15,12 @@ recorder's heartbeat during a recorded run, stops the rig too.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import weakref
@@ -242,16 +244,24 @@ class RecorderClient:
         (rows, events) on go into it. LogError if it cannot."""
         self._lost = None
         self._on_lost = on_lost
-        payload = {
-            "path": str(path),
-            "info": asdict(info),
-            "settings": asdict(settings),
-            "has_truth": has_truth,
-            "overwrite": overwrite,
-            "from_row": int(start[0]),
-            "from_event": int(start[1]),
-        }
-        self._request("open", payload)
+        # The provenance (configuration and procedure texts, up to rig.inputs.MAX_FILE_BYTES each) goes
+        # in a private temporary file the recorder reads and removes, not through the request ring.
+        fd, info_file = tempfile.mkstemp(prefix="rig-log-open-", suffix=".json")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump({"info": asdict(info), "settings": asdict(settings)}, f)
+            payload = {
+                "path": str(path),
+                "info_file": info_file,
+                "has_truth": has_truth,
+                "overwrite": overwrite,
+                "from_row": int(start[0]),
+                "from_event": int(start[1]),
+            }
+            self._request("open", payload)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(info_file)  # read by now (or never to be): the recorder removes it too
         self._open = True
 
     def note(self, kind: str, message: str, data: dict[str, Any]) -> None:

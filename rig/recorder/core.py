@@ -7,10 +7,11 @@ make a cycle late.
 
 Requests (JSON payloads) and what the recorder does:
 
-  open   {path, info, settings, has_truth, overwrite,  create the log; rows from ``from_row`` and events
-          from_row, from_event}                        from ``from_event`` on go into it (those read before
-                                                       the open were kept), decimated per segment's
-                                                       acquisition rate
+  open   {path, info_file, has_truth, overwrite,       create the log (its provenance and logging settings
+          from_row, from_event}                        in ``info_file``, JSON, removed once read); rows
+                                                       from ``from_row`` and events from ``from_event``
+                                                       on go into it (those read before the open were
+                                                       kept), decimated per segment's acquisition rate
   note   {kind, message, data}                         an event of the front end's own, at the latest row
   close  {status, reason, result, through_rows,        read the rings up to the counts the front end had
           through_events}                              read, write the result event, close the log
@@ -26,6 +27,7 @@ If the front end goes silent (killed) the recorder reads on until the loop has s
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections import deque
@@ -173,7 +175,7 @@ class Recorder:
         log.frames_lost += lost
         for row in rows:
             log.capture.on_message_received(message_of(row))
-        return rows.shape[0] > 0
+        return bool(rows.shape[0] > 0)
 
     def _dispatch(self, events: list[Event], rows: np.ndarray, first: int) -> None:
         """Rows and events into the open log in the loop's order (an event after the rows before it)."""
@@ -277,8 +279,13 @@ class Recorder:
     def _open(self, p: dict[str, Any]) -> None:
         if self.log is not None:
             raise LogError(f"{p.get('path')}: the recorder already writes {self.log.writer.path}")
-        info = RunInfo(**dict(p["info"]))
-        settings = LoggingSettings(**dict(p.get("settings") or {}))
+        info_file = Path(str(p["info_file"]))
+        try:
+            spec = json.loads(info_file.read_text(encoding="utf-8"))
+        finally:
+            info_file.unlink(missing_ok=True)
+        info = RunInfo(**dict(spec["info"]))
+        settings = LoggingSettings(**dict(spec.get("settings") or {}))
         writer = LogWriter(
             Path(str(p["path"])),
             info,

@@ -56,11 +56,10 @@ class ChannelSetSpec:
     parties: tuple[str, ...] = DEFAULT_PARTIES
     status_width: int = 0  # 0: no status ring (the loop's latest state, counters and limit counts)
     recorder_channel: bool = False  # a second command channel: front end -> recorder
-    # A log's open request carries its provenance: the configuration and procedure texts (each at most
-    # rig.inputs.MAX_FILE_BYTES) and the parsed configuration, as JSON. The pages of /dev/shm are only
-    # taken as they are written, so the size costs nothing until a request uses it.
+    # Requests to the recorder are small (a log's provenance travels in a file the request names);
+    # the largest is a close with its acceptance verdicts, some 300 B per segment.
     recorder_capacity: int = 16
-    recorder_record_bytes: int = 8 << 20
+    recorder_record_bytes: int = 256 << 10
     # Raw bus frames (a CAN backend's, both directions) for the recorder's bus capture: 0 = no ring.
     # 16384 rows hold about 5 s of the rig's traffic (about 3 frames per 1 kHz cycle).
     frame_capacity: int = 16384

@@ -410,7 +410,12 @@ class ControlLoop:
         w = self._w
         self._safe_outputs()
         xc = float(w[W_XC]) if math.isfinite(w[W_XC]) else 0.0
-        for action in (lambda: self.backend.write(Command(self.cycle, 0.0, False, xc)), self.backend.disarm):
+
+        def write_safe() -> None:
+            self.backend.write(Command(self.cycle, 0.0, False, xc))
+
+        actions: tuple[Callable[[], None], ...] = (write_safe, self.backend.disarm)
+        for action in actions:
             try:
                 action()
             except Exception:  # noqa: BLE001 - the link may be what failed; keep making safe

@@ -390,7 +390,8 @@ class Supervisor:
         n = ring.written
         if n <= 0:
             return None
-        return ring.data[(n - 1) % ring.capacity].copy()
+        row: np.ndarray = ring.data[(n - 1) % ring.capacity].copy()
+        return row
 
     @property
     def state(self) -> State:
@@ -588,7 +589,8 @@ class Supervisor:
             return None
         loop = self._loop
         if loop is not None and loop.failure is not None:  # on a thread here: the very exception
-            return loop.failure
+            failure: BaseException = loop.failure
+            return failure
         if err.data.get("backend"):
             return BackendError(str(err.data.get("error", err.message)))
         return RigError(str(err.message))
@@ -596,9 +598,7 @@ class Supervisor:
     def _check_alive(self) -> None:
         """RigError if the loop is gone (and why); BackendError if its process could not start (exit 2:
         the backend could not be opened, or the spec was refused)."""
-        if self._loop_dead:
-            raise RigError(f"the control loop is gone: {self._loop_dead}")
-        why = self._loop_gone()
+        why = self._loop_dead or self._loop_gone()
         if why:
             self._lost_loop(why)
             if self._proc is not None and self._proc.returncode == LOOP_CANNOT_START:
@@ -667,7 +667,8 @@ class Supervisor:
             f: Future[str] = Future()
             f.set_exception(RigError(f"the control loop is gone: {self._loop_dead}"))
             return f
-        return self._client.send(command, payload)
+        sent: Future[str] = self._client.send(command, payload)
+        return sent
 
     def _wait_future(self, fut: Future[str], timeout_s: float | None = None) -> str:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s

@@ -29,7 +29,7 @@ def heartbeat_beat(hb: np.ndarray, party: int, now_ns: int) -> int:
     n = hb[b + P_COUNT] + 1
     hb[b + P_COUNT] = n
     hb[b + P_LAST_NS] = now_ns
-    return n
+    return int(n)
 
 
 class Heartbeats:

@@ -124,14 +124,14 @@ def most_severe(firings: Sequence[Firing]) -> Firing | None:
     return best
 
 
-class _NoFirings(list):
+class _NoFirings(list[Firing]):
     """The one empty list :meth:`LimitChecker.check` returns when nothing fires (no list made per
     cycle); shared, so it refuses to be changed."""
 
     def _refuse(self, *args: Any, **kwargs: Any) -> None:
         raise TypeError("LimitChecker.check's shared empty result cannot be changed; copy it first")
 
-    append = extend = insert = remove = pop = clear = sort = reverse = _refuse
+    append = extend = insert = remove = pop = clear = sort = reverse = _refuse  # type: ignore[assignment]
     __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse  # type: ignore[assignment]
 
 
@@ -263,8 +263,8 @@ class LimitChecker:
     def check_code(self, row: np.ndarray, state_code: int, status: int = 0) -> int:
         """The kernel alone: check this cycle's ``row`` (float64, CONTROL_CHANNELS order) in the state
         of code ``state_code``; returns how many fired, their indices in ``fired[:n]``."""
-        return self.kernel(
-            row, state_code, status, self.ipar, self.fpar, self.istate, self.fstate, self.buf, self.fired
+        return int(
+            self.kernel(row, state_code, status, self.ipar, self.fpar, self.istate, self.fstate, self.buf, self.fired)
         )
 
     def check(self, row: np.ndarray, state: State, status: int = 0) -> list[Firing]:

@@ -32,4 +32,5 @@ def latest(data: np.ndarray, header_written: int) -> np.ndarray | None:
     """The newest status row of a status ring (its data view and write count), or None before any."""
     if header_written <= 0:
         return None
-    return data[(header_written - 1) % data.shape[0]].copy()
+    row: np.ndarray = data[(header_written - 1) % data.shape[0]].copy()
+    return row
