@@ -104,10 +104,13 @@ class SupervisorSettings:
     )
     loop_timeout_s: float = q(
         "s",
-        "The front end counts the loop process as dead when its heartbeat is older than this",
+        "The front end counts the loop process as hung when its heartbeat is older than this (a loop "
+        "process that exits is seen at once; on hardware the I/O node's watchdog has dropped the "
+        "solenoid long before): 2 s, since a loaded machine can keep a process off the CPU for a "
+        "good part of a second",
         0.05,
         60.0,
-        default=0.5,
+        default=2.0,
     )
     trip_tail_s: float = q(
         "s",
