@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from rig.errors import LogError, RigError, TransitionError
 from rig.stream import Event
 from rig.supervisor.command_channel import CommandReply
+from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.shared import pid_alive
 
 if TYPE_CHECKING:
@@ -58,9 +59,9 @@ class RecorderClient:
         self._cs = cs
         self._client = cs.recorder.client()
         self._client.on_notice = self._notice
-        self._grace_s = supervisor.settings.recorder_grace_s
+        self._grace_s = silence_allowed_s(supervisor.settings.recorder_grace_s, supervisor.pacing)
         self._lockstep = supervisor.pacing == "lockstep"
-        self._front_grace_s = supervisor.settings.front_end_grace_s
+        self._front_grace_s = silence_allowed_s(supervisor.settings.front_end_grace_s, supervisor.pacing)
         self._proc: subprocess.Popen[bytes] | None = None
         self._thread: threading.Thread | None = None
         self.thread_error: BaseException | None = None

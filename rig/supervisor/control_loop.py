@@ -43,6 +43,7 @@ from rig.stream import Event
 from rig.supervisor import interlocks
 from rig.supervisor.channel_set import SETPOINT_READER, ChannelSet
 from rig.supervisor.frames import FrameTap
+from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.kernel import apply_transition, commit_row, cycle_step, fill_commands
 from rig.supervisor.lifecycle import (
     OPERATOR_TRIGGERS,
@@ -293,7 +294,9 @@ class ControlLoop:
         self._end_after_shutdown = True
         self._autorun_reason = "armed with a procedure waiting"
         self._last_beat_ns = 0
-        self._stale_ns = int(self.settings.recorder_grace_s * 1e9)
+        self._recorder_grace_s = silence_allowed_s(self.settings.recorder_grace_s, self.pacing)
+        self._front_grace_s = silence_allowed_s(self.settings.front_end_grace_s, self.pacing)
+        self._stale_ns = int(self._recorder_grace_s * 1e9)
 
     # -- state ------------------------------------------------------------------------------------
     @property
@@ -599,9 +602,9 @@ class ControlLoop:
         hb = self._hb
         if not self._front_seen:
             self._front_seen = hb.pid("front") > 0
-        elif not hb.alive("front", self.settings.front_end_grace_s) and not hb.left("front"):
+        elif not hb.alive("front", self._front_grace_s) and not hb.left("front"):
             self._front_lost()
-        if self._recorded and self._run is not None and not hb.alive("recorder", self.settings.recorder_grace_s):
+        if self._recorded and self._run is not None and not hb.alive("recorder", self._recorder_grace_s):
             self._recorded = False
             self._event("error", "the recorder is silent: the run's log is lost; stopping the rig", {})
             if self.lifecycle.can("stop"):

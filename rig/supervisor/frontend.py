@@ -42,6 +42,7 @@ from rig.errors import BackendError, ProcedureError, RigError, TransitionError
 from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 from rig.stream import Event, SampleBlock, Stream
 from rig.supervisor.channel_set import ChannelSet, ChannelSetSpec
+from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
 from rig.supervisor.limits import DetectorSpec, Firing
 from rig.supervisor.outputs import SP_WIDTH
@@ -620,7 +621,10 @@ class Supervisor:
             cs = self._cs
             if cs is not None and self._latest_status() is not None:
                 age = cs.heartbeats.age_s("loop")
-                if age > max(self.settings.loop_timeout_s, 0.05) and not self._waiting_ok():
+                if (
+                    age > silence_allowed_s(max(self.settings.loop_timeout_s, 0.05), self.pacing)
+                    and not self._waiting_ok()
+                ):
                     return f"the loop process is silent ({age:.2f} s without a heartbeat)"
             return ""
         if self._loop_thread is not None and not self._loop_thread.is_alive() and not self._closed:

@@ -32,6 +32,18 @@ def heartbeat_beat(hb: np.ndarray, party: int, now_ns: int) -> int:
     return int(n)
 
 
+LOCKSTEP_SILENCE_S = 30.0  # a peer's silence that counts as a hang when the loop runs in lockstep
+
+
+def silence_allowed_s(grace_s: float, pacing: str) -> float:
+    """How long a peer (loop, front end, recorder) may be silent before it counts as hung: its
+    configured grace when the loop is paced to the wall clock (the rig moves on regardless), and at
+    least LOCKSTEP_SILENCE_S in lockstep, where the plant waits for every cycle, so nothing physical
+    moves while a peer is kept off the CPU (compiling its kernels, on a loaded machine). A peer whose
+    process has ended is seen at once either way."""
+    return grace_s if pacing == "paced" else max(grace_s, LOCKSTEP_SILENCE_S)
+
+
 class Heartbeats:
     """The heartbeat block: fixed party names, chosen at creation."""
 
