@@ -207,7 +207,7 @@ def test_illegal_operator_commands_are_refused_with_a_clear_error(config):
     assert len(refused) == 4
 
 
-def test_hold_freezes_and_resume_continues(config):
+def test_hold_halts_the_procedure_smoothly_and_resume_continues(config):
     sup, _, sub = make(config)
     arm(sup)
     proc = [Ramp(force_N=10_000.0, duration_s=0.2, position_m=0.005), Hold(duration_s=0.1)]
@@ -225,9 +225,15 @@ def test_hold_freezes_and_resume_continues(config):
     rows, _, events = collect(sub)
     held = rows[rows[:, C["state"]] == State.HOLDING.code]
     assert len(held) == 1 + 400  # the cycle that took the hold, then 400 more
-    assert np.ptp(held[:, C["force_command"]]) == 0 and np.ptp(held[:, C["position_command"]]) == 0
-    running = rows[rows[:, C["state"]] == State.RUNNING.code]
-    assert len(running) == 300  # exactly the procedure's 0.3 s: holding did not consume it
+    settled = held[100:]  # the ramp has come to a halt: the commands stay where it halted
+    assert np.ptp(settled[:, C["force_command"]]) == 0 and np.ptp(settled[:, C["position_command"]]) == 0
+    assert 0.0 < settled[0, C["position_command"]] < 0.005
+    # halted and restarted without a step: the setpoint never moves faster than the ramp itself
+    xc = rows[:, C["position_command"]]
+    assert np.max(np.abs(np.diff(xc))) * 1000.0 <= (0.005 - xc[0]) / 0.2 * (1 + 1e-9)
+    # every row of the procedure was applied, once: the segments ended with all their cycles
+    ends = [e.data for e in events if e.kind == "segment_end"]
+    assert [(d["cycles"], d["completed"]) for d in ends] == [(200, True), (100, True)]
     assert [e.data["status"] for e in events if e.kind == "run_end"] == ["completed"]
 
 

@@ -98,6 +98,13 @@ class DrivingActuator:
     stroke_half_m: float = q("m", "Driving actuator hard stops at +/- this position", **POS, hi=10.0)
     position_gain_1_m: float = q("1/m", "Position controller proportional gain (valve per metre)", **POS, hi=1e5)
     velocity_feedforward_s_m: float = q("s/m", "Position controller velocity feedforward", 0.0, 1e3)
+    max_acceleration_m_s2: float = q(
+        "m/s^2",
+        "Commanded acceleration a hold's or a resume's taper of the disturbance stays within",
+        **POS,
+        hi=1e3,
+        default=10.0,
+    )
 
 
 @dataclass(frozen=True)

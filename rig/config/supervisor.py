@@ -61,6 +61,14 @@ class SupervisorSettings:
     hold_timeout_s: float = q(
         "s", "A hold longer than this stops the run (0: wait for the operator)", 0.0, DAY_S, default=0.0
     )
+    hold_escalation_s: float = q(
+        "s",
+        "A hold made by a limit whose action is hold becomes a stop when the limit's condition still holds "
+        "this long after the hold's taper has ended",
+        0.0,
+        DAY_S,
+        default=1.0,
+    )
     block_rows: int = q("rows", "Rows per sample block published on the stream", 1, 10_000, default=50)
     realtime_priority: int = q("", "SCHED_FIFO priority of a paced loop (0: do not ask)", 0, 99, default=80)
     lock_memory: bool = q("", "mlockall() a paced loop's memory where allowed", default=True)

@@ -147,6 +147,30 @@ def table_of(seg: Segment) -> dict[str, Any]:
         return {}
 
 
+def setpoint_parts_of(
+    seg: Segment, t_s: np.ndarray, start: Setpoint
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean force, moving force, mean position and moving position at ``t_s``: what a hold keeps
+    (the means) and what it tapers out (the moving parts, an oscillation or a sweep). A segment
+    without ``setpoint_parts`` has no moving part: a hold slows it to a halt and keeps it there."""
+    parts = getattr(seg, "setpoint_parts", None)
+    if callable(parts):
+        fm, fo, xm, xo = parts(t_s, start)
+        return fm, fo, xm, xo
+    f, x = seg.setpoints(t_s, start)
+    zero = np.zeros_like(np.asarray(t_s, dtype=float))
+    return f, zero, x, zero
+
+
+def own_taper_s_of(seg: Segment) -> float:
+    """The segment's own taper of its moving part (s; the longer of its taper in and out), 0 when it
+    says none. A hold tapers over at least this long."""
+    taper = getattr(seg, "taper_s", None)
+    if isinstance(taper, int | float) and not isinstance(taper, bool) and math.isfinite(taper) and taper > 0:
+        return float(taper)
+    return 0.0
+
+
 @dataclass(frozen=True, slots=True)
 class SegmentResult:
     """What the supervisor reports back to a generator procedure when a segment ends."""

@@ -32,19 +32,22 @@ STANDARD_GRAVITY_M_S2 = 9.80665
 Fail = Callable[[str, object, str], ProcedureError]
 
 
-def raised_cosine_taper(t_s: np.ndarray, duration_s: float, taper_s: float) -> np.ndarray:
-    """Envelope 0 -> 1 over ``taper_s`` at the start and 1 -> 0 over ``taper_s`` at the end.
+def raised_cosine_taper(t_s: np.ndarray, duration_s: float, taper_s: float, fall_s: float | None = None) -> np.ndarray:
+    """Envelope 0 -> 1 over ``taper_s`` at the start and 1 -> 0 over ``fall_s`` (default ``taper_s``)
+    at the end.
 
     Raised cosine, so amplitude and its slope are continuous: the driving actuator starts and
     stops without a velocity step.
     """
     w = np.ones_like(t_s, dtype=float)
-    if taper_s <= 0.0:
-        return w
-    rise = t_s < taper_s
-    w[rise] = 0.5 * (1.0 - np.cos(np.pi * t_s[rise] / taper_s))
-    fall = t_s > duration_s - taper_s
-    w[fall] = np.minimum(w[fall], 0.5 * (1.0 - np.cos(np.pi * np.clip(duration_s - t_s[fall], 0.0, None) / taper_s)))
+    fall_s = taper_s if fall_s is None else fall_s
+    if taper_s > 0.0:
+        rise = t_s < taper_s
+        w[rise] = 0.5 * (1.0 - np.cos(np.pi * t_s[rise] / taper_s))
+    if fall_s > 0.0:
+        fall = t_s > duration_s - fall_s
+        ramp = 0.5 * (1.0 - np.cos(np.pi * np.clip(duration_s - t_s[fall], 0.0, None) / fall_s))
+        w[fall] = np.minimum(w[fall], ramp)
     return w
 
 
@@ -95,9 +98,21 @@ class SegmentBase(ABC):
         """Highest frequency in the commands (0 for ramps and holds)."""
         return 0.0
 
+    @property
+    def taper_s(self) -> float:
+        """The segment's own taper of its moving part, s (0: none); a hold tapers over at least this."""
+        return 0.0
+
     @abstractmethod
     def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
         """Force command (N) and position setpoint (m) at t_s seconds into the segment."""
+
+    def setpoint_parts(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Mean force, moving force (N), mean position, moving position (m): a hold tapers the
+        moving parts out and keeps the means. Kinds without an oscillation have no moving part."""
+        f, x = self.setpoints(t_s, start)
+        zero = np.zeros_like(np.asarray(f, dtype=float))
+        return f, zero, x, zero
 
     def to_table(self) -> dict[str, Any]:
         """The segment as a TOML table (kind first, defaults left out): what a file would say."""
@@ -227,11 +242,20 @@ class SineDisturbance(SegmentBase):
     def max_frequency_Hz(self) -> float:
         return self.frequency_Hz
 
-    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def taper_s(self) -> float:
+        return self.taper_cycles / self.frequency_Hz
+
+    def setpoint_parts(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
-        w = raised_cosine_taper(t, self.duration_s, self.taper_cycles / self.frequency_Hz)
-        x = start.position_m + self.amplitude_m * w * np.sin(2.0 * np.pi * self.frequency_Hz * t)
-        return np.full_like(t, start.force_N), x
+        w = raised_cosine_taper(t, self.duration_s, self.taper_s)
+        moving = self.amplitude_m * w * np.sin(2.0 * np.pi * self.frequency_Hz * t)
+        zero = np.zeros_like(t)
+        return np.full_like(t, start.force_N), zero, np.full_like(t, start.position_m), moving
+
+    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+        fm, _, xm, xo = self.setpoint_parts(t_s, start)
+        return fm, xm + xo
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -263,12 +287,21 @@ class SineForce(SegmentBase):
     def max_frequency_Hz(self) -> float:
         return self.frequency_Hz
 
-    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def taper_s(self) -> float:
+        return self.taper_cycles / self.frequency_Hz
+
+    def setpoint_parts(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
         mean = start.force_N if self.mean_N is None else self.mean_N
-        w = raised_cosine_taper(t, self.duration_s, self.taper_cycles / self.frequency_Hz)
-        force = mean + self.amplitude_N * w * np.sin(2.0 * np.pi * self.frequency_Hz * t)
-        return force, np.full_like(t, start.position_m)
+        w = raised_cosine_taper(t, self.duration_s, self.taper_s)
+        moving = self.amplitude_N * w * np.sin(2.0 * np.pi * self.frequency_Hz * t)
+        zero = np.zeros_like(t)
+        return np.full_like(t, mean), moving, np.full_like(t, start.position_m), zero
+
+    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+        fm, fo, xm, _ = self.setpoint_parts(t_s, start)
+        return fm + fo, xm
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -297,6 +330,13 @@ class Sweep(SegmentBase):
     duration_s: float | None = spec(
         "s", "swept: time of the chirp (stepped: set by the steps)", 0.0, lo_open=True, default=None
     )
+    taper_cycles: float | None = spec(
+        "",
+        "swept: cycles of raised-cosine taper in (at the start frequency) and out (at the stop frequency), "
+        "so the chirp starts and ends at the mean with no step (default 1)",
+        0.0,
+        default=None,
+    )
 
     def _derive(self, failure: Fail) -> None:  # noqa: B027 - optional hook, most kinds derive nothing
         if self.start_frequency_Hz == self.stop_frequency_Hz:
@@ -311,7 +351,19 @@ class Sweep(SegmentBase):
                     raise failure(key, getattr(self, key), "only for mode = 'stepped'")
             if self.duration_s is None:
                 raise failure("duration_s", schema.MISSING_VALUE, "required for mode = 'swept' (s, > 0)")
+            rise, fall = self.sweep_tapers_s()
+            if rise + fall > self.duration_s:
+                raise failure(
+                    "taper_cycles",
+                    self.taper_cycles,
+                    f"the tapers in ({rise:g} s) and out ({fall:g} s) take longer than "
+                    f"duration_s = {self.duration_s:g} s",
+                )
             return
+        if self.taper_cycles is not None:
+            raise failure(
+                "taper_cycles", self.taper_cycles, "only for mode = 'swept' (each step starts and ends at the mean)"
+            )
         if self.duration_s is not None:
             raise failure(
                 "duration_s",
@@ -386,10 +438,30 @@ class Sweep(SegmentBase):
         phase = 2.0 * np.pi * f[i] * (t - bounds[i])
         return phase
 
-    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+    def sweep_tapers_s(self) -> tuple[float, float]:
+        """swept: the taper in (taper_cycles at the start frequency) and out (at the stop frequency), s;
+        stepped: none."""
+        if self.mode != "swept":
+            return 0.0, 0.0
+        n = 1.0 if self.taper_cycles is None else float(self.taper_cycles)
+        return n / self.start_frequency_Hz, n / self.stop_frequency_Hz
+
+    @property
+    def taper_s(self) -> float:
+        return max(self.sweep_tapers_s())
+
+    def setpoint_parts(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
         mean = start.force_N if self.mean_N is None else self.mean_N
-        return mean + self.amplitude_N * np.sin(self.phase_rad(t)), np.full_like(t, start.position_m)
+        moving = self.amplitude_N * np.sin(self.phase_rad(t))
+        if self.mode == "swept":
+            rise, fall = self.sweep_tapers_s()
+            moving = moving * raised_cosine_taper(t, float(self.duration_s), rise, fall)  # type: ignore[arg-type]
+        return np.full_like(t, mean), moving, np.full_like(t, start.position_m), np.zeros_like(t)
+
+    def setpoints(self, t_s: np.ndarray, start: Setpoint) -> tuple[np.ndarray, np.ndarray]:
+        fm, fo, xm, _ = self.setpoint_parts(t_s, start)
+        return fm + fo, xm
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -122,6 +122,7 @@ from rig.supervisor.outputs import (
     W_SOL,
     W_STATE,
     W_T,
+    W_TAPER_END_T,
     W_VALVE,
     W_WAIT_SP,
     W_XC,
@@ -270,6 +271,7 @@ class ControlLoop:
         self._status_writer = self._status_ring.writer() if self._status_ring is not None else None
         self._status = np.zeros(status_width(len(specs)))
         self._has_trip_limits = any(d.action == "trip" for d in self.limits.detectors)
+        self._held_by: str | None = None  # the hold-action limit a hold in progress came from
         self.cycle = 0
         self.time_s = 0.0
         self._w[W_COMP] = 1.0 if config.speed_compensation.enabled else 0.0
@@ -479,6 +481,9 @@ class ControlLoop:
         firings = self.limits.check(self._control_row, self.lifecycle.state, int(self._meas[M_STATUS]))
         if firings:
             self._act_on_limits(firings)
+            fill_commands(w, row)
+        if self._held_by is not None:
+            self._escalate_hold()
             fill_commands(w, row)
 
         actions = int(w[W_ACTIONS])
@@ -1049,6 +1054,24 @@ class ControlLoop:
         elif worst.action == "hold":
             if state is State.RUNNING:
                 self._fire("hold", worst.message, worst)
+            if self.state is State.HOLDING:
+                self._held_by = worst.name
+
+    def _escalate_hold(self) -> None:
+        """A limit's hold becomes a stop when the limit's condition still holds hold_escalation_s after
+        the hold's taper ended."""
+        end = float(self._w[W_TAPER_END_T])
+        if self.state is not State.HOLDING:
+            self._held_by = None
+            return
+        wait_s = self.settings.hold_escalation_s
+        if not math.isfinite(end) or self.time_s - end < wait_s:
+            return
+        name, self._held_by = self._held_by, None
+        if name is not None and self.limits.violated(name):
+            reason = f"limit {name} still violated {wait_s:g} s after the hold's taper (hold_escalation_s)"
+            self._end_run_as("stopped", reason)
+            self._fire("stop", reason)
 
     def _safe_outputs(self) -> None:
         w = self._w

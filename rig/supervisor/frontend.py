@@ -42,6 +42,7 @@ from rig.errors import BackendError, ProcedureError, RigError, TransitionError
 from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 from rig.stream import Event, SampleBlock, Stream
 from rig.supervisor.channel_set import ChannelSet, ChannelSetSpec
+from rig.supervisor.hold_taper import TaperLimits
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
 from rig.supervisor.limits import DetectorSpec, Firing
 from rig.supervisor.outputs import SP_WIDTH
@@ -771,6 +772,7 @@ class Supervisor:
                 number,
                 on_segment=lambda info: self._tell_segment(run, info),
                 on_error=self._tell_procedure_error,
+                taper_limits=TaperLimits.from_config(self.config),
             )
             self._fill(run)
             run.accepted = self._send("start_run", payload)

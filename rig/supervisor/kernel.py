@@ -29,6 +29,7 @@ from rig.supervisor.outputs import (
     K_DISARM_TIMEOUT_S,
     K_FMAX,
     K_HOLD_TIMEOUT_S,
+    K_PERIOD,
     K_RAMP_STEP,
     K_SAFE_SUPPLY_PA,
     K_SETTLE_S,
@@ -70,18 +71,31 @@ from rig.supervisor.outputs import (
     REQ_WAIT_SETPOINT,
     SP_COMP,
     SP_FC,
+    SP_FC_MOVING,
     SP_FLAGS,
     SP_RUN,
     SP_SEG,
+    SP_TAPER,
     SP_XC,
+    SP_XC_MOVING,
     SPF_END,
     SPF_ERROR,
     SPF_LAST,
+    W_A_FM,
+    W_A_FO,
+    W_A_XM,
+    W_A_XO,
     W_ACTIONS,
     W_AUTORUN,
+    W_B_FM,
+    W_B_FO,
+    W_B_TAPER,
+    W_B_XM,
+    W_B_XO,
     W_COMP,
     W_FC,
     W_FORCE,
+    W_HAVE_ROW,
     W_LATENESS,
     W_NLOG,
     W_PERIOD,
@@ -102,7 +116,13 @@ from rig.supervisor.outputs import (
     W_STATE,
     W_STATE_T,
     W_T,
+    W_TAPER_END_T,
     W_TARGET,
+    W_TDIR,
+    W_TG,
+    W_TS,
+    W_TT,
+    W_U,
     W_VALVE,
     W_WAIT_SP,
     W_XC,
@@ -119,6 +139,7 @@ T_COMPLETE, T_STOPPED, T_TRIP = TRIGGER_CODE["complete"], TRIGGER_CODE["stopped"
 # entry action bits
 A_SAFE, A_ENERGISE, A_ZERO = EntryAction.SAFE_OUTPUTS.bit, EntryAction.ENERGISE.bit, EntryAction.ZERO_FORCE.bit
 A_RAMP_IN, A_BEGIN_STOP = EntryAction.RAMP_IN.bit, EntryAction.BEGIN_STOP.bit
+A_TAPER_OUT, A_TAPER_IN = EntryAction.TAPER_OUT.bit, EntryAction.TAPER_IN.bit
 A_IO = EntryAction.ARM_BACKEND.bit | EntryAction.DISARM_BACKEND.bit
 # row columns
 _C = CONTROL_INDEX
@@ -185,6 +206,15 @@ def apply_transition(
         w[W_SP_END] = 0.0
         w[W_STARVED] = 0.0
         w[W_RUN_CYCLES] = 0.0
+        w[W_HAVE_ROW] = 0.0
+        w[W_TG] = 1.0
+        w[W_TDIR] = 0.0
+        w[W_U] = 1.0
+        w[W_TAPER_END_T] = math.nan
+    if acts & A_TAPER_OUT:
+        start_taper(w, -1.0)
+    if acts & A_TAPER_IN:
+        start_taper(w, 1.0)
     if acts & A_BEGIN_STOP:
         w[W_RAMP_IN] = 0.0
         if w[W_SOL] > 0.0 and old != S_ARMING:
@@ -223,6 +253,87 @@ def _fire(
 
 
 @njit(cache=True)
+def start_taper(w: np.ndarray, direction: float) -> None:
+    """Begin tapering the moving part of the setpoints out (-1, a hold) or in (+1, a resume) over the
+    running segment's hold taper, starting from the gain it has now: a hold during a resume's taper
+    turns back from where it is, so the gain stays continuous."""
+    duration = w[W_B_TAPER]
+    g = min(1.0, max(0.0, w[W_TG]))
+    w[W_TAPER_END_T] = math.nan
+    if not duration > 0.0:  # nothing moves in this segment: the change is at once
+        w[W_TG] = 1.0 if direction > 0.0 else 0.0
+        w[W_TDIR] = 0.0
+        if direction < 0.0:
+            w[W_TAPER_END_T] = w[W_T]
+        return
+    # out: g = cos^2(pi s / 2T); in: g = sin^2(pi s / 2T)
+    root = math.sqrt(g)
+    s = math.asin(root) if direction > 0.0 else math.acos(root)
+    w[W_TS] = s * 2.0 * duration / math.pi
+    w[W_TT] = duration
+    w[W_TDIR] = direction
+
+
+@njit(cache=True)
+def _taper_step(w: np.ndarray, k: np.ndarray) -> None:
+    """One period of the taper in progress: the raised-cosine gain (rows read per cycle, and the
+    factor on the moving part) for this cycle."""
+    d = w[W_TDIR]
+    if d == 0.0:
+        return
+    s = w[W_TS] + k[K_PERIOD]
+    w[W_TS] = s
+    duration = w[W_TT]
+    if s >= duration:
+        w[W_TG] = 1.0 if d > 0.0 else 0.0
+        w[W_TDIR] = 0.0
+        if d < 0.0:
+            w[W_TAPER_END_T] = w[W_T]
+        return
+    c = math.cos(0.5 * math.pi * s / duration)
+    w[W_TG] = 1.0 - c * c if d > 0.0 else c * c
+
+
+@njit(cache=True)
+def _take_row(w: np.ndarray, row: np.ndarray) -> None:
+    """The row just read becomes the newer of the two the cycle reads between."""
+    if w[W_HAVE_ROW] > 0.0:
+        w[W_A_FM] = w[W_B_FM]
+        w[W_A_FO] = w[W_B_FO]
+        w[W_A_XM] = w[W_B_XM]
+        w[W_A_XO] = w[W_B_XO]
+    w[W_B_FM] = row[SP_FC]
+    w[W_B_FO] = row[SP_FC_MOVING]
+    w[W_B_XM] = row[SP_XC]
+    w[W_B_XO] = row[SP_XC_MOVING]
+    taper = row[SP_TAPER]
+    w[W_B_TAPER] = taper if taper > 0.0 else 0.0
+    if w[W_HAVE_ROW] == 0.0:
+        w[W_A_FM] = w[W_B_FM]
+        w[W_A_FO] = w[W_B_FO]
+        w[W_A_XM] = w[W_B_XM]
+        w[W_A_XO] = w[W_B_XO]
+        w[W_HAVE_ROW] = 1.0
+
+
+@njit(cache=True)
+def _apply_setpoint(w: np.ndarray, k: np.ndarray) -> None:
+    """This cycle's procedure setpoint: the mean read between the last two rows, plus the moving
+    part scaled by the taper gain."""
+    if w[W_HAVE_ROW] == 0.0:
+        return
+    u = w[W_U]
+    g = w[W_TG]
+    fm = w[W_A_FM] + u * (w[W_B_FM] - w[W_A_FM])
+    fo = w[W_A_FO] + u * (w[W_B_FO] - w[W_A_FO])
+    xm = w[W_A_XM] + u * (w[W_B_XM] - w[W_A_XM])
+    xo = w[W_A_XO] + u * (w[W_B_XO] - w[W_A_XO])
+    fmax = k[K_FMAX]
+    w[W_TARGET] = max(-fmax, min(fmax, fm + g * fo))
+    w[W_XC] = xm + g * xo
+
+
+@njit(cache=True)
 def _segment_done(w: np.ndarray, log: np.ndarray) -> None:
     """Record the running segment's figures (index, cycles, rms and max force error)."""
     if w[W_SEG] < 0.0:
@@ -231,6 +342,78 @@ def _segment_done(w: np.ndarray, log: np.ndarray) -> None:
     rms = math.sqrt(w[W_SEG_SQ] / n) if n > 0.0 else math.nan
     mx = w[W_SEG_MAX] if n > 0.0 else math.nan
     _log(log, w, LOG_SEGMENT, w[W_SEG], w[W_SEG_K], rms, mx)
+
+
+@njit(cache=True)
+def _read_setpoints(
+    w: np.ndarray,
+    k: np.ndarray,
+    law_z: np.ndarray,
+    trans: np.ndarray,
+    entry: np.ndarray,
+    log: np.ndarray,
+    sp_hdr: np.ndarray,
+    sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
+    sp_row: np.ndarray,
+) -> int:
+    """Advance through the stream at the taper gain's rate (one row a cycle running, slower while a
+    hold or a resume tapers, none while held) and set this cycle's setpoint. At most one row a cycle."""
+    saved_g, saved_dir, saved_s, saved_end = w[W_TG], w[W_TDIR], w[W_TS], w[W_TAPER_END_T]
+    _taper_step(w, k)
+    u = w[W_U] + w[W_TG]
+    if w[W_HAVE_ROW] == 0.0:
+        u = 2.0  # the run's first row is read at once
+    if u > 1.0 + 1e-9 and w[W_SP_END] == 0.0:
+        fresh = False
+        while True:
+            if not ring_pop(sp_hdr, sp_data, sp_slot, sp_row, now_ns):
+                if w[W_WAIT_SP] > 0.0:
+                    # this cycle runs again once the row is there: as if it had not begun
+                    w[W_TG], w[W_TDIR], w[W_TS], w[W_TAPER_END_T] = saved_g, saved_dir, saved_s, saved_end
+                    return REQ_WAIT_SETPOINT
+                w[W_STARVED] += 1.0  # paced: hold the last setpoint; the stream will catch up
+                break
+            if sp_row[SP_RUN] != w[W_RUN]:
+                continue  # left over from an earlier run's stream
+            fresh = True
+            break
+        if not fresh:
+            u = 1.0
+        else:
+            flags = int(sp_row[SP_FLAGS])
+            if flags & SPF_ERROR:
+                w[W_U] = 1.0
+                _fire(w, k, law_z, trans, entry, log, T_STOP, R_PROCEDURE_ERROR, 0.0, 0.0, 0.0)
+                return 0
+            if flags & SPF_END:
+                w[W_SP_END] = 1.0
+                u = 1.0
+            else:
+                seg = sp_row[SP_SEG]
+                if seg != w[W_SEG]:
+                    w[W_SEG] = seg
+                    w[W_SEG_N] = 0.0
+                    w[W_SEG_SQ] = 0.0
+                    w[W_SEG_MAX] = 0.0
+                    w[W_SEG_K] = 0.0
+                    _log(log, w, LOG_SEGMENT, seg, -1.0, math.nan, math.nan)  # cycles -1: a segment begins
+                comp = sp_row[SP_COMP]
+                if not math.isnan(comp):
+                    w[W_COMP] = 1.0 if comp > 0.0 else 0.0
+                first = w[W_HAVE_ROW] == 0.0
+                _take_row(w, sp_row)
+                u = 1.0 if first else u - 1.0
+                w[W_SEG_K] += 1.0
+                if flags & SPF_LAST:
+                    w[W_SEG_LAST] = 1.0
+    w[W_U] = min(u, 1.0)
+    if w[W_SP_END] > 0.0:
+        _fire(w, k, law_z, trans, entry, log, T_COMPLETE, R_COMPLETE, 0.0, 0.0, 0.0)
+        return 0
+    _apply_setpoint(w, k)
+    return 0
 
 
 @njit(cache=True)
@@ -247,45 +430,9 @@ def _running(
     now_ns: int,
     sp_row: np.ndarray,
 ) -> int:
-    fresh = False
-    while w[W_SP_END] == 0.0:
-        if not ring_pop(sp_hdr, sp_data, sp_slot, sp_row, now_ns):
-            if w[W_WAIT_SP] > 0.0:
-                return REQ_WAIT_SETPOINT
-            w[W_STARVED] += 1.0  # paced: hold the last setpoint; the stream will catch up
-            break
-        if sp_row[SP_RUN] != w[W_RUN]:
-            continue  # left over from an earlier run's stream
-        fresh = True
-        break
-    if fresh:
-        flags = int(sp_row[SP_FLAGS])
-        if flags & SPF_ERROR:
-            _fire(w, k, law_z, trans, entry, log, T_STOP, R_PROCEDURE_ERROR, 0.0, 0.0, 0.0)
-            return 0
-        if flags & SPF_END:
-            w[W_SP_END] = 1.0
-        else:
-            seg = sp_row[SP_SEG]
-            if seg != w[W_SEG]:
-                w[W_SEG] = seg
-                w[W_SEG_N] = 0.0
-                w[W_SEG_SQ] = 0.0
-                w[W_SEG_MAX] = 0.0
-                w[W_SEG_K] = 0.0
-                _log(log, w, LOG_SEGMENT, seg, -1.0, math.nan, math.nan)  # cycles -1: a segment begins
-            comp = sp_row[SP_COMP]
-            if not math.isnan(comp):
-                w[W_COMP] = 1.0 if comp > 0.0 else 0.0
-            fmax = k[K_FMAX]
-            w[W_TARGET] = max(-fmax, min(fmax, sp_row[SP_FC]))
-            w[W_XC] = sp_row[SP_XC]
-            w[W_SEG_K] += 1.0
-            if flags & SPF_LAST:
-                w[W_SEG_LAST] = 1.0
-    if w[W_SP_END] > 0.0:
-        _fire(w, k, law_z, trans, entry, log, T_COMPLETE, R_COMPLETE, 0.0, 0.0, 0.0)
-        return 0
+    req = _read_setpoints(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
+    if req != 0 or int(w[W_STATE]) != S_RUNNING:
+        return req
     target = w[W_TARGET]
     if w[W_RAMP_IN] > 0.0:
         fc = w[W_FC]
@@ -297,6 +444,39 @@ def _running(
     else:
         w[W_FC] = target
     w[W_RUN_CYCLES] += 1.0
+    return 0
+
+
+@njit(cache=True)
+def _holding(
+    w: np.ndarray,
+    k: np.ndarray,
+    law_z: np.ndarray,
+    trans: np.ndarray,
+    entry: np.ndarray,
+    log: np.ndarray,
+    sp_hdr: np.ndarray,
+    sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
+    sp_row: np.ndarray,
+) -> int:
+    """Held: the moving part tapers out while the stream is read ever slower, then the mean stays."""
+    if w[W_TDIR] == 0.0 and w[W_TG] == 0.0:
+        return 0  # fully held: nothing changes
+    req = _read_setpoints(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
+    if req != 0 or int(w[W_STATE]) != S_HOLDING:
+        return req
+    target = w[W_TARGET]
+    if w[W_RAMP_IN] > 0.0:  # a hold while the start ramp has not caught up: it goes on ramping
+        fc = w[W_FC]
+        step = k[K_RAMP_STEP]
+        fc = min(target, fc + step) if fc < target else max(target, fc - step)
+        w[W_FC] = fc
+        if fc == target:
+            w[W_RAMP_IN] = 0.0
+    else:
+        w[W_FC] = target
     return 0
 
 
@@ -360,6 +540,8 @@ def sequence_step(
     if state == S_HOLDING:
         if k[K_HOLD_TIMEOUT_S] > 0.0 and t - w[W_STATE_T] >= k[K_HOLD_TIMEOUT_S]:
             _fire(w, k, law_z, trans, entry, log, T_STOP, R_HOLD_TIMEOUT, 0.0, 0.0, 0.0)
+            return 0
+        return _holding(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
     elif state == S_ARMED:
         w[W_FC] = 0.0
         if w[W_AUTORUN] > 0.0:  # a run is waiting for 'armed': it starts once its first setpoint is there
@@ -440,7 +622,7 @@ def control_step(
     row[I_PERIOD] = w[W_PERIOD]
     row[I_LATE] = w[W_LATENESS]
     fill_commands(w, row)
-    if state == S_RUNNING:
+    if state == S_RUNNING or state == S_HOLDING:
         e = force - w[W_FC]
         if math.isfinite(e):
             w[W_SEG_N] += 1.0

@@ -23,7 +23,7 @@ class State(Enum):
     ARMING = (2, "solenoid energised, waiting for line pressures up and bypass closed")
     ARMED = (3, "force loop active at zero force command")
     RUNNING = (4, "procedure running: force command and position setpoint follow it")
-    HOLDING = (5, "procedure frozen at its present commands, force loop active")
+    HOLDING = (5, "procedure's moving part tapered out, its mean commands held, force loop active")
     STOPPING = (6, "force command ramping to zero, then solenoid de-energised")
     TRIPPED = (7, "hydraulics off at once after a limit or interlock; needs a reset")
     ESTOPPED = (8, "emergency stop: hydraulics off at once; needs a reset")
@@ -162,6 +162,11 @@ class EntryAction(Enum):
     BEGIN_STOP = (16, "force command ramps to zero, settles, then the solenoid is de-energised")
     ARM_BACKEND = (32, "the backend's outputs are enabled before this cycle's command")
     DISARM_BACKEND = (64, "the backend's outputs are disabled after this cycle's command")
+    TAPER_OUT = (
+        128,
+        "the moving part of the setpoints tapers to zero and the procedure slows to a halt; the mean held",
+    )
+    TAPER_IN = (256, "the moving part tapers back in and the procedure speeds up again from where it halted")
 
     def __init__(self, bit: int, meaning: str) -> None:
         self.bit = bit
@@ -179,8 +184,8 @@ ENTRY_ACTIONS: dict[State, tuple[tuple[EntryAction, tuple[State, ...]], ...]] = 
     S.READY: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, (S.STOPPING,))),
     S.ARMING: ((A.ARM_BACKEND, ()), (A.ENERGISE, ())),
     S.ARMED: ((A.ZERO_FORCE, ()),),
-    S.RUNNING: ((A.RAMP_IN, (S.ARMED,)),),
-    S.HOLDING: (),
+    S.RUNNING: ((A.RAMP_IN, (S.ARMED,)), (A.TAPER_IN, (S.HOLDING,))),
+    S.HOLDING: ((A.TAPER_OUT, (S.RUNNING,)),),
     S.STOPPING: ((A.BEGIN_STOP, ()),),
     S.TRIPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),
     S.ESTOPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),

@@ -260,6 +260,20 @@ class LimitChecker:
         value, or for an oscillation detector the least rms of its window's sections (a copy)."""
         return self.fstate[:, lk.S_VALUE].copy()
 
+    def violated(self, name: str) -> bool:
+        """Whether detector ``name``'s condition holds on the last checked cycle: its consecutive count
+        where it is checked in that state, else its last value against its thresholds (a hold's
+        escalation asks this in ``holding``, where a detector may not be checked)."""
+        for j, d in enumerate(self._specs):
+            if d.name != name:
+                continue
+            if self.istate[j, lk.S_COUNT] > 0:
+                return True
+            v = float(self.fstate[j, lk.S_VALUE])
+            lo, hi, ab = (float(self.fpar[j, c]) for c in (lk.F_LOW, lk.F_HIGH, lk.F_ABS))
+            return v < lo or v > hi or abs(v) > ab
+        raise KeyError(name)
+
     def check_code(self, row: np.ndarray, state_code: int, status: int = 0) -> int:
         """The kernel alone: check this cycle's ``row`` (float64, CONTROL_CHANNELS order) in the state
         of code ``state_code``; returns how many fired, their indices in ``fired[:n]``."""

@@ -49,7 +49,25 @@ W_PERIOD = 26  # this cycle's measured period, s
 W_LATENESS = 27  # this cycle's lateness, s
 W_SEG_LAST = 28  # 1: this cycle's setpoint was its segment's last; the segment ends with this cycle
 W_RUN = 29  # number of the run in progress (rows of another run's stream are skipped)
-N_WORKSPACE = 32
+# hold and resume taper (rig.supervisor.kernel): the moving part of the setpoints is scaled by a gain
+# that tapers 1 -> 0 on hold and 0 -> 1 on resume, and the stream's rows are read at that rate
+W_TG = 30  # taper gain (and rows read per cycle): 1 running, 0 held
+W_TDIR = 31  # taper in progress: -1 out (hold), +1 in (resume), 0 none
+W_TS = 32  # time into the taper in progress, s
+W_TT = 33  # duration of the taper in progress, s
+W_U = 34  # where the cycle reads between the last two rows (0: the older, 1: the newer)
+W_A_FM = 35  # the older row: mean force, moving force, mean position, moving position
+W_A_FO = 36
+W_A_XM = 37
+W_A_XO = 38
+W_B_FM = 39  # the newer row, the same four
+W_B_FO = 40
+W_B_XM = 41
+W_B_XO = 42
+W_B_TAPER = 43  # the newer row's hold taper, s
+W_TAPER_END_T = 44  # time the last hold taper ended, s (NaN while one runs or none has)
+W_HAVE_ROW = 45  # 1 once the run has read a row (before: the rows are taken from W_TARGET, W_XC)
+N_WORKSPACE = 48
 
 # --- settings -----------------------------------------------------------------------------------
 K_PERIOD = 0  # control period, s
@@ -75,12 +93,15 @@ N_COMMAND = 4
 
 # --- setpoint rows ------------------------------------------------------------------------------
 SP_SEG = 0  # segment index (a new index starts a segment)
-SP_FC = 1  # force command, N
-SP_XC = 2  # position setpoint, m
+SP_FC = 1  # mean part of the force command, N (what a hold keeps)
+SP_XC = 2  # mean part of the position setpoint, m (what a hold keeps)
 SP_COMP = 3  # speed compensation for this row: 1 on, 0 off, NaN leave as it is
 SP_FLAGS = 4  # SPF_* bits
 SP_RUN = 5  # number of the run the row belongs to
-SP_WIDTH = 8
+SP_FC_MOVING = 6  # moving part of the force command (oscillation, sweep), N: commanded SP_FC + SP_FC_MOVING
+SP_XC_MOVING = 7  # moving part of the position setpoint (disturbance), m: commanded SP_XC + SP_XC_MOVING
+SP_TAPER = 8  # how long a hold's taper takes in this row's segment, s
+SP_WIDTH = 10
 SPF_END = 1  # the procedure has ended: no setpoint in this row
 SPF_LAST = 2  # the last row of its segment
 SPF_ERROR = 4  # the procedure failed here: stop (the front end said why)
@@ -118,6 +139,9 @@ def new_workspace() -> np.ndarray:
     w = np.zeros(N_WORKSPACE)
     w[W_XC] = math.nan
     w[W_SEG] = -1.0
+    w[W_TG] = 1.0
+    w[W_U] = 1.0
+    w[W_TAPER_END_T] = math.nan
     return w
 
 

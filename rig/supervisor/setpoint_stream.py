@@ -22,15 +22,27 @@ from typing import Any, Protocol
 import numpy as np
 
 from rig.errors import ProcedureError
-from rig.procedure.protocol import Segment, SegmentResult, Setpoint, acquisition_rate_Hz_of
+from rig.procedure.protocol import (
+    Segment,
+    SegmentResult,
+    Setpoint,
+    acquisition_rate_Hz_of,
+    max_frequency_Hz_of,
+    own_taper_s_of,
+    setpoint_parts_of,
+)
+from rig.supervisor.hold_taper import TaperLimits, hold_taper_s
 from rig.supervisor.outputs import (
     SP_COMP,
     SP_FC,
+    SP_FC_MOVING,
     SP_FLAGS,
     SP_RUN,
     SP_SEG,
+    SP_TAPER,
     SP_WIDTH,
     SP_XC,
+    SP_XC_MOVING,
     SPF_END,
     SPF_ERROR,
     SPF_LAST,
@@ -87,9 +99,12 @@ class SetpointStream:
         wants_results: bool | None = None,
         on_segment: Callable[[SegmentInfo], None] | None = None,
         on_error: Callable[[str], None] | None = None,
+        taper_limits: TaperLimits | None = None,
     ) -> None:
         """``on_segment`` is told of each segment before its first row is written, ``on_error`` of a
-        procedure's failure before its error row is (the cycle names both from what it was told)."""
+        procedure's failure before its error row is (the cycle names both from what it was told).
+        ``taper_limits``: the driving actuator's velocity and acceleration a hold's taper stays within
+        (rig.supervisor.hold_taper; None: only half a cycle and the segment's own taper)."""
         try:
             self._it: Iterator[Segment] = iter(procedure)
         except TypeError as exc:
@@ -113,9 +128,13 @@ class SetpointStream:
         self._n = 0
         self._k = 0
         self._start = start
+        self._taper_limits = taper_limits or TaperLimits(math.inf, math.inf)
         self._chunk_f = np.empty(0)
+        self._chunk_fo = np.empty(0)
         self._chunk_x = np.empty(0)
+        self._chunk_xo = np.empty(0)
         self._chunk_k0 = 0
+        self._taper_s = 0.0  # the running segment's hold taper (the longest any of its chunks needed)
         self._awaiting: int | None = None  # index of the segment whose result must come before the next pull
         self._ended_segment = -1
         self._ends: list[Setpoint] = []  # each segment's last setpoint, by index
@@ -161,7 +180,10 @@ class SetpointStream:
             buf = self._buf[:m]
             buf[:, SP_SEG] = len(self.segments) - 1
             buf[:, SP_FC] = self._chunk_f[j : j + m]
+            buf[:, SP_FC_MOVING] = self._chunk_fo[j : j + m]
             buf[:, SP_XC] = self._chunk_x[j : j + m]
+            buf[:, SP_XC_MOVING] = self._chunk_xo[j : j + m]
+            buf[:, SP_TAPER] = self._taper_s
             comp = self._seg.speed_compensation if self._seg is not None else None
             buf[:, SP_COMP] = math.nan if comp is None else (1.0 if comp else 0.0)
             buf[:, SP_FLAGS] = 0.0
@@ -173,7 +195,10 @@ class SetpointStream:
             assert n == m
             self._k += m
             written += m
-            self.setpoint = Setpoint(float(buf[m - 1, SP_FC]), float(buf[m - 1, SP_XC]))
+            last_row = buf[m - 1]
+            self.setpoint = Setpoint(
+                float(last_row[SP_FC] + last_row[SP_FC_MOVING]), float(last_row[SP_XC] + last_row[SP_XC_MOVING])
+            )
             if last:
                 self._ends.append(self.setpoint)
                 if self.wants_results:
@@ -276,7 +301,10 @@ class SetpointStream:
         self._k = 0
         self._chunk_k0 = 0
         self._chunk_f = np.empty(0)
+        self._chunk_fo = np.empty(0)
         self._chunk_x = np.empty(0)
+        self._chunk_xo = np.empty(0)
+        self._taper_s = 0.0
         self._start = self.setpoint
 
     def _evaluate_chunk(self, ring: SetpointRing) -> bool:
@@ -286,20 +314,27 @@ class SetpointStream:
         m = min(CHUNK_CYCLES, self._n - k0)
         t = np.minimum(np.arange(k0 + 1, k0 + m + 1) * self.dt, seg.duration_s)
         try:
-            f, x = seg.setpoints(t, self._start)
-            f = np.broadcast_to(np.asarray(f, dtype=float), t.shape)
-            x = np.broadcast_to(np.asarray(x, dtype=float), t.shape)
+            parts = setpoint_parts_of(seg, t, self._start)
+            f, fo, x, xo = (np.broadcast_to(np.asarray(p, dtype=float), t.shape) for p in parts)
+            least = own_taper_s_of(seg)
+            freq = max_frequency_Hz_of(seg)
         except ProcedureError as exc:
             return self._fail(ring, exc) and False
         except Exception as exc:  # a procedure's bug must not escape as a crash of the loop
             return self._fail(ring, ProcedureError(f"segment {seg.name!r}: setpoints() failed: {exc!r}")) and False
-        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(x))):
-            bad = float(t[int(np.argmax(~(np.isfinite(f) & np.isfinite(x))))])
+        finite = np.isfinite(f) & np.isfinite(fo) & np.isfinite(x) & np.isfinite(xo)
+        if not np.all(finite):
+            bad = float(t[int(np.argmax(~finite))])
             err = ProcedureError(f"segment {seg.name!r}: setpoints() returned a non-finite value at t = {bad:.4f} s")
             return self._fail(ring, err) and False
+        if freq > 0.0:
+            least = max(least, 0.5 / freq)  # at least half a cycle
+        self._taper_s = max(self._taper_s, hold_taper_s(x, xo, self.dt, least, self._taper_limits))
         self._chunk_k0 = k0
         self._chunk_f = f
+        self._chunk_fo = fo
         self._chunk_x = x
+        self._chunk_xo = xo
         return True
 
     # -- the end ---------------------------------------------------------------------------------
