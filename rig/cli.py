@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
+from typing import Any
 
-from rig.errors import BackendError, ConfigError, LogError, ProcedureError, RigError, UsageError
+from rig.errors import BackendError, ConfigError, LogError, OperatorInterrupt, ProcedureError, RigError, UsageError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -56,13 +59,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _operator_interrupt(signum: int, frame: Any) -> None:
+    raise OperatorInterrupt()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return EXIT_INVALID
+    """Run one subcommand; its exit status. Ctrl-C anywhere (while modules load, configs are read, the
+    loop process starts) ends with a message and exit 4, never a traceback."""
+    previous = None
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is (
+        signal.default_int_handler
+    ):
+        # the operator's Ctrl-C, told apart from a KeyboardInterrupt a user's procedure raises itself
+        previous = signal.signal(signal.SIGINT, _operator_interrupt)
     try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("rig: interrupted", file=sys.stderr)
+        return EXIT_ABORTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: list[str] | None) -> int:
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_INVALID
         return int(args.func(args))
     except (ConfigError, ProcedureError, UsageError) as exc:
         print(f"rig: error: {exc}", file=sys.stderr)

@@ -51,3 +51,8 @@ class LogFormatError(LogError, ValueError):
 def field_error(cls: type[RigError], source: str, key: str, value: object, allowed: str) -> RigError:
     """Build the uniform message every input error uses: file, key path, value, allowed range."""
     return cls(f"{source}: {key} = {value!r}: {allowed}")
+
+
+class OperatorInterrupt(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) from the operator, raised by the ``rig`` command's handler: told apart from a
+    KeyboardInterrupt a user's procedure raises itself, which is that procedure's failure."""

@@ -168,6 +168,11 @@ def run(args: argparse.Namespace) -> int:
     codes = [exit_code(r) for r in result.results]
     if result.interrupted and EXIT_ABORTED not in codes and result.not_run:
         codes.append(EXIT_ABORTED)
+        if not result.results:
+            print(
+                f"rig: interrupted ({stops.name or 'stop'}) before the first test started: nothing moved",
+                file=sys.stderr,
+            )
     if campaign:
         print(result.summary(), flush=True)
     if EXIT_BACKEND in codes:

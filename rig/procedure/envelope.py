@@ -43,6 +43,7 @@ from rig.procedure.protocol import (
     description_of,
     envelope_keys_of,
     max_frequency_Hz_of,
+    raised_by_procedure,
 )
 from rig.procedure.schema import fail
 
@@ -355,7 +356,9 @@ def _chunks(
             pos = np.asarray(pos, dtype=float)
         except ProcedureError:
             raise
-        except Exception as exc:  # noqa: BLE001 - a user segment's bug is a bad procedure
+        except BaseException as exc:  # noqa: BLE001 - a user segment's bug (even sys.exit()) is a bad procedure
+            if not raised_by_procedure(exc):
+                raise
             raise fail(source, path, seg.name, f"setpoints() raised {type(exc).__name__}: {exc}") from exc
         if force.shape != t.shape or pos.shape != t.shape:
             raise fail(
@@ -522,7 +525,9 @@ def _pull(
         return _END
     except ProcedureError:
         raise
-    except Exception as exc:  # noqa: BLE001
+    except BaseException as exc:  # noqa: BLE001 - sys.exit() or KeyboardInterrupt in it too
+        if not raised_by_procedure(exc):
+            raise
         from rig.procedure.loader import _python_error
 
         raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc

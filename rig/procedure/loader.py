@@ -35,7 +35,7 @@ from rig.errors import ProcedureError
 from rig.inputs import loads_toml, read_text_file
 from rig.procedure import schema
 from rig.procedure.acceptance import Criterion
-from rig.procedure.protocol import Segment, SegmentResult
+from rig.procedure.protocol import Segment, SegmentResult, raised_by_procedure
 from rig.procedure.schema import MISSING_VALUE, fail
 from rig.procedure.segments import KINDS, Curve
 
@@ -398,7 +398,7 @@ def load_python(path: Path, config: RigConfig, parameters: Mapping[str, Any] | N
     except ProcedureError:
         raise
     except BaseException as exc:  # noqa: BLE001 - any failure of user code is a bad procedure
-        if isinstance(exc, KeyboardInterrupt):
+        if not raised_by_procedure(exc):
             raise
         sys.modules.pop(module_name, None)
         raise _python_error(source, text, exc, "cannot load the procedure") from exc
@@ -449,14 +449,25 @@ def _python_error(source: str, text: str, exc: BaseException, what: str) -> Proc
     """Name the line of the procedure file where user code failed."""
     lineno = getattr(exc, "lineno", None) if isinstance(exc, SyntaxError) else None
     if lineno is None:
+        here = _resolved(source)
         for frame in reversed(traceback.extract_tb(exc.__traceback__)):
-            if Path(frame.filename) == Path(source):
+            if _resolved(frame.filename) == here:
                 lineno = frame.lineno
                 break
     lines = text.splitlines()
+    detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    if isinstance(exc, SystemExit | KeyboardInterrupt):
+        detail += " (a procedure may not end the program: the run stops safely as a procedure error)"
     if lineno and 0 < lineno <= len(lines):
-        return fail(source, f"line {lineno}", _cut(lines[lineno - 1].strip()), f"{what}: {type(exc).__name__}: {exc}")
-    return fail(source, "procedure", "...", f"{what}: {type(exc).__name__}: {exc}")
+        return fail(source, f"line {lineno}", _cut(lines[lineno - 1].strip()), f"{what}: {detail}")
+    return fail(source, "procedure", "...", f"{what}: {detail}")
+
+
+def _resolved(name: str) -> Path:
+    try:
+        return Path(name).resolve()
+    except (OSError, RuntimeError):
+        return Path(name)
 
 
 # --- campaigns -------------------------------------------------------------------------------

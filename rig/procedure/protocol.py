@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rig.errors import ProcedureError
+from rig.errors import OperatorInterrupt, ProcedureError
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +97,13 @@ class SegmentDetails(Segment, Protocol):
     def to_table(self) -> Mapping[str, Any]:
         """The segment as a TOML table (kind first), stored in the log's segment events. Default {}."""
         ...
+
+
+def raised_by_procedure(exc: BaseException) -> bool:
+    """Whether an exception out of a procedure's own code is that procedure's failure: anything it
+    raises, SystemExit, KeyboardInterrupt and other BaseExceptions included, but not the operator's
+    Ctrl-C (OperatorInterrupt, from the ``rig`` command's handler) nor a generator being closed."""
+    return not isinstance(exc, OperatorInterrupt | GeneratorExit)
 
 
 def _frequency_Hz(value: object, member: str, positive: bool) -> float:

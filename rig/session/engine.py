@@ -212,6 +212,8 @@ class RunEngine:
             active.pending = sup.start_run(
                 plan, name=job.name, source=self.source, auto_arm=auto_arm, recorded=rec is not None
             )
+            if self._interrupts:  # a signal just before the start found no run to stop: stop this one
+                sup.operator.stop(source=f"{self._why} in {self.source}")
         else:
             active.outcome = self._outcome_of(lambda: sup.run(plan, name=job.name))
         return active

@@ -29,6 +29,7 @@ from rig.procedure.protocol import (
     acquisition_rate_Hz_of,
     max_frequency_Hz_of,
     own_taper_s_of,
+    raised_by_procedure,
     setpoint_parts_of,
 )
 from rig.supervisor.hold_taper import TaperLimits, hold_taper_s
@@ -73,7 +74,9 @@ def _parameters(seg: Segment) -> dict[str, Any]:
         return {}
     try:
         table = to_table()
-    except Exception:  # noqa: BLE001 - a custom segment's own method: its parameters are not essential
+    except BaseException as exc:  # noqa: BLE001 - a custom segment's own method: its parameters are not essential
+        if not raised_by_procedure(exc):
+            raise
         return {}
     return {str(k): v for k, v in table.items() if isinstance(v, (bool, int, float, str))}
 
@@ -266,7 +269,9 @@ class SetpointStream:
             return None
         except ProcedureError:
             raise
-        except Exception as exc:  # the procedure's own code failed: the cycle stops safely there
+        except BaseException as exc:  # its own code failed (sys.exit() too): the cycle stops safely there
+            if not raised_by_procedure(exc):
+                raise
             raise ProcedureError(f"procedure raised {exc!r}") from exc
         if not isinstance(seg, Segment):
             raise ProcedureError(
@@ -320,7 +325,9 @@ class SetpointStream:
             freq = max_frequency_Hz_of(seg)
         except ProcedureError as exc:
             return self._fail(ring, exc) and False
-        except Exception as exc:  # a procedure's bug must not escape as a crash of the loop
+        except BaseException as exc:  # a procedure's bug (sys.exit() too) must not escape as a crash of the loop
+            if not raised_by_procedure(exc):
+                raise
             return self._fail(ring, ProcedureError(f"segment {seg.name!r}: setpoints() failed: {exc!r}")) and False
         finite = np.isfinite(f) & np.isfinite(fo) & np.isfinite(x) & np.isfinite(xo)
         if not np.all(finite):
@@ -343,8 +350,9 @@ class SetpointStream:
         if close is not None:
             try:
                 close()
-            except Exception:  # noqa: BLE001 - a procedure failing to close must not stop the safe stop
-                pass
+            except BaseException as exc:  # noqa: BLE001 - a procedure failing to close must not stop the safe stop
+                if not raised_by_procedure(exc):
+                    raise
 
     def as_dict(self, info: SegmentInfo) -> dict[str, Any]:
         """A segment's info as the loop is told it."""
