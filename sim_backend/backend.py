@@ -16,7 +16,7 @@ import numpy as np
 from rig.backend import Backend, BackendHealth, Command, Sample
 from rig.config import RigConfig
 from rig.errors import BackendError
-from sim_backend.faults import Fault
+from sim_backend.faults import Fault, fault_schedule
 from sim_backend.plant import SimulatedRig
 
 
@@ -104,6 +104,10 @@ class SimBackend(Backend):
 
     def inject(self, fault: Fault | Mapping[str, Any]) -> None:
         self.rig.inject(fault)
+
+    def fault_schedule(self) -> tuple[float, list[tuple[float, str, dict[str, object]]]]:
+        """The simulator's time now and every fault given so far (start, description, fields)."""
+        return self.rig.t_s, fault_schedule(self.rig.faults)
 
     def truth(self) -> Mapping[str, float]:
         return self.rig.truth()

@@ -58,6 +58,29 @@ class Fault:
     def active(self, t_s: float) -> bool:
         return t_s >= self.start_s and (self.duration_s is None or t_s < self.start_s + self.duration_s)
 
+    def describe(self) -> str:
+        """The fault in words, as its event names it: kind, channel, value, how long, what it does."""
+        on = f" on {self.channel}" if self.channel is not None else ""
+        value = f", value {self.value:g}" if self.value is not None else ""
+        lasting = f" for {self.duration_s:g} s" if self.duration_s is not None else " until the end"
+        return f"{self.kind}{on}{value}{lasting} ({FAULT_KINDS[self.kind]})"
+
+    def as_data(self) -> dict[str, object]:
+        """The fault's fields, for its event."""
+        return {
+            "fault": self.kind,
+            "start_s": self.start_s,
+            "duration_s": self.duration_s,
+            "channel": self.channel,
+            "value": self.value,
+        }
+
+
+def fault_schedule(faults: Iterable[Fault]) -> list[tuple[float, str, dict[str, object]]]:
+    """Each fault's start (simulator seconds), description and fields, in the order they were given: what
+    a control loop needs to name a fault in an event when it starts (rig.supervisor.control_loop)."""
+    return [(f.start_s, f.describe(), f.as_data()) for f in faults]
+
 
 # Kind codes of the fault table: the position in FAULT_KINDS. NO_FAULT pads a table to a fixed row count.
 NO_FAULT = -1

@@ -504,7 +504,7 @@ def _dry_run(proc: Procedure, config: RigConfig) -> Iterator[Segment]:
             return
         yield seg
         # the caller checked it; hand the generator what the supervisor would (no measurements)
-        end = _end_setpoint(seg, start)
+        end = _end_setpoint(seg, start, proc.source, f"segment[{i}]")
         result = SegmentResult(name=getattr(seg, "name", ""), completed=True, end_setpoint=end, metrics={})
         start = end
         i += 1
@@ -533,9 +533,24 @@ def _pull(
         raise _python_error(proc.source, proc.text, exc, "the procedure raised") from exc
 
 
-def _end_setpoint(seg: Segment, start: Setpoint) -> Setpoint:
-    force, pos = seg.setpoints(np.array([float(seg.duration_s)]), start)
-    return Setpoint(float(np.asarray(force)[0]), float(np.asarray(pos)[0]))
+def _end_setpoint(seg: Segment, start: Setpoint, source: str = "", path: str = "") -> Setpoint:
+    """Where the segment ends (the next one starts there); a segment whose setpoints() fails on this
+    one-sample call, or answers it with no finite sample, is a bad procedure."""
+    name = getattr(seg, "name", "")
+    try:
+        force, pos = seg.setpoints(np.array([float(seg.duration_s)]), start)
+        end = Setpoint(
+            float(np.ravel(np.asarray(force, dtype=float))[0]), float(np.ravel(np.asarray(pos, dtype=float))[0])
+        )
+    except BaseException as exc:  # noqa: BLE001 - a user segment's bug is a bad procedure
+        if not raised_by_procedure(exc):
+            raise
+        raise fail(
+            source, path, name, f"setpoints() raised {type(exc).__name__}: {exc} for one sample at t = duration_s"
+        ) from exc
+    if not (math.isfinite(end.force_N) and math.isfinite(end.position_m)):
+        raise fail(source, path, name, "setpoints() is not finite at t = duration_s")
+    return end
 
 
 def check(target: Procedure | Campaign, config: RigConfig, envelope: Envelope | None = None) -> Plan | CampaignPlan:
@@ -585,7 +600,7 @@ def guarded(
         if yielded is not None:
             yielded.append(seg)
         result = yield seg
-        start = result.end_setpoint if result is not None else _end_setpoint(seg, start)
+        start = result.end_setpoint if result is not None else _end_setpoint(seg, start, proc.source, f"segment[{i}]")
         t += float(seg.duration_s)
         i += 1
 

@@ -272,6 +272,8 @@ class ControlLoop:
         self._status = np.zeros(status_width(len(specs)))
         self._has_trip_limits = any(d.action == "trip" for d in self.limits.detectors)
         self._held_by: str | None = None  # the hold-action limit a hold in progress came from
+        self._fault_notes: list[tuple[float, str, dict[str, Any]]] = []  # (loop time, fault, fields) to name
+        self._faults_seen = 0
         self.cycle = 0
         self.time_s = 0.0
         self._w[W_COMP] = 1.0 if config.speed_compensation.enabled else 0.0
@@ -344,6 +346,7 @@ class ControlLoop:
         self._w[W_XC] = math.nan
         self._fire("open", "backend opened")
         self._note_timing_limits()
+        self._schedule_faults()
         # One cycle in ready, so the status has a sample (the position setpoint to start a run from).
         self._guarded_cycle()
         self._write_status()
@@ -478,6 +481,8 @@ class ControlLoop:
         if req_bits & REQ_LOG:
             self._read_log()
 
+        if self._fault_notes and t >= self._fault_notes[0][0]:
+            self._faults_started(t)
         firings = self.limits.check(self._control_row, self.lifecycle.state, int(self._meas[M_STATUS]))
         if firings:
             self._act_on_limits(firings)
@@ -686,6 +691,7 @@ class ControlLoop:
             if inject is None:
                 raise TransitionError(f"inject refused: backend {self.backend.name!r} takes no faults")
             inject(dict(payload["fault"]))  # a simulated backend builds its fault from the fields
+            self._schedule_faults()
             return "injected"
         if cmd == "close":  # at once: an emergency stop if the rig is not safe
             if self.state not in SAFE_STATES:
@@ -707,6 +713,22 @@ class ControlLoop:
         if cmd == "ping":
             return json.dumps({"cycle": self.cycle, "state": self.state.label})
         raise TransitionError(f"unknown request {cmd!r}")
+
+    def _schedule_faults(self) -> None:
+        """A simulated backend's faults not yet seen, each to be named in a 'fault' event when it starts."""
+        schedule = getattr(self.backend, "fault_schedule", None)
+        if not callable(schedule):
+            return
+        now_s, faults = schedule()
+        for start_s, text, data in faults[self._faults_seen :]:
+            self._fault_notes.append((self.time_s + max(0.0, start_s - now_s), text, data))
+        self._faults_seen = len(faults)
+        self._fault_notes.sort(key=lambda note: note[0])
+
+    def _faults_started(self, t: float) -> None:
+        while self._fault_notes and t >= self._fault_notes[0][0]:
+            _, text, data = self._fault_notes.pop(0)
+            self._event("fault", f"fault injected: {text}", dict(data))
 
     def request_shutdown(self, why: str) -> None:
         """From a signal handler: a safe stop and an end, as the front end's shutdown asks (the cycle
