@@ -236,3 +236,26 @@ def test_a_hold_limit_whose_condition_clears_stays_held(config):
         _step_until(sup, State.READY)
     finally:
         sup.close()
+
+
+def test_a_stop_mid_disturbance_tapers_it_out_too(config):
+    sup = Supervisor(config, SimBackend(config))
+    sub = sup.stream.subscribe("test", maxsize=1_000_000)
+    try:
+        sup.step()
+        sup.operator.arm()
+        _step_until(sup, State.ARMED)
+        sup.operator.run(_disturbance())
+        _step_until(sup, State.RUNNING)
+        sup.step(int(round((0.3 + 1.75 / FREQUENCY_HZ) / DT)))  # where it moves fastest
+        sup.operator.stop()
+        _step_until(sup, State.READY)
+        rows, events = _collect(sub)
+    finally:
+        sup.close()
+    xc = rows[:, C["position_command"]]
+    v = np.diff(xc) / DT
+    assert np.max(np.abs(v)) <= 2 * math.pi * FREQUENCY_HZ * AMPLITUDE_M * 1.001  # no step to rest
+    assert np.max(np.abs(np.diff(xc, 2))) / DT**2 <= config.driving_actuator.max_acceleration_m_s2
+    assert abs(xc[-1]) < 1e-3  # at rest at the disturbance's mean
+    assert [e.data["status"] for e in events if e.kind == "run_end"] == ["stopped"]

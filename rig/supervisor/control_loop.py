@@ -123,6 +123,7 @@ from rig.supervisor.outputs import (
     W_STATE,
     W_T,
     W_TAPER_END_T,
+    W_TT,
     W_VALVE,
     W_WAIT_SP,
     W_XC,
@@ -628,6 +629,7 @@ class ControlLoop:
             self._fire("stop", "front end lost")
         s = self.settings
         grace = self.config.actuator.max_force_N / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1
+        grace += float(self._w[W_TT])  # a stop tapers the disturbance out first
         until = self.time_s + grace
         while self.state not in SAFE_STATES or self._run is not None:
             if self.time_s > until and self.state not in SAFE_STATES:
@@ -749,6 +751,7 @@ class ControlLoop:
             return
         s = self.settings
         grace = self.config.actuator.max_force_N / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1
+        grace += float(self._w[W_TT])  # a stop tapers the disturbance out first
         if self.time_s - self._shutting_down > grace and self.state not in SAFE_STATES:
             self._estop("supervisor shutdown did not reach the safe state in time")
 

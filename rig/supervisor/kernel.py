@@ -359,7 +359,10 @@ def _read_setpoints(
     sp_row: np.ndarray,
 ) -> int:
     """Advance through the stream at the taper gain's rate (one row a cycle running, slower while a
-    hold or a resume tapers, none while held) and set this cycle's setpoint. At most one row a cycle."""
+    hold or a resume tapers, none while held) and set this cycle's setpoint. At most one row a cycle.
+    Stopping (the moving part tapering out while the force ramps down) it never waits for a row and
+    takes the end or an error row as the end of the rows."""
+    stopping = int(w[W_STATE]) == S_STOPPING
     saved_g, saved_dir, saved_s, saved_end = w[W_TG], w[W_TDIR], w[W_TS], w[W_TAPER_END_T]
     _taper_step(w, k)
     u = w[W_U] + w[W_TG]
@@ -369,6 +372,8 @@ def _read_setpoints(
         fresh = False
         while True:
             if not ring_pop(sp_hdr, sp_data, sp_slot, sp_row, now_ns):
+                if stopping:
+                    break
                 if w[W_WAIT_SP] > 0.0:
                     # this cycle runs again once the row is there: as if it had not begun
                     w[W_TG], w[W_TDIR], w[W_TS], w[W_TAPER_END_T] = saved_g, saved_dir, saved_s, saved_end
@@ -383,7 +388,10 @@ def _read_setpoints(
             u = 1.0
         else:
             flags = int(sp_row[SP_FLAGS])
-            if flags & SPF_ERROR:
+            if stopping and flags & (SPF_ERROR | SPF_END):
+                w[W_SP_END] = 1.0
+                u = 1.0
+            elif flags & SPF_ERROR:
                 w[W_U] = 1.0
                 _fire(w, k, law_z, trans, entry, log, T_STOP, R_PROCEDURE_ERROR, 0.0, 0.0, 0.0)
                 return 0
@@ -409,7 +417,7 @@ def _read_setpoints(
                 if flags & SPF_LAST:
                     w[W_SEG_LAST] = 1.0
     w[W_U] = min(u, 1.0)
-    if w[W_SP_END] > 0.0:
+    if w[W_SP_END] > 0.0 and not stopping:
         _fire(w, k, law_z, trans, entry, log, T_COMPLETE, R_COMPLETE, 0.0, 0.0, 0.0)
         return 0
     _apply_setpoint(w, k)
@@ -489,13 +497,22 @@ def _stopping(
     trans: np.ndarray,
     entry: np.ndarray,
     log: np.ndarray,
+    sp_hdr: np.ndarray,
+    sp_data: np.ndarray,
+    sp_slot: int,
+    now_ns: int,
+    sp_row: np.ndarray,
 ) -> None:
     t = w[W_T]
     if w[W_PHASE] == PHASE_RAMP:
+        if w[W_TDIR] != 0.0:  # the moving part tapers out as a hold's does (the force ramps down anyway)
+            fc = w[W_FC]
+            _read_setpoints(w, k, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
+            w[W_FC] = fc
         fc = w[W_FC]
         step = k[K_DISARM_STEP]
         w[W_FC] = min(0.0, fc + step) if fc < 0.0 else max(0.0, fc - step)
-        if w[W_FC] == 0.0:
+        if w[W_FC] == 0.0 and w[W_TDIR] == 0.0:
             w[W_PHASE] = PHASE_SETTLE
             w[W_PHASE_T] = t
     if w[W_PHASE] == PHASE_SETTLE and t - w[W_PHASE_T] >= k[K_SETTLE_S]:
@@ -561,7 +578,7 @@ def sequence_step(
         elif t - w[W_STATE_T] >= k[K_ARM_TIMEOUT_S]:
             _fire(w, k, law_z, trans, entry, log, T_TRIP, R_ARM_TIMEOUT, supply, p1, p2)
     elif state == S_STOPPING:
-        _stopping(w, k, meas, law_z, trans, entry, log)
+        _stopping(w, k, meas, law_z, trans, entry, log, sp_hdr, sp_data, sp_slot, now_ns, sp_row)
     return 0
 
 

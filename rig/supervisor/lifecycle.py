@@ -186,7 +186,7 @@ ENTRY_ACTIONS: dict[State, tuple[tuple[EntryAction, tuple[State, ...]], ...]] = 
     S.ARMED: ((A.ZERO_FORCE, ()),),
     S.RUNNING: ((A.RAMP_IN, (S.ARMED,)), (A.TAPER_IN, (S.HOLDING,))),
     S.HOLDING: ((A.TAPER_OUT, (S.RUNNING,)),),
-    S.STOPPING: ((A.BEGIN_STOP, ()),),
+    S.STOPPING: ((A.BEGIN_STOP, ()), (A.TAPER_OUT, (S.RUNNING,)), (A.TAPER_OUT, (S.HOLDING,))),
     S.TRIPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),
     S.ESTOPPED: ((A.SAFE_OUTPUTS, ()), (A.DISARM_BACKEND, ())),
 }
