@@ -226,7 +226,7 @@ class Recorder:
             rows, control = rows[keep], control[keep]
         truth = rows[:, N_CONTROL:].copy() if rows.shape[1] > N_CONTROL else None
         log.writer.submit(SampleBlock(control.copy(), truth))
-        log.last_time = float(t[-1])
+        log.last_time = max(log.last_time, float(t[-1]))
         self._check_writer()
 
     def _event(self, ev: Event) -> None:
@@ -241,6 +241,7 @@ class Recorder:
             log.ratio = 1
             if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) and rate > 0:
                 log.ratio = max(1, int(round(log.rate_Hz / float(rate))))
+        log.last_time = max(log.last_time, ev.time_s)  # a note after it never goes back in time
         log.writer.submit(ev)
         self._check_writer()
 
