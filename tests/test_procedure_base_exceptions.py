@@ -127,8 +127,11 @@ def procedure(config):
 
 def test_ctrl_c_during_start_up_exits_with_a_message_and_no_traceback(tmp_path):
     path = _write(tmp_path, "slow", IMPORT_WAITS)
+    # As from a terminal: Ctrl-C raises KeyboardInterrupt (a test run in the background inherits SIGINT ignored)
+    start = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from rig.cli import main"
+    argv = ["run", str(path), "--backend", "sim", "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "run", str(path), "--backend", "sim", "--out", str(tmp_path / "out")],
+        [sys.executable, "-c", f"{start}; sys.exit(main({argv!r}))"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -172,3 +175,15 @@ def test_a_signal_just_before_a_test_starts_still_stops_it(tmp_path):
     finally:
         sup.close()
     assert result.status is RunStatus.ABORTED and result.duration_s < 60.0
+
+
+def test_ctrl_c_while_the_commands_load_exits_with_a_message(monkeypatch, capsys):
+    """The subcommands' modules take a second to import (numpy, scipy): a Ctrl-C then is no traceback."""
+    import rig.cli
+
+    def interrupted(name: str, *args: object) -> object:
+        raise KeyboardInterrupt  # what the default SIGINT handler raises in the middle of an import
+
+    monkeypatch.setattr(rig.cli.importlib, "import_module", interrupted)
+    assert main(["check", "anything.toml"]) == EXIT_ABORTED
+    assert capsys.readouterr().err == "rig: interrupted\n"
