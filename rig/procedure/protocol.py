@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rig.errors import ProcedureError
+from rig.errors import OperatorInterrupt, ProcedureError
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +99,13 @@ class SegmentDetails(Segment, Protocol):
         ...
 
 
+def raised_by_procedure(exc: BaseException) -> bool:
+    """Whether an exception out of a procedure's own code is that procedure's failure: anything it
+    raises, SystemExit, KeyboardInterrupt and other BaseExceptions included, but not the operator's
+    Ctrl-C (OperatorInterrupt, from the ``rig`` command's handler) nor a generator being closed."""
+    return not isinstance(exc, OperatorInterrupt | GeneratorExit)
+
+
 def _frequency_Hz(value: object, member: str, positive: bool) -> float:
     """``value`` if a finite frequency (> 0, or >= 0 unless ``positive``), as given (an int stays an int,
     so messages show it as the file wrote it); ProcedureError naming the member otherwise."""
@@ -145,6 +152,30 @@ def table_of(seg: Segment) -> dict[str, Any]:
         return dict(to_table())
     except Exception:  # noqa: BLE001 - see above: a failure here must not stop a run
         return {}
+
+
+def setpoint_parts_of(
+    seg: Segment, t_s: np.ndarray, start: Setpoint
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean force, moving force, mean position and moving position at ``t_s``: what a hold keeps
+    (the means) and what it tapers out (the moving parts, an oscillation or a sweep). A segment
+    without ``setpoint_parts`` has no moving part: a hold slows it to a halt and keeps it there."""
+    parts = getattr(seg, "setpoint_parts", None)
+    if callable(parts):
+        fm, fo, xm, xo = parts(t_s, start)
+        return fm, fo, xm, xo
+    f, x = seg.setpoints(t_s, start)
+    zero = np.zeros_like(np.asarray(t_s, dtype=float))
+    return f, zero, x, zero
+
+
+def own_taper_s_of(seg: Segment) -> float:
+    """The segment's own taper of its moving part (s; the longer of its taper in and out), 0 when it
+    says none. A hold tapers over at least this long."""
+    taper = getattr(seg, "taper_s", None)
+    if isinstance(taper, int | float) and not isinstance(taper, bool) and math.isfinite(taper) and taper > 0:
+        return float(taper)
+    return 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -123,6 +123,8 @@ from rig.supervisor.outputs import (
     W_SOL,
     W_STATE,
     W_T,
+    W_TAPER_END_T,
+    W_TT,
     W_VALVE,
     W_WAIT_SP,
     W_XC,
@@ -271,6 +273,9 @@ class ControlLoop:
         self._status_writer = self._status_ring.writer() if self._status_ring is not None else None
         self._status = np.zeros(status_width(len(specs)))
         self._has_trip_limits = any(d.action == "trip" for d in self.limits.detectors)
+        self._held_by: str | None = None  # the hold-action limit a hold in progress came from
+        self._fault_notes: list[tuple[float, str, dict[str, Any]]] = []  # (loop time, fault, fields) to name
+        self._faults_seen = 0
         self.cycle = 0
         self.time_s = 0.0
         self._w[W_COMP] = 1.0 if config.speed_compensation.enabled else 0.0
@@ -345,6 +350,7 @@ class ControlLoop:
         self._w[W_XC] = math.nan
         self._fire("open", "backend opened")
         self._note_timing_limits()
+        self._schedule_faults()
         # One cycle in ready, so the status has a sample (the position setpoint to start a run from).
         self._guarded_cycle()
         self._write_status()
@@ -479,9 +485,14 @@ class ControlLoop:
         if req_bits & REQ_LOG:
             self._read_log()
 
+        if self._fault_notes and t >= self._fault_notes[0][0]:
+            self._faults_started(t)
         firings = self.limits.check(self._control_row, self.lifecycle.state, int(self._meas[M_STATUS]))
         if firings:
             self._act_on_limits(firings)
+            fill_commands(w, row)
+        if self._held_by is not None:
+            self._escalate_hold()
             fill_commands(w, row)
 
         actions = int(w[W_ACTIONS])
@@ -621,6 +632,7 @@ class ControlLoop:
             self._fire("stop", "front end lost")
         s = self.settings
         grace = self.config.actuator.max_force_N / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1
+        grace += float(self._w[W_TT])  # a stop tapers the disturbance out first
         until = self.time_s + grace
         while self.state not in SAFE_STATES or self._run is not None:
             if self.time_s > until and self.state not in SAFE_STATES:
@@ -684,6 +696,7 @@ class ControlLoop:
             if inject is None:
                 raise TransitionError(f"inject refused: backend {self.backend.name!r} takes no faults")
             inject(dict(payload["fault"]))  # a simulated backend builds its fault from the fields
+            self._schedule_faults()
             return "injected"
         if cmd == "close":  # at once: an emergency stop if the rig is not safe
             if self.state not in SAFE_STATES:
@@ -706,6 +719,22 @@ class ControlLoop:
             return json.dumps({"cycle": self.cycle, "state": self.state.label})
         raise TransitionError(f"unknown request {cmd!r}")
 
+    def _schedule_faults(self) -> None:
+        """A simulated backend's faults not yet seen, each to be named in a 'fault' event when it starts."""
+        schedule = getattr(self.backend, "fault_schedule", None)
+        if not callable(schedule):
+            return
+        now_s, faults = schedule()
+        for start_s, text, data in faults[self._faults_seen :]:
+            self._fault_notes.append((self.time_s + max(0.0, start_s - now_s), text, data))
+        self._faults_seen = len(faults)
+        self._fault_notes.sort(key=lambda note: note[0])
+
+    def _faults_started(self, t: float) -> None:
+        while self._fault_notes and t >= self._fault_notes[0][0]:
+            _, text, data = self._fault_notes.pop(0)
+            self._event("fault", f"fault injected: {text}", dict(data))
+
     def request_shutdown(self, why: str) -> None:
         """From a signal handler: a safe stop and an end, as the front end's shutdown asks (the cycle
         acts on it at its next period; the handler only sets a flag)."""
@@ -725,6 +754,7 @@ class ControlLoop:
             return
         s = self.settings
         grace = self.config.actuator.max_force_N / s.disarm_ramp_rate_N_s + s.disarm_settle_s + s.disarm_timeout_s + 1
+        grace += float(self._w[W_TT])  # a stop tapers the disturbance out first
         if self.time_s - self._shutting_down > grace and self.state not in SAFE_STATES:
             self._estop("supervisor shutdown did not reach the safe state in time")
 
@@ -1052,6 +1082,24 @@ class ControlLoop:
         elif worst.action == "hold":
             if state is State.RUNNING:
                 self._fire("hold", worst.message, worst)
+            if self.state is State.HOLDING:
+                self._held_by = worst.name
+
+    def _escalate_hold(self) -> None:
+        """A limit's hold becomes a stop when the limit's condition still holds hold_escalation_s after
+        the hold's taper ended."""
+        end = float(self._w[W_TAPER_END_T])
+        if self.state is not State.HOLDING:
+            self._held_by = None
+            return
+        wait_s = self.settings.hold_escalation_s
+        if not math.isfinite(end) or self.time_s - end < wait_s:
+            return
+        name, self._held_by = self._held_by, None
+        if name is not None and self.limits.violated(name):
+            reason = f"limit {name} still violated {wait_s:g} s after the hold's taper (hold_escalation_s)"
+            self._end_run_as("stopped", reason)
+            self._fire("stop", reason)
 
     def _safe_outputs(self) -> None:
         w = self._w
