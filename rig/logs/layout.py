@@ -13,6 +13,7 @@ checksums) or in raw data the metadata checksum covers (rig.logs.integrity).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
@@ -150,8 +151,11 @@ def create_log_file(
     truth_channels: Sequence[Channel] | None,
     settings: LoggingSettings,
     overwrite: bool = False,
+    *,
+    time_offset_s: float | None = 0.0,
 ) -> h5py.File:
-    """A new log at ``path`` with every object in place, already in SWMR-write mode."""
+    """A new log at ``path`` with every object in place, already in SWMR-write mode. ``time_offset_s``:
+    the root attribute of that name (NaN until the writer knows it: it may only be rewritten now)."""
     if path.exists() and not overwrite:
         raise LogError(f"{path}: a file of that name exists; refusing to overwrite a log")
     try:
@@ -166,6 +170,7 @@ def create_log_file(
         set_attr(f.attrs, "created_by", f"rig {software['software_version']} (rig.logs)")
         set_attr(f.attrs, "start_time_utc", start_utc)
         f.attrs["start_monotonic_s"] = time.monotonic()
+        f.attrs["time_offset_s"] = math.nan if time_offset_s is None else float(time_offset_s)
         set_attr(f.attrs, "test_name", info.test_name)
         f.attrs["flush_interval_s"] = settings.flush_interval_s
         f.create_dataset(fmt.STATUS, data=fmt.status_record())

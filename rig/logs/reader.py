@@ -875,6 +875,18 @@ class Log:
             return float(self.file[fmt.CONTROL_GROUP].attrs["rate_Hz"])
 
     @property
+    def time_offset_s(self) -> float | None:
+        """The clock's reading at this log's time 0 (for a campaign's test: where the loop's clock stood
+        when the test began); None for a log written before logs had their own time base, whose time
+        column is the loop's clock and need not start at 0."""
+        with damaged(self.path, "the root attribute time_offset_s"):
+            value = self.file.attrs.get("time_offset_s")
+        if value is None:
+            return None
+        value = float(value)
+        return value if math.isfinite(value) else None
+
+    @property
     def duration_s(self) -> float:
         """Time from the first to the last row (from the time column)."""
         if self.rows == 0:

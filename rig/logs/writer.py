@@ -5,6 +5,10 @@ The control loop only hands over references (:meth:`LogWriter.submit`, or a
 bounded: a block that does not fit is dropped, counted, and recorded as an ``overflow`` event,
 never a silent gap. The thread flushes at least every ``flush_interval_s``, in SWMR mode, so
 other processes can read the log live and a crash loses at most that last interval.
+
+Each log has its own time base: ``time_offset_s`` (the clock's reading at the log's time 0, e.g. where
+a campaign's loop clock stood when the test began) is subtracted from the time column and from every
+event time, and kept as the root attribute ``time_offset_s``.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import re
 import threading
 import time
 from collections import deque
+from dataclasses import replace
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -91,6 +96,10 @@ class LogWriter:
     left as its SWMR session ended (see :meth:`_finish_file`). If even the stamp cannot reach the
     disk, the file keeps status "running" and no checksum: no reader calls it complete either way.
     :meth:`close` with status "failed" acknowledges such a loss; any other status raises LogError.
+
+    ``time_offset_s`` is subtracted from the time column and from event times, so the log's time is
+    the run's own (docs/log-format.md, "Time base"); None takes it from the first sample row, so the
+    log starts at t = 0 (events that come before that row wait for it, and keep their order).
     """
 
     def __init__(
@@ -104,6 +113,7 @@ class LogWriter:
         overwrite: bool = False,
         on_flush: Callable[[int], None] | None = None,
         on_error: Callable[[str], None] | None = None,
+        time_offset_s: float | None = 0.0,
     ) -> None:
         self.path = Path(path)
         self.info = info
@@ -114,7 +124,13 @@ class LogWriter:
         self._on_error = on_error
         self._failure: str | None = None
         self._file_open = True
-        self._file = create_log_file(self.path, info, self.channels, self.truth_channels, self.settings, overwrite)
+        if time_offset_s is not None and not math.isfinite(time_offset_s):
+            raise LogError(f"{self.path}: time_offset_s = {time_offset_s!r}: must be a finite number of seconds")
+        self._offset: float | None = None if time_offset_s is None else float(time_offset_s)
+        self._early: list[tuple[Event, float]] = []  # events before the first row, while the offset is unknown
+        self._file = create_log_file(
+            self.path, info, self.channels, self.truth_channels, self.settings, overwrite, time_offset_s=self._offset
+        )
         handle = self._file.id.get_vfd_handle()  # taken now: after a failed flush HDF5 may crash on asking
         self._fd: int | None = handle if isinstance(handle, int) and handle >= 0 else None
         s = self.settings
@@ -362,6 +378,9 @@ class LogWriter:
         self._file.flush()
 
     def _flush(self, final: bool = False) -> None:
+        if final and self._offset is None:  # no row came: the first event's time is the log's 0
+            times = [e.time_s for e, _ in self._early if e.time_s is not None and math.isfinite(e.time_s)]
+            self._set_offset(times[0] if times else 0.0)
         self._control.store(partial=True, compress_partial=final)
         if self._truth:
             self._truth.store(partial=True, compress_partial=final)
@@ -406,10 +425,33 @@ class LogWriter:
             elif isinstance(item, Event):
                 if item.state:
                     self._last_state = item.state
-                try:
-                    self._pending_events.append(fmt.event_record(item, self._last_time))
-                except Exception as exc:  # noqa: BLE001 - a bad event must not stop the log
-                    self._log_event("log", f"event of kind {item.kind!r} could not be stored: {exc!r}")
+                if self._offset is None:
+                    self._early.append((item, self._last_time))
+                else:
+                    self._add_event(item, self._last_time)
+
+    @property
+    def time_offset_s(self) -> float | None:
+        """What is subtracted from the time column and event times; None until the first row gives it."""
+        return self._offset
+
+    def _set_offset(self, offset_s: float) -> None:
+        """The offset, now known: into the file's attribute, and the events that waited for it."""
+        self._offset = offset_s
+        self._file.attrs.modify("time_offset_s", offset_s)  # created at creation: allowed in SWMR mode
+        early, self._early = self._early, []
+        for item, last in early:
+            self._add_event(item, last)
+
+    def _add_event(self, item: Event, last_time_s: float) -> None:
+        """One event into the table, its time in the log's time base (a missing time: the latest row's)."""
+        offset = self._offset or 0.0
+        if offset and item.time_s is not None and math.isfinite(item.time_s):
+            item = replace(item, time_s=item.time_s - offset)
+        try:
+            self._pending_events.append(fmt.event_record(item, last_time_s))
+        except Exception as exc:  # noqa: BLE001 - a bad event must not stop the log
+            self._log_event("log", f"event of kind {item.kind!r} could not be stored: {exc!r}")
 
     def _add_block(self, block: SampleBlock) -> None:
         rows = np.asarray(block.rows, dtype=np.float64)
@@ -426,6 +468,12 @@ class LogWriter:
         if n == 0:
             return
         if self._time_col is not None:
+            if self._offset is None:
+                first = float(rows[0, self._time_col])
+                self._set_offset(first if math.isfinite(first) else 0.0)
+            if self._offset:
+                rows = rows.copy()  # the caller's block stays as it was
+                rows[:, self._time_col] -= self._offset
             t = rows[:, self._time_col]
             backwards = (t[0] < self._last_time) or (n > 1 and bool(np.any(np.diff(t) < 0)))
             if backwards and not self._nonmonotonic_reported:

@@ -240,9 +240,11 @@ class RecorderClient:
         overwrite: bool = False,
         start: tuple[int, int] = (0, 0),
         on_lost: Callable[[str], None] | None = None,
+        time_offset_s: float | None = 0.0,
     ) -> None:
         """Create the log at ``path``; the rows and events of the loop's rings from ``start`` =
-        (rows, events) on go into it. LogError if it cannot."""
+        (rows, events) on go into it, their times less ``time_offset_s`` (rig.logs.writer.LogWriter;
+        None: the first row's time). LogError if it cannot."""
         self._lost = None
         self._on_lost = on_lost
         # The provenance (configuration and procedure texts, up to rig.inputs.MAX_FILE_BYTES each) goes
@@ -258,6 +260,7 @@ class RecorderClient:
                 "overwrite": overwrite,
                 "from_row": int(start[0]),
                 "from_event": int(start[1]),
+                "time_offset_s": time_offset_s,
             }
             self._request("open", payload)
         finally:

@@ -8,10 +8,11 @@ make a cycle late.
 Requests (JSON payloads) and what the recorder does:
 
   open   {path, info_file, has_truth, overwrite,       create the log (its provenance and logging settings
-          from_row, from_event}                        in ``info_file``, JSON, removed once read); rows
+          from_row, from_event, time_offset_s}         in ``info_file``, JSON, removed once read); rows
                                                        from ``from_row`` and events from ``from_event``
                                                        on go into it (those read before the open were
-                                                       kept), decimated per segment's acquisition rate
+                                                       kept), decimated per segment's acquisition rate,
+                                                       times less time_offset_s (null: the first row's)
   note   {kind, message, data}                         an event of the front end's own, at the latest row
   close  {status, reason, result, through_rows,        read the rings up to the counts the front end had
           through_events}                              read, write the result event, close the log
@@ -293,6 +294,7 @@ class Recorder:
             truth_channels=TRUTH_CHANNELS if p.get("has_truth") else None,
             settings=settings,
             overwrite=bool(p.get("overwrite", False)),
+            time_offset_s=None if (offset := p.get("time_offset_s", 0.0)) is None else float(offset),
         )
         writer.start()
         self.log = _OpenLog(writer, float(info.rate_Hz))

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,10 +35,14 @@ from rig.session.outdir import DirectoryLock, new_log_path, prepare, safe_name
 from rig.session.recording import RunRecording, run_info
 from rig.session.results import CampaignResult, TestResult
 from rig.session.status import RunStatus, Verdict, run_status, verdict_for
+from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
     from rig.supervisor.frontend import PendingRun, Supervisor
+
+
+OPEN_REASON_WAIT_S = 2.0  # a loop that failed to open its backend has its reason on record within this
 
 
 def sha256_text(text: str) -> str:
@@ -140,6 +145,28 @@ class RunEngine:
 
     def _describe_interrupt(self) -> str:
         return f"{self._why} (Ctrl-C)" if self._why == "SIGINT" else self._why
+
+    def open_backend(self) -> None:
+        """Start the supervisor's loop (it opens the backend) before any log or output directory is made:
+        a backend that cannot be opened is a BackendError with its reason, and nothing was recorded."""
+        sup = self.supervisor
+        if sup.is_open:
+            return
+        try:
+            sup.open()
+        except BackendError as exc:
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {exc}") from exc
+        except RigError as exc:  # the loop ended as it started: the backend's own error, when it is known
+            cause = sup.thread_error
+            why = str(cause) if cause is not None else str(exc)
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from (cause or exc)
+        if sup.state is State.OFF:  # the loop said so and ended: its reason follows as its thread ends
+            deadline = time.monotonic() + OPEN_REASON_WAIT_S
+            while sup.thread_error is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            cause = sup.thread_error
+            why = str(cause) if cause is not None else "the control loop ended as it opened it"
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from cause
 
     # -- one test --------------------------------------------------------------------------------
     def run_test(
@@ -295,6 +322,7 @@ class RunEngine:
         under its lock; a campaign resumes from its state file unless ``resume`` is False. Stops
         after a test that tripped, was aborted, lost its log, or lost its backend."""
         self._no_more = False
+        self.open_backend()
         if self.out_dir is None:
             return self._run_jobs(list(jobs), name, None)
         prepare(self.out_dir)
@@ -496,6 +524,7 @@ class CampaignRun:
     def start(self) -> None:
         e = self.engine
         e._no_more = False
+        e.open_backend()
         state: CampaignState | None = None
         if e.out_dir is not None:
             prepare(e.out_dir)

@@ -195,6 +195,7 @@ class RunRecording:
             overwrite=path.exists() and path.stat().st_size == 0,  # the empty file reserved for it
             start=start,
             on_lost=on_log_lost,
+            time_offset_s=None,  # the test's own time: its first row is t = 0, the loop's clock there kept
         )
         self.tracker = AcceptanceTracker(tuple(acceptance))
         self.sub = self.stream.subscribe(f"{source} {info.test_name}", maxsize=SUBSCRIPTION_BLOCKS)
