@@ -20,9 +20,9 @@ import re
 import threading
 import time
 from collections import deque
-from dataclasses import replace
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
