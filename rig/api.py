@@ -65,11 +65,12 @@ PROGRESS_INTERVAL_S = 0.5  # test time between two "time" reports to a progress 
 class Progress:
     """What a progress callback is told. ``kind`` says what happened:
 
-    "campaign" (the tests are about to run; ``message`` is the campaign's name), "test" (a test started; ``log`` is its log), "segment"
-    (a segment started), "time" (the test reached ``time_s``, at most every PROGRESS_INTERVAL_S of test
-    time), "result" (a test ended: ``result``), "skipped" (resume: completed earlier, not run again),
-    "rerun" (resume: completed earlier but run again, ``message`` says why), "message" (a note).
-    ``time_s`` is the test's own time (its log's time base: 0 at its first row).
+    "campaign" (the tests are about to run; ``message`` is the campaign's name), "test" (a test
+    started; ``log`` is its log), "segment" (a segment started), "time" (the test reached
+    ``time_s``, at most every PROGRESS_INTERVAL_S of test time), "result" (a test ended:
+    ``result``), "skipped" (resume: completed earlier, not run again), "rerun" (resume: completed
+    earlier but run again, ``message`` says why), "message" (a note). ``time_s`` is the test's own
+    time (its log's time base: 0 at its first row).
     """
 
     kind: str
