@@ -5,11 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from engine_runs import channel, disturbance_procedure, run_text, segment_figures
 from rig.backend import Command
-from rig.experiments import SineCase, run_case
-from rig.paper import sine_figures
 from rig.plant.physics import S_BYPASS, S_VZ, S_Z
 from sim_backend.backend import SimBackend
+
+# Section 6's cases, each run through the run engine and read from its log by the report's analysis
+CASE_0N_2HZ_OFF = (0.0, 0.0125, 2.0, False, 6)
+CASE_0N_2HZ_ON = (0.0, 0.0125, 2.0, True, 6)
+CASE_33KN_1HZ_ON = (33000.0, 0.0125, 1.0, True, 6)
 
 
 def _hold(backend, n, energise, valve=0.0, setpoint=0.0):
@@ -42,29 +46,31 @@ def test_commands_do_nothing_until_the_node_outputs_are_enabled(cfg):
     assert b.rig.x[S_BYPASS] == pytest.approx(1.0)
 
 
-def test_speed_compensation_reduces_the_pressure_oscillation(cfg):
-    off, _ = sine_figures(cfg, 0.0, 2.0, False)
-    on, _ = sine_figures(cfg, 0.0, 2.0, True)
-    assert off["dp_Pa"] / on["dp_Pa"] > 3.0
-    assert on["residual_N"] < off["residual_N"] / 3.0
+def test_speed_compensation_reduces_the_pressure_oscillation(cfg, tmp_path):
+    text = disturbance_procedure("comp", [CASE_0N_2HZ_OFF, CASE_0N_2HZ_ON])
+    fig = segment_figures(run_text(tmp_path, text, cfg).log)
+    off, on = fig["case 0"], fig["case 1"]
+    assert off["dp_amplitude_Pa"] / on["dp_amplitude_Pa"] > 3.0
+    assert on["residual_force_N"] < off["residual_force_N"] / 3.0
 
 
-def test_same_seed_same_run_other_seed_other_noise(cfg):
-    case = SineCase(0.0, 0.0125, 2.0, True, cycles=1, arm_s=0.5, settle_s=0.2)
-    a = run_case(cfg, case, seed=7)
-    b = run_case(cfg, case, seed=7)
-    c = run_case(cfg, case, seed=8)
-    assert np.array_equal(a.force_N, b.force_N) and np.array_equal(a.dp_Pa, b.dp_Pa)
-    assert not np.array_equal(a.force_N, c.force_N)
+def test_same_seed_same_run_other_seed_other_noise(cfg, tmp_path):
+    text = disturbance_procedure("seeded", [(0.0, 0.0125, 2.0, True, 2)], settle_s=0.2)
+    a = run_text(tmp_path, text, cfg, seed=7).log
+    b = run_text(tmp_path, text, cfg, seed=7).log
+    c = run_text(tmp_path, text, cfg, seed=8).log
+    assert len({a, b, c}) == 3  # three logs
+    for name in ("force", "dp"):
+        assert np.array_equal(channel(a, name), channel(b, name)), name
+    assert not np.array_equal(channel(a, "force"), channel(c, "force"))
 
 
-def test_results_change_less_than_1_percent_when_the_step_is_halved(cfg):
-    base, _ = sine_figures(cfg, 0.0, 2.0, False)
-    fine, _ = sine_figures(cfg, 0.0, 2.0, False, substep_factor=2)
-    assert fine["dp_Pa"] == pytest.approx(base["dp_Pa"], rel=0.01)
-    base, _ = sine_figures(cfg, 33000.0, 1.0, True)
-    fine, _ = sine_figures(cfg, 33000.0, 1.0, True, substep_factor=2)
-    assert fine["residual_N"] == pytest.approx(base["residual_N"], rel=0.01)
+def test_results_change_less_than_1_percent_when_the_step_is_halved(cfg, tmp_path):
+    text = disturbance_procedure("steps", [CASE_0N_2HZ_OFF, CASE_33KN_1HZ_ON])
+    base = segment_figures(run_text(tmp_path, text, cfg).log)
+    fine = segment_figures(run_text(tmp_path, text, cfg, substep_factor=2).log)
+    assert fine["case 0"]["dp_amplitude_Pa"] == pytest.approx(base["case 0"]["dp_amplitude_Pa"], rel=0.01)
+    assert fine["case 1"]["residual_force_N"] == pytest.approx(base["case 1"]["residual_force_N"], rel=0.01)
 
 
 def test_vehicle_mode_moves_the_car_body_on_its_suspension(cfg):

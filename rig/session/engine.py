@@ -89,6 +89,7 @@ class RunEngine:
         self._why = ""
         self._no_more = False  # let no further test of the jobs being run start
         self._recording: RunRecording | None = None
+        self._opened = False  # the backend was opened here, and no test has been recorded since
 
     # -- interrupts ------------------------------------------------------------------------------
     @property
@@ -152,6 +153,15 @@ class RunEngine:
         sup = self.supervisor
         if sup.is_open:
             return
+        self._open(sup)
+        self._opened = True  # the first test's log starts with the loop's first cycle, at rest
+
+    def _take_opening(self) -> bool:
+        """True once after the backend was opened here: the test recorded now owns the loop's start."""
+        opened, self._opened = self._opened, False
+        return opened
+
+    def _open(self, sup: Supervisor) -> None:
         try:
             sup.open()
         except BackendError as exc:
@@ -214,6 +224,7 @@ class RunEngine:
                 backend=self.backend_name,
                 parameters=job.parameters,
             )
+            from_start = self._take_opening()
             try:
                 rec = RunRecording(
                     sup,
@@ -226,12 +237,15 @@ class RunEngine:
                     listener=self.listener,
                     source=self.source,
                     on_log_lost=self._log_lost,
+                    from_loop_start=from_start,
                 )
             except BaseException:
                 _discard(log)
                 raise
             if on_log is not None:
                 on_log(log)
+        else:
+            self._take_opening()  # nothing is recorded here: a later log starts with its own test
         self._recording = rec
         self.listener.test_started(job, total, str(log) if log is not None else "")
         active = ActiveTest(job, total, log, rec)

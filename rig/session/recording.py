@@ -171,6 +171,7 @@ class RunRecording:
         listener: RunListener | None = None,
         source: str = "rig run",
         on_log_lost: Callable[[str], None] | None = None,
+        from_loop_start: bool = False,
     ) -> None:
         from rig.recorder.client import recorder_for
 
@@ -184,8 +185,9 @@ class RunRecording:
         self._lock = threading.Lock()
         self._closed = threading.Event()
         # what the log begins with: what the stream delivers from now on (as a subscriber made now
-        # gets); a supervisor opened for this test: everything since its loop began
-        start = supervisor.published_counts() if supervisor.is_open else (0, 0)
+        # gets); a supervisor opened for this test (``from_loop_start``: by the engine, just before
+        # it): everything since its loop began
+        start = supervisor.published_counts() if supervisor.is_open and not from_loop_start else (0, 0)
         self.recorder = recorder_for(supervisor)
         self.recorder.open(
             path,
