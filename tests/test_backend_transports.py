@@ -214,10 +214,16 @@ def test_the_node_drops_the_shutoff_valve_when_commands_stop(make):
 def _sine_run(b: Backend) -> float:
     from rig.analysis.cycles import oscillation_amplitude
     from rig.control.law import AdaptiveForceLaw
-    from rig.experiments import SineCase
 
-    case = SineCase(force_N=0.0, amplitude_m=0.0125, frequency_Hz=2.0, compensation=True, cycles=3)
-    force, pos = case.schedule(CFG.control.rate_Hz)
+    # Figure 12's case with compensation: armed 1.5 s, settled 1.5 s, +/-12.5 mm at 2 Hz tapered in over a
+    # cycle, then one cycle of settling and three analysed
+    f_Hz, start_s = 2.0, 3.0
+    analysis_start_s = start_s + 2.0 / f_Hz
+    t = np.arange(int(round((analysis_start_s + 3.0 / f_Hz) * CFG.control.rate_Hz))) / CFG.control.rate_Hz
+    td = t - start_s
+    taper = 0.5 - 0.5 * np.cos(np.pi * np.clip(td * f_Hz, 0.0, 1.0))
+    pos = np.where(td > 0, 0.0125 * taper * np.sin(2 * np.pi * f_Hz * td), 0.0)
+    force = np.zeros_like(t)
     law = AdaptiveForceLaw.from_config(CFG)
     dp = np.empty(len(force))
     with b:
@@ -228,8 +234,7 @@ def _sine_run(b: Backend) -> float:
             out = law.step_array(float(force[k]), s.p1_Pa, s.p2_Pa, s.velocity_m_s, True)
             dp[k] = s.p1_Pa - s.p2_Pa
             b.write(Command(k, float(out[0]), True, float(pos[k])))
-    t = np.arange(len(force)) / CFG.control.rate_Hz
-    return oscillation_amplitude(t, dp, case.frequency_Hz, settle_s=case.analysis_start_s)
+    return oscillation_amplitude(t, dp, f_Hz, settle_s=analysis_start_s)
 
 
 def test_paper_0N_12mm5_2Hz_over_can_matches_the_in_process_simulator():

@@ -7,13 +7,32 @@ import math
 
 import numpy as np
 import pytest
+from engine_runs import disturbance_procedure, run_text, segment_figures
 
-from rig.experiments import run_closed_loop
-from rig.paper import sine_figures
+from rig.backend import Command
+from rig.control.law import AdaptiveForceLaw
+from sim_backend.backend import SimBackend
 from sim_backend.twin.batch import Recording, TwinBatch, fast
 from sim_backend.twin.kernel import ST_RUNNING
 
 CHANNELS = ("force", "dp", "position", "velocity", "valve_command", "V_S")
+
+
+def _lockstep(cfg, force_N, position_m, compensation, seed):
+    """The simulator backend and the force law in lockstep (armed at once, the law always running), as
+    the batch replays them. Per cycle: time, the law's force A (p1 - p2), dp, position, velocity, valve
+    command, V_S."""
+    backend = SimBackend(cfg, seed=seed)
+    backend.open()
+    backend.arm()
+    law = AdaptiveForceLaw.from_config(cfg)
+    out = np.empty((len(force_N), 7))
+    for k in range(len(force_N)):
+        s = backend.read()
+        y = law.step_array(float(force_N[k]), s.p1_Pa, s.p2_Pa, s.velocity_m_s, bool(compensation[k]))
+        out[k] = (k / cfg.control.rate_Hz, y[1], s.p1_Pa - s.p2_Pa, s.position_m, s.velocity_m_s, y[0], y[6])
+        backend.write(Command(k, float(y[0]), True, float(position_m[k])))
+    return out
 
 
 def _schedule(n: int, amplitude_m: float = 0.008, force_N: float = 4000.0) -> tuple[np.ndarray, np.ndarray]:
@@ -34,15 +53,15 @@ def test_each_case_equals_the_simulator_backend_sample_by_sample(cfg, integrator
     force, pos = _schedule(n)
     comp = np.r_[np.zeros(n // 2), np.ones(n - n // 2)]
     batch = TwinBatch(configs, seeds)
-    # run_closed_loop's loop: armed from the first cycle, solenoid energised, the law always running
+    # _lockstep's loop: armed from the first cycle, solenoid energised, the law always running
     rec = batch.replay(np.full(n, ST_RUNNING), np.ones(n), force, pos, comp, record=Recording(("time",) + CHANNELS))
     for c, (config, seed) in enumerate(zip(configs, seeds, strict=True)):
-        ref = run_closed_loop(config, force, pos, comp.astype(bool), seed=seed)
+        ref = _lockstep(config, force, pos, comp.astype(bool), seed)
         got = rec[c]
-        assert got[:, 0] == pytest.approx(ref.t_s, abs=1e-9)  # the node's clock adds periods
-        for j, want in enumerate((ref.force_N, ref.dp_Pa, ref.position_m, ref.velocity_m_s, ref.valve_command)):
-            assert np.array_equal(got[:, 1 + j], want), CHANNELS[j]
-        assert np.array_equal(got[:, 6], ref.V_S)
+        assert got[:, 0] == pytest.approx(ref[:, 0], abs=1e-9)  # the node's clock adds periods
+        for j in range(1, 6):
+            assert np.array_equal(got[:, j], ref[:, j]), CHANNELS[j - 1]
+        assert np.array_equal(got[:, 6], ref[:, 6])
 
 
 def test_cases_do_not_depend_on_their_neighbours(cfg):
@@ -93,14 +112,16 @@ def test_an_unstable_case_trips_and_is_flagged_not_averaged(cfg):
     assert np.all(np.isfinite(rec[0]))
 
 
-def test_the_split_step_passes_the_step_halving_check_and_stays_with_rk4(cfg):
+def test_the_split_step_passes_the_step_halving_check_and_stays_with_rk4(cfg, tmp_path):
+    # section 6's cases through the run engine, read from the logs by the report's analysis
+    text = disturbance_procedure("steps", [(0.0, 0.0125, 2.0, False, 6), (33000.0, 0.0125, 1.0, True, 6)])
     split = fast(cfg)
-    for force, freq, comp, key in ((0.0, 2.0, False, "dp_Pa"), (33000.0, 1.0, True, "residual_N")):
-        base, _ = sine_figures(split, force, freq, comp)
-        fine, _ = sine_figures(split, force, freq, comp, substep_factor=2)
-        rk4, _ = sine_figures(cfg, force, freq, comp)
-        assert fine[key] == pytest.approx(base[key], rel=0.01)
-        assert base[key] == pytest.approx(rk4[key], rel=0.01)
+    base = segment_figures(run_text(tmp_path, text, split).log)
+    fine = segment_figures(run_text(tmp_path, text, split, substep_factor=2).log)
+    rk4 = segment_figures(run_text(tmp_path, text, cfg).log)
+    for case, key in (("case 0", "dp_amplitude_Pa"), ("case 1", "residual_force_N")):
+        assert fine[case][key] == pytest.approx(base[case][key], rel=0.01)
+        assert base[case][key] == pytest.approx(rk4[case][key], rel=0.01)
 
 
 def test_a_compliant_fixture_yields_to_the_force_as_its_spring_says(quiet_cfg):

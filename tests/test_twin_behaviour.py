@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from engine_runs import channel, disturbance_procedure, run_text, segment_figures
+
 from rig.backend import Command
 from rig.plant.physics import S_BYPASS, S_VZ, S_Z
 from sim_backend.backend import SimBackend

@@ -72,11 +72,10 @@ def test_servovalve_rated_flow_58_lpm_at_3_MPa_valve_drop(cfg):
     assert -q2 * LPM == pytest.approx(58.0, rel=0.01)
 
 
-def test_flow_consumption_6_7_lpm_for_20_mm_at_0_5_Hz(cfg):
-    from rig.analysis import mean_abs_flow
-    from rig.experiments import SineCase, run_case
+def test_flow_consumption_6_7_lpm_for_20_mm_at_0_5_Hz(cfg, tmp_path):
+    """Section 4's case through the run engine; the mean |flow| read from the log by the report."""
+    from engine_runs import disturbance_procedure, run_text, segment_figures
 
-    case = SineCase(0.0, 0.020, 0.5, True, cycles=2)
-    tr = run_case(cfg, case)
-    q = mean_abs_flow(tr.t_s, tr.flow_m3_s, 0.5, settle_s=case.analysis_start_s) * LPM
+    text = disturbance_procedure("flow", [(0.0, 0.020, 0.5, True, 4)])
+    q = segment_figures(run_text(tmp_path, text, cfg).log)["case 0"]["mean_abs_flow_l_min"]
     assert q == pytest.approx(6.7, abs=0.2)
