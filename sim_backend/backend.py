@@ -17,7 +17,7 @@ from rig.backend import Backend, BackendHealth, Command, Sample
 from rig.config import RigConfig
 from rig.errors import BackendError
 from sim_backend.faults import Fault
-from sim_backend.plant import SimulatedRig
+from sim_backend.simulated_rig import SimulatedRig
 
 
 class SimBackend(Backend):

@@ -46,7 +46,7 @@ from rig.backend import STATUS_SENSOR_FAULT, STATUS_WATCHDOG, Command, Sample
 from rig.config import RigConfig
 from rig.errors import ProtocolError
 from sim_backend.faults import Fault
-from sim_backend.plant import SimulatedRig
+from sim_backend.simulated_rig import SimulatedRig
 
 HEARTBEAT_PERIOD_S = 0.1
 

@@ -1,7 +1,7 @@
 """The demonstrator's physics: ``derivatives(state, inputs, params)`` and nothing else.
 
 Pure compiled functions of named states (S_*), inputs (U_*) and parameters (rig.plant.params.P_*).
-Clocks, noise, quantisation and injected faults wrap this model from outside (sim_backend.plant).
+Clocks, noise, quantisation and injected faults wrap this model from outside (sim_backend.simulated_rig).
 Sign convention: y = bogie position - car body position is the force actuator's extension; line 1
 volume grows with y (V1 = V_dead + A (L/2 + y)), so p1 > p2 pushes the bogie towards +y. Sections
 cited are the paper's.
