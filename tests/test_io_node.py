@@ -45,8 +45,8 @@ from sim_backend.io_node import (
     node_step,
     position_loop,
 )
-from sim_backend.simulated_rig import SimulatedRig
 from sim_backend.sensors import NOISE_WIDTH, dac_top, quantise_bipolar
+from sim_backend.simulated_rig import SimulatedRig
 from sim_backend.virtual_backends import virtual_rig_backend
 
 # Every fault kind, overlapping, within two seconds; the node's watchdog set; commands that stop.
