@@ -279,13 +279,14 @@ def start(
 ) -> Run:
     """Check ``file`` (a procedure or campaign, or one already loaded) and start running it; returns at once.
 
-    ``backend``: a name in rig.backend.BACKENDS (built with ``backend_options``, e.g. ``{"seed": 7}`` for
-    "sim") or a Backend object. ``config``: configuration file(s) over the demonstrator, or a RigConfig.
+    ``backend``: a name in rig.backend.BACKENDS (the loop runs in a process of its own, as under `rig
+    run`, and builds it with ``backend_options``: JSON values, e.g. ``{"seed": 7}`` for "sim"), or a
+    Backend object (the loop runs on a thread here). ``config``: configuration file(s) over the demonstrator, or a RigConfig.
     ``out``: the directory of the logs (default out/<name>). ``resume``: a campaign run again skips
     the tests that completed (their logs checked). ``progress`` is called with a :class:`Progress` from
     the engine's threads: keep it quick. Refused input raises ProcedureError (or ConfigError) before
     anything moves."""
-    from rig.backend import make_backend
+    from rig.backend import backend_names
     from rig.procedure import Campaign, Envelope, Procedure, check, load
     from rig.session.engine import RunEngine
     from rig.session.jobs import jobs_for
@@ -301,14 +302,17 @@ def start(
     name = target.name
     who = operator or (target.operator if isinstance(target, Campaign) else "") or os.environ.get("USER", "")
     out_dir = Path(out) if out is not None else Path("out") / safe_name(name)
-    if isinstance(backend, str):
-        backend_name, backend_obj = backend, make_backend(backend, cfg, **dict(backend_options or {}))
-    else:
+    if isinstance(backend, str):  # as `rig run`: the loop in a process of its own, the backend opened there
+        if backend not in backend_names():
+            raise UsageError(f"unknown backend {backend!r} (known: {', '.join(backend_names())})")
+        backend_name = backend
+        sup = Supervisor(cfg, backend, options=dict(backend_options or {}))
+    else:  # a Backend object: the loop on a thread of this process
         if backend_options:
             raise UsageError("backend_options go with a backend name, not a Backend object")
-        backend_name, backend_obj = backend.name, backend
+        backend_name = backend.name
+        sup = Supervisor(cfg, backend)
     listener = _CallbackListener(progress, progress_interval_s)
-    sup = Supervisor(cfg, backend_obj)
     try:
         engine = RunEngine(
             sup, cfg, out_dir=out_dir, operator=who, backend_name=backend_name, source=SOURCE, listener=listener,

@@ -18,6 +18,7 @@ queued for the control loop, so the method is safe to call from a signal handler
 from __future__ import annotations
 
 import hashlib
+import subprocess
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +36,7 @@ from rig.session.outdir import DirectoryLock, new_log_path, prepare, safe_name
 from rig.session.recording import RunRecording, run_info
 from rig.session.results import CampaignResult, TestResult
 from rig.session.status import RunStatus, Verdict, run_status, verdict_for
+from rig.stream import Event, Subscription
 from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
@@ -42,7 +44,8 @@ if TYPE_CHECKING:
     from rig.supervisor.frontend import PendingRun, Supervisor
 
 
-OPEN_REASON_WAIT_S = 2.0  # a loop that failed to open its backend has its reason on record within this
+OPEN_REASON_WAIT_S = 5.0  # a loop that failed to open its backend has its reason on record within this
+LEFT_TO_WATCHDOG = ": the rig is left to"  # how the supervisor's event of a loop gone goes on after the reason
 
 
 def sha256_text(text: str) -> str:
@@ -153,7 +156,11 @@ class RunEngine:
         sup = self.supervisor
         if sup.is_open:
             return
-        self._open(sup)
+        said = sup.stream.subscribe(f"{self.source} opening")  # a loop's process that ends says why here
+        try:
+            self._open(sup, said)
+        finally:
+            sup.stream.unsubscribe(said)
         self._opened = True  # the first test's log starts with the loop's first cycle, at rest
 
     def _take_opening(self) -> bool:
@@ -161,7 +168,7 @@ class RunEngine:
         opened, self._opened = self._opened, False
         return opened
 
-    def _open(self, sup: Supervisor) -> None:
+    def _open(self, sup: Supervisor, said: Subscription) -> None:
         try:
             sup.open()
         except BackendError as exc:
@@ -170,12 +177,16 @@ class RunEngine:
             cause = sup.thread_error
             why = str(cause) if cause is not None else str(exc)
             raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from (cause or exc)
-        if sup.state is State.OFF:  # the loop said so and ended: its reason follows as its thread ends
+        if sup.state is State.OFF:  # the loop stopped as it opened the backend: its reason follows as it ends
             deadline = time.monotonic() + OPEN_REASON_WAIT_S
-            while sup.thread_error is None and time.monotonic() < deadline:
-                time.sleep(0.01)
+            why = ""
+            while not why and sup.thread_error is None and time.monotonic() < deadline:
+                events = [e for e in said.get_all(timeout=0.05) if isinstance(e, Event) and e.kind == "error"]
+                why = events[0].message.split(LEFT_TO_WATCHDOG)[0] if events else ""
             cause = sup.thread_error
-            why = str(cause) if cause is not None else "the control loop ended as it opened it"
+            why = (
+                str(cause) if cause is not None else _loop_said(sup) or why or "the control loop ended as it opened it"
+            )
             raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from cause
 
     # -- one test --------------------------------------------------------------------------------
@@ -482,6 +493,23 @@ class RunEngine:
         finally:
             log.close()
         return None
+
+
+def _loop_said(sup: Supervisor) -> str:
+    """What a loop's process that ended as it opened its backend wrote last (its own reason: the
+    driver's error). The supervisor sees the process silent before it sees it end, and then keeps
+    "silent" as the reason, so the engine reads the process's last words itself (to move into
+    rig.supervisor.frontend: a loop's reason for ending, public)."""
+    proc = getattr(sup, "_proc", None)
+    if proc is None or proc.stderr is None:
+        return ""
+    try:
+        proc.wait(OPEN_REASON_WAIT_S)
+        lines = (proc.stderr.read() or b"").decode("utf-8", "replace").strip().splitlines()
+    except (OSError, ValueError, subprocess.TimeoutExpired):
+        return ""
+    last = lines[-1] if lines else ""
+    return last.removeprefix("rig loop: ended: ")
 
 
 def _skipped(job: Job, rec: Any) -> TestResult:
