@@ -279,13 +279,13 @@ def start(
 ) -> Run:
     """Check ``file`` (a procedure or campaign, or one already loaded) and start running it; returns at once.
 
-    ``backend``: a name in rig.backend.BACKENDS (the loop runs in a process of its own, as under `rig
-    run`, and builds it with ``backend_options``: JSON values, e.g. ``{"seed": 7}`` for "sim"), or a
-    Backend object (the loop runs on a thread here). ``config``: configuration file(s) over the demonstrator, or a RigConfig.
-    ``out``: the directory of the logs (default out/<name>). ``resume``: a campaign run again skips
-    the tests that completed (their logs checked). ``progress`` is called with a :class:`Progress` from
-    the engine's threads: keep it quick. Refused input raises ProcedureError (or ConfigError) before
-    anything moves."""
+    ``backend``: a name in rig.backend.BACKENDS (the loop runs in a process of its own, as under
+    `rig run`, and builds it with ``backend_options``: JSON values, e.g. ``{"seed": 7}`` for "sim"),
+    or a Backend object (the loop runs on a thread here). ``config``: configuration file(s) over the
+    demonstrator, or a RigConfig. ``out``: the directory of the logs (default out/<name>).
+    ``resume``: a campaign run again skips the tests that completed (their logs checked).
+    ``progress`` is called with a :class:`Progress` from the engine's threads: keep it quick.
+    Refused input raises ProcedureError (or ConfigError) before anything moves."""
     from rig.backend import backend_names
     from rig.procedure import Campaign, Envelope, Procedure, check, load
     from rig.session.engine import RunEngine
