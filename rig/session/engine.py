@@ -18,7 +18,9 @@ queued for the control loop, so the method is safe to call from a signal handler
 from __future__ import annotations
 
 import hashlib
+import subprocess
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,10 +36,16 @@ from rig.session.outdir import DirectoryLock, new_log_path, prepare, safe_name
 from rig.session.recording import RunRecording, run_info
 from rig.session.results import CampaignResult, TestResult
 from rig.session.status import RunStatus, Verdict, run_status, verdict_for
+from rig.stream import Event, Subscription
+from rig.supervisor.lifecycle import State
 
 if TYPE_CHECKING:
     from rig.config import RigConfig
     from rig.supervisor.frontend import PendingRun, Supervisor
+
+
+OPEN_REASON_WAIT_S = 5.0  # a loop that failed to open its backend has its reason on record within this
+LEFT_TO_WATCHDOG = ": the rig is left to"  # how the supervisor's event of a loop gone goes on after the reason
 
 
 def sha256_text(text: str) -> str:
@@ -84,6 +92,7 @@ class RunEngine:
         self._why = ""
         self._no_more = False  # let no further test of the jobs being run start
         self._recording: RunRecording | None = None
+        self._opened = False  # the backend was opened here, and no test has been recorded since
 
     # -- interrupts ------------------------------------------------------------------------------
     @property
@@ -141,6 +150,45 @@ class RunEngine:
     def _describe_interrupt(self) -> str:
         return f"{self._why} (Ctrl-C)" if self._why == "SIGINT" else self._why
 
+    def open_backend(self) -> None:
+        """Start the supervisor's loop (it opens the backend) before any log or output directory is made:
+        a backend that cannot be opened is a BackendError with its reason, and nothing was recorded."""
+        sup = self.supervisor
+        if sup.is_open:
+            return
+        said = sup.stream.subscribe(f"{self.source} opening")  # a loop's process that ends says why here
+        try:
+            self._open(sup, said)
+        finally:
+            sup.stream.unsubscribe(said)
+        self._opened = True  # the first test's log starts with the loop's first cycle, at rest
+
+    def _take_opening(self) -> bool:
+        """True once after the backend was opened here: the test recorded now owns the loop's start."""
+        opened, self._opened = self._opened, False
+        return opened
+
+    def _open(self, sup: Supervisor, said: Subscription) -> None:
+        try:
+            sup.open()
+        except BackendError as exc:
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {exc}") from exc
+        except RigError as exc:  # the loop ended as it started: the backend's own error, when it is known
+            cause = sup.thread_error
+            why = str(cause) if cause is not None else str(exc)
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from (cause or exc)
+        if sup.state is State.OFF:  # the loop stopped as it opened the backend: its reason follows as it ends
+            deadline = time.monotonic() + OPEN_REASON_WAIT_S
+            why = ""
+            while not why and sup.thread_error is None and time.monotonic() < deadline:
+                events = [e for e in said.get_all(timeout=0.05) if isinstance(e, Event) and e.kind == "error"]
+                why = events[0].message.split(LEFT_TO_WATCHDOG)[0] if events else ""
+            cause = sup.thread_error
+            why = (
+                str(cause) if cause is not None else _loop_said(sup) or why or "the control loop ended as it opened it"
+            )
+            raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from cause
+
     # -- one test --------------------------------------------------------------------------------
     def run_test(
         self,
@@ -187,6 +235,7 @@ class RunEngine:
                 backend=self.backend_name,
                 parameters=job.parameters,
             )
+            from_start = self._take_opening()
             try:
                 rec = RunRecording(
                     sup,
@@ -199,12 +248,15 @@ class RunEngine:
                     listener=self.listener,
                     source=self.source,
                     on_log_lost=self._log_lost,
+                    from_loop_start=from_start,
                 )
             except BaseException:
                 _discard(log)
                 raise
             if on_log is not None:
                 on_log(log)
+        else:
+            self._take_opening()  # nothing is recorded here: a later log starts with its own test
         self._recording = rec
         self.listener.test_started(job, total, str(log) if log is not None else "")
         active = ActiveTest(job, total, log, rec)
@@ -297,6 +349,7 @@ class RunEngine:
         under its lock; a campaign resumes from its state file unless ``resume`` is False. Stops
         after a test that tripped, was aborted, lost its log, or lost its backend."""
         self._no_more = False
+        self.open_backend()
         if self.out_dir is None:
             return self._run_jobs(list(jobs), name, None)
         prepare(self.out_dir)
@@ -444,6 +497,23 @@ class RunEngine:
         return None
 
 
+def _loop_said(sup: Supervisor) -> str:
+    """What a loop's process that ended as it opened its backend wrote last (its own reason: the
+    driver's error). The supervisor sees the process silent before it sees it end, and then keeps
+    "silent" as the reason, so the engine reads the process's last words itself (to move into
+    rig.supervisor.frontend: a loop's reason for ending, public)."""
+    proc = getattr(sup, "_proc", None)
+    if proc is None or proc.stderr is None:
+        return ""
+    try:
+        proc.wait(OPEN_REASON_WAIT_S)
+        lines = (proc.stderr.read() or b"").decode("utf-8", "replace").strip().splitlines()
+    except (OSError, ValueError, subprocess.TimeoutExpired):
+        return ""
+    last = lines[-1] if lines else ""
+    return last.removeprefix("rig loop: ended: ")
+
+
 def _skipped(job: Job, rec: Any) -> TestResult:
     earlier = {"pass": Verdict.PASS, "fail": Verdict.FAIL}.get(rec.verdict, Verdict.NO_CRITERIA)
     return TestResult(
@@ -498,6 +568,7 @@ class CampaignRun:
     def start(self) -> None:
         e = self.engine
         e._no_more = False
+        e.open_backend()
         state: CampaignState | None = None
         if e.out_dir is not None:
             prepare(e.out_dir)
