@@ -18,7 +18,6 @@ queued for the control loop, so the method is safe to call from a signal handler
 from __future__ import annotations
 
 import hashlib
-import subprocess
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -185,7 +184,9 @@ class RunEngine:
                 why = events[0].message.split(LEFT_TO_WATCHDOG)[0] if events else ""
             cause = sup.thread_error
             why = (
-                str(cause) if cause is not None else _loop_said(sup) or why or "the control loop ended as it opened it"
+                str(cause)
+                if cause is not None
+                else sup.loop_last_words(OPEN_REASON_WAIT_S) or why or "the control loop ended as it opened it"
             )
             raise BackendError(f"backend {self.backend_name!r} cannot be opened: {why}") from cause
 
@@ -495,23 +496,6 @@ class RunEngine:
         finally:
             log.close()
         return None
-
-
-def _loop_said(sup: Supervisor) -> str:
-    """What a loop's process that ended as it opened its backend wrote last (its own reason: the
-    driver's error). The supervisor sees the process silent before it sees it end, and then keeps
-    "silent" as the reason, so the engine reads the process's last words itself (to move into
-    rig.supervisor.frontend: a loop's reason for ending, public)."""
-    proc = getattr(sup, "_proc", None)
-    if proc is None or proc.stderr is None:
-        return ""
-    try:
-        proc.wait(OPEN_REASON_WAIT_S)
-        lines = (proc.stderr.read() or b"").decode("utf-8", "replace").strip().splitlines()
-    except (OSError, ValueError, subprocess.TimeoutExpired):
-        return ""
-    last = lines[-1] if lines else ""
-    return last.removeprefix("rig loop: ended: ")
 
 
 def _skipped(job: Job, rec: Any) -> TestResult:

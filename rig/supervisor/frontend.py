@@ -340,6 +340,7 @@ class Supervisor:
         self._loop: Any = None  # the loop object itself, when it runs on a thread here
         self._sp: SetpointWriter | None = None
         self._closers: list[Callable[[], None]] = []  # peers to end before the channel set goes
+        self._loop_stderr: list[str] | None = None  # the ended loop process's stderr lines
 
     # -- state -------------------------------------------------------------------------------------
     @property
@@ -611,13 +612,7 @@ class Supervisor:
         if self._proc is not None:
             code = self._proc.poll()
             if code is not None:
-                err = b""
-                if self._proc.stderr is not None:
-                    try:
-                        err = self._proc.stderr.read() or b""
-                    except (OSError, ValueError):
-                        err = b""
-                tail = err.decode("utf-8", "replace").strip().splitlines()[-3:]
+                tail = self._stderr_tail()[-3:]
                 return f"the loop process ended (exit {code})" + (f": {' '.join(tail)}" if tail else "")
             cs = self._cs
             if cs is not None and self._latest_status() is not None:
@@ -631,6 +626,32 @@ class Supervisor:
         if self._loop_thread is not None and not self._loop_thread.is_alive() and not self._closed:
             return f"the control loop thread ended: {self.thread_error!r}"
         return ""
+
+    def _stderr_tail(self) -> list[str]:
+        """The ended loop process's lines on stderr (read once, kept)."""
+        if self._loop_stderr is None:
+            err = b""
+            if self._proc is not None and self._proc.stderr is not None:
+                try:
+                    err = self._proc.stderr.read() or b""
+                except (OSError, ValueError):
+                    err = b""
+            self._loop_stderr = err.decode("utf-8", "replace").strip().splitlines()
+        return self._loop_stderr
+
+    def loop_last_words(self, timeout_s: float = 2.0) -> str:
+        """What the loop's process wrote last on stderr once it has ended (its own reason: a driver's
+        error as it opened the backend); "" while it runs, or on a thread. Waits up to ``timeout_s``
+        for it to end."""
+        proc = self._proc
+        if proc is None:
+            return ""
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return ""
+        lines = self._stderr_tail()
+        return lines[-1].removeprefix("rig loop: ended: ") if lines else ""
 
     def _waiting_ok(self) -> bool:
         return False
