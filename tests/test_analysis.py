@@ -212,7 +212,7 @@ def test_stepped_sine_of_a_second_order_plant_gives_analytic_gain_phase_and_band
     # Noise 1e-3 on >= 1000 samples: gain standard error <= 1e-3*sqrt(2/1000)/|H| <~ 7e-4 relative.
     np.testing.assert_allclose(fr.gain, np.abs(h), rtol=5e-3)
     np.testing.assert_allclose(fr.phase_deg, np.degrees(np.angle(h)), atol=0.2)
-    assert fr.coherence is None
+    assert fr.coherence is not None and fr.coherence.min() > 0.999  # noiseless: the fitted sine is all of y
     # Bandwidth: the estimator's part (vs the analytic gain on the same grid) is tiny; the
     # (log f, dB) interpolation over 15 % frequency steps adds < 1 % on this resonant curve.
     bw_grid = bandwidth_3dB(freqs, np.abs(h))

@@ -2,8 +2,12 @@
 phase at a frequency (paper figure 9: force response to a +/-5 kN sine command).
 
 Stepped sine: each dwell is sine-fitted at its known frequency (input and output), so the
-estimate is exact for a linear plant in steady state and robust to noise. Swept sine: a Welch
-cross-spectral estimate H = P_uy / P_uu with coherence, read off at the asked frequencies.
+estimate is exact for a linear plant in steady state and robust to noise; its coherence is the
+share of the output's AC power that the fitted sine holds. Swept sine: a Welch cross-spectral
+estimate H = P_uy / P_uu with coherence (:func:`swept_sine_response`), or, for one chirp over a
+known band, the whole record's spectra averaged over bands inside that band
+(:func:`chirp_response`), which never reads H where the chirp put no input. docs/analysis.md
+defines each figure.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from rig.analysis.sine import sine_fit
+from rig.analysis.sine import SineFit, sine_fit
 from rig.analysis.window import AnalysisError, check_frequency, check_series, window_slice
 
 
@@ -30,8 +34,9 @@ class StepWindow:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class FrequencyResponse:
-    """Gain |Y/U|, phase angle(Y/U) in degrees (wrapped to (-180, 180]), and the coherence of
-    the swept estimate (``None`` for a stepped sine, where it does not apply)."""
+    """Gain |Y/U|, phase angle(Y/U) in degrees (wrapped to (-180, 180]), and the coherence in
+    [0, 1] (swept: |P_uy|^2 / (P_uu P_yy); stepped: the fitted sine's share of the output's AC
+    power in the dwell; ``None`` when not estimated)."""
 
     frequency_Hz: np.ndarray
     gain: np.ndarray
@@ -80,7 +85,7 @@ def stepped_sine_response(
     rows = [_as_window(w) for w in windows]
     if not rows:
         raise AnalysisError("windows is empty: give at least one (t_start_s, t_end_s, frequency_Hz)")
-    freq, gain, phase = [], [], []
+    freq, gain, phase, coherence = [], [], [], []
     for w in rows:
         check_frequency(w.frequency_Hz, "window frequency_Hz")
         i0 = int(np.searchsorted(t, w.t_start_s, side="left"))
@@ -96,7 +101,16 @@ def stepped_sine_response(
         freq.append(w.frequency_Hz)
         gain.append(fy.amplitude / fu.amplitude)
         phase.append(math.degrees(fy.phase_rad - fu.phase_rad))
-    return FrequencyResponse(np.array(freq), np.array(gain), _wrap_deg(np.array(phase)))
+        coherence.append(_fit_share(fy))
+    return FrequencyResponse(np.array(freq), np.array(gain), _wrap_deg(np.array(phase)), np.array(coherence))
+
+
+def _fit_share(fit: SineFit) -> float:
+    """The fundamental's share of a dwell's AC power: (A^2 / 2) / (A^2 / 2 + residual rms^2), in [0, 1]
+    (1: the output is the sine at the test frequency; lower with noise, distortion or oscillation)."""
+    p_sine = 0.5 * fit.amplitude**2
+    total = p_sine + fit.residual_rms**2
+    return float(p_sine / total) if total > 0.0 else 0.0
 
 
 def swept_sine_response(
@@ -147,6 +161,75 @@ def swept_sine_response(
     h_req = np.interp(f_req, f_grid, h.real) + 1j * np.interp(f_req, f_grid, h.imag)
     coh_req = np.interp(f_req, f_grid, np.nan_to_num(coh, nan=0.0))
     return FrequencyResponse(f_req, np.abs(h_req), _wrap_deg(np.degrees(np.angle(h_req))), coh_req)
+
+
+CHIRP_BANDS_PER_DECADE = 10.0  # bands of the chirp estimate: 10 per decade (each about +/-12 % wide)
+
+
+def chirp_points(f_start_Hz: float, f_stop_Hz: float, points: int, spacing: str = "log") -> np.ndarray:
+    """Band centres for :func:`chirp_response`: ``points`` frequencies whose bands (half a band
+    width either side) lie wholly inside the chirp's band, so that no band reaches past the
+    sweep's ends, where the input holds only leakage."""
+    f0, f1 = sorted((float(f_start_Hz), float(f_stop_Hz)))
+    if not (math.isfinite(f0) and math.isfinite(f1)) or f0 <= 0.0 or f1 <= f0:
+        raise AnalysisError(f"chirp band {f_start_Hz!r}..{f_stop_Hz!r} Hz: must be finite, > 0 and not empty")
+    half = 10.0 ** (0.5 / CHIRP_BANDS_PER_DECADE)
+    lo, hi = f0 * half, f1 / half
+    if hi <= lo:
+        raise AnalysisError(f"chirp band {f0:g}..{f1:g} Hz is narrower than one estimation band (x{half**2:.3g})")
+    return np.geomspace(lo, hi, points) if spacing == "log" else np.linspace(lo, hi, points)
+
+
+def chirp_response(
+    t_s: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    frequencies_Hz: Sequence[float] | np.ndarray,
+    bands_per_decade: float = CHIRP_BANDS_PER_DECADE,
+) -> FrequencyResponse:
+    """H of one chirp: the whole record's spectra U, Y (one FFT, no window: the chirp is a transient
+    that starts and ends in the record) summed over a band of 1 / ``bands_per_decade`` decade about
+    each asked frequency: H = sum(conj(U) Y) / sum(|U|^2), coherence = |sum(conj(U) Y)|^2 /
+    (sum(|U|^2) sum(|Y|^2)) (in [0, 1] by Cauchy-Schwarz). Ask only frequencies whose bands lie
+    inside the chirp's band (:func:`chirp_points`): past the sweep's ends U holds only leakage and
+    H there is noise over noise (the +26 dB end artefact of a Welch estimate with long segments)."""
+    t, uv, yv = check_series(t_s, u, y, names=("u", "y"))
+    f_req = np.atleast_1d(np.asarray(frequencies_Hz, dtype=float))
+    if f_req.size == 0 or not np.isfinite(f_req).all() or (f_req <= 0).any():
+        raise AnalysisError(f"frequencies_Hz = {frequencies_Hz!r}: must be finite frequencies > 0 Hz")
+    if t.size < 16:
+        raise AnalysisError(f"{t.size} samples: too few for a spectral estimate")
+    dt_s = (t[-1] - t[0]) / (t.size - 1)
+    steps = np.diff(t)
+    if steps.max() > 1.5 * dt_s or steps.min() < 0.5 * dt_s:
+        raise AnalysisError(
+            f"sample interval varies from {steps.min():.6g} to {steps.max():.6g} s: "
+            "the chirp estimate needs evenly spaced samples (gaps in the log?)"
+        )
+    uu = np.fft.rfft(uv - uv.mean())
+    yy = np.fft.rfft(yv - yv.mean())
+    f_grid = np.fft.rfftfreq(t.size, dt_s)
+    half = 10.0 ** (0.5 / bands_per_decade)
+    if f_req.max() * half > f_grid[-1]:
+        raise AnalysisError(f"frequencies_Hz reach {f_req.max():.6g} Hz: above Nyquist ({f_grid[-1]:.6g} Hz)")
+    gain, phase, coherence = [], [], []
+    for f in f_req:
+        sel = (f_grid >= f / half) & (f_grid <= f * half)
+        if sel.sum() < 2:
+            raise AnalysisError(
+                f"{f:.6g} Hz: the band holds {int(sel.sum())} spectral lines; the record "
+                f"({t[-1] - t[0]:.6g} s) is too short for {bands_per_decade:g} bands per decade"
+            )
+        p_uy = np.sum(np.conj(uu[sel]) * yy[sel])
+        p_uu = float(np.sum(np.abs(uu[sel]) ** 2))
+        p_yy = float(np.sum(np.abs(yy[sel]) ** 2))
+        if p_uu <= 0.0:
+            raise AnalysisError(f"{f:.6g} Hz: the input holds no power in this band")
+        h = p_uy / p_uu
+        gain.append(abs(h))
+        phase.append(math.degrees(float(np.angle(h))))
+        coherence.append(min(1.0, abs(p_uy) ** 2 / (p_uu * p_yy)) if p_yy > 0.0 else 0.0)
+    return FrequencyResponse(f_req, np.array(gain), _wrap_deg(np.array(phase)), np.array(coherence))
 
 
 def frequency_response(

@@ -26,7 +26,9 @@ from typing import Any
 from rig.backend import backend_names
 from rig.cli import EXIT_ABORTED, EXIT_BACKEND, EXIT_FAILED, EXIT_INVALID, EXIT_LOG, EXIT_OK, EXIT_TRIPPED
 from rig.commands.config import add_config_options, add_procedure_dir_option, operator_name
-from rig.config import load_config
+from rig.config import ConfigLayer, load_config
+from rig.config.site import META_KEYS
+from rig.config.toml_text import render_data
 from rig.procedure import Campaign, Envelope, check, load
 from rig.session.outdir import safe_name
 
@@ -61,12 +63,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="operator recorded in the logs (default: the campaign's operator, else $USER)",
     )
     p.add_argument(
+        "--meta",
+        metavar="KEY=VALUE",
+        action="append",
+        type=meta_item,
+        default=[],
+        help="test metadata recorded in the logs and shown in reports, over the campaign's [meta] and the "
+        f"configuration's [meta] (repeatable; keys: {', '.join(META_KEYS)})",
+    )
+    p.add_argument(
         "--restart",
         action="store_true",
         help="campaign: run every test again, ignoring the state of an earlier run (its logs are kept)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     p.set_defaults(func=run)
+
+
+def meta_item(text: str) -> tuple[str, str]:
+    """``KEY=VALUE`` of ``--meta``: KEY one of the [meta] keys (rig.config.site)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or key not in META_KEYS:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE with KEY one of {', '.join(META_KEYS)}")
+    return key, value
+
+
+def meta_layers(target: Any, given: list[tuple[str, str]]) -> list[ConfigLayer]:
+    """The test metadata as configuration overlays over the files: the campaign's [meta], then --meta."""
+    layers = []
+    meta = getattr(target, "meta", None)
+    if meta:
+        layers.append(ConfigLayer(f"{target.source} [meta]", render_data({"meta": dict(meta)})))
+    if given:
+        layers.append(ConfigLayer("command line (--meta)", render_data({"meta": dict(given)})))
+    return layers
 
 
 class SignalStops:
@@ -129,6 +160,9 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     target = load(args.file, config, procedure_dirs=args.procedure_dir)
+    overlays = meta_layers(target, args.meta)
+    if overlays:  # the metadata goes into the logs with the configuration (its [meta] table)
+        config = load_config(args.config, overlays=overlays)
     env = Envelope.from_config(config)
     plan = check(target, config, env)  # refused: ProcedureError -> exit 2, nothing moved
     jobs = jobs_for(target, plan)

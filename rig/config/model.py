@@ -32,6 +32,7 @@ from rig.config.plant import (
     Vehicle,
 )
 from rig.config.simulation import Simulation
+from rig.config.site import SiteSettings, TestMetadata
 from rig.config.supervisor import SupervisorSettings
 from rig.errors import ConfigError
 
@@ -77,6 +78,8 @@ class RigConfig:
     serial: SerialSettings = field(default_factory=SerialSettings)
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    site: SiteSettings = field(default_factory=SiteSettings)
+    meta: TestMetadata = field(default_factory=TestMetadata)
     # Provenance (not compared: two configurations are equal when their values are).
     source: str = field(default="<defaults>", compare=False)
     text: str = field(default="", compare=False, repr=False)

@@ -13,6 +13,8 @@ import platform
 import socket
 import subprocess
 import sys
+import time
+import zoneinfo
 from importlib import metadata
 from pathlib import Path
 
@@ -82,4 +84,30 @@ def host() -> dict[str, str | int]:
         "python_executable": sys.executable,
         "user": user,
         "pid": os.getpid(),
+        "time_zone": local_time_zone(),
     }
+
+
+def local_time_zone() -> str:
+    """The machine's local time zone: its IANA name ($TZ, else the /etc/localtime link) when one
+    is known, else its current UTC offset ("UTC+01:00"). Reports show local times in it."""
+    for name in (os.environ.get("TZ", "").lstrip(":"), _zone_of_localtime()):
+        if name:
+            try:
+                zoneinfo.ZoneInfo(name)
+            except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+                continue
+            return name
+    offset = time.localtime().tm_gmtoff
+    sign = "+" if offset >= 0 else "-"
+    hours, minutes = divmod(abs(offset) // 60, 60)
+    return f"UTC{sign}{hours:02d}:{minutes:02d}"
+
+
+def _zone_of_localtime() -> str:
+    try:
+        target = str(Path("/etc/localtime").resolve(strict=True))
+    except OSError:
+        return ""
+    _, found, name = target.partition("zoneinfo/")
+    return name if found else ""

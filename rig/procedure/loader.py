@@ -106,6 +106,7 @@ class Campaign:
     source: str
     text: str = field(repr=False)
     sha256: str = ""
+    meta: Mapping[str, str] = field(default_factory=dict)  # [meta]: the test metadata of every run (rig.config.site)
 
 
 def sha256_text(text: str, parameters: Mapping[str, Any] | None = None) -> str:
@@ -483,7 +484,13 @@ def campaign_from_data(
     base_dir: Path,
     procedure_dirs: Sequence[str | Path] = (),
 ) -> Campaign:
-    schema.check_keys(source, "", dict(data), ("campaign", "test"), "a campaign file")
+    schema.check_keys(source, "", dict(data), ("campaign", "meta", "test"), "a campaign file")
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        raise fail(source, "meta", meta, "expected a table ([meta])")
+    schema.check_keys(source, "meta", meta, META_KEYS, "[meta]")
+    for key, value in meta.items():
+        schema.check_value(source, f"meta.{key}", value, str, {})
     head = data.get("campaign", {})
     if not isinstance(head, dict):
         raise fail(source, "campaign", head, "expected a table ([campaign])")
@@ -524,6 +531,7 @@ def campaign_from_data(
         source=source,
         text=text,
         sha256=sha256_text(text),
+        meta=dict(meta),
     )
 
 
