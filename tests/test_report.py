@@ -78,7 +78,7 @@ def report(tmp_path_factory: pytest.TempPathFactory, synth):
     d = tmp_path_factory.mktemp("report")
     log = write_log(d / "synthetic.h5", synth)
     out = d / "out"
-    outcome = build_report([log], out)
+    outcome = build_report([log], out, paper=True)  # not the paper campaign: its comparison asked for
     assert outcome.ok, outcome.failures
     data = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     return {"dir": d, "log": log, "out": out, "data": data, "outcome": outcome}
@@ -281,7 +281,7 @@ def test_html_is_well_formed_and_self_contained(report) -> None:
 
 def test_regenerating_gives_byte_identical_files(report) -> None:
     again = report["dir"] / "again"
-    build_report([report["log"]], again)
+    build_report([report["log"]], again, paper=True)
     for name in ("summary.json", "summary.csv", "pairs.csv", "paper.csv", "acceptance.csv", "report.html"):
         assert (again / name).read_bytes() == (report["out"] / name).read_bytes(), name
     for png in (report["out"] / "figures").glob("*.png"):

@@ -14,15 +14,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import signal
 
 from rig.analysis import (
     AnalysisError,
+    FrequencyResponse,
     bandwidth_3dB,
+    chirp_points,
+    chirp_response,
     phase_at,
     ramp_metrics,
     sine_fit_chunks,
     stepped_sine_response,
-    swept_sine_response,
 )
 from rig.analysis.oscillation import OSCILLATION_THRESHOLD_N, band_floor_Hz
 from rig.analysis.oscillation_stream import OscillationStream
@@ -63,6 +66,10 @@ RAMP_BEFORE_S = 0.25  # rows before the ramp start kept for Figure 8
 RAMP_AFTER_DEFAULT_S = 1.0  # settling window when the ramp is not followed by a hold
 RAMP_AFTER_MAX_S = 30.0
 WAVEFORM_CHANNELS = ("force_command", "force", "force_error", "dp", "position")
+OVERLAY_CYCLES = 2.0  # raw cycles of a sine segment kept for the off/on time-domain overlay
+OVERLAY_MAX_S = 10.0
+OVERLAY_CHANNELS = ("force_error", "dp", "position")
+SPECTRUM_SEGMENT_S = 4.0  # Welch segments of the force-error spectrum: 0.25 Hz resolution
 
 
 @dataclass(frozen=True)
@@ -171,7 +178,13 @@ class SineAnalysis(Analysis):
     "+/-") and the sine fit (rig.analysis.sine_fit_chunks) of each channel; mean |flow|."""
 
     def __init__(
-        self, span: Span, frequency_Hz: float, window: tuple[float, float, int], area_m2: float, truth_flow: bool
+        self,
+        span: Span,
+        frequency_Hz: float,
+        window: tuple[float, float, int],
+        area_m2: float,
+        truth_flow: bool,
+        rate_Hz: float = 1000.0,
     ) -> None:
         self.span = span
         self.f = frequency_Hz
@@ -183,6 +196,10 @@ class SineAnalysis(Analysis):
         self.flow_truth = Moments(track_abs=True)
         self.flow_velocity = Moments(track_abs=True)
         self.rows = 0
+        self.rate_Hz = max(float(rate_Hz), 1.0)
+        self.error = Buffer(("time", "force_error"), int(MAX_BUFFER_S * self.rate_Hz))
+        self.t_overlay = self.t_a + min(OVERLAY_CYCLES / frequency_Hz, OVERLAY_MAX_S)
+        self.overlay = Buffer(("time", *OVERLAY_CHANNELS), int((OVERLAY_MAX_S + 1.0) * self.rate_Hz))
 
     def windows(self) -> list[Window]:
         return [Window(self.t_a, self.t_b, self.push)]
@@ -203,6 +220,11 @@ class SineAnalysis(Analysis):
             self.fits = self._start()
         self.rows += t.size
         self.avg.push(t, c)
+        if "force_error" in c:
+            self.error.push({"time": t, "force_error": c["force_error"]})
+            early = t < self.t_overlay
+            if early.any():
+                self.overlay.push({k: c[k][early] for k in ("time", *OVERLAY_CHANNELS) if k in c})
         for name in SINE_CHANNELS:
             x = c.get(name)
             if x is not None:
@@ -263,7 +285,28 @@ class SineAnalysis(Analysis):
         o.figures["mean_abs_flow_m3_s"] = _f(q)
         o.figures["mean_abs_flow_l_min"] = _f(None if q is None else q * 60000.0)
         o.info["flow_source"] = src
+        self._spectrum(o)
+        if not self.overlay.overflowed and self.overlay.rows:
+            a = self.overlay.arrays()
+            o.series["overlay"] = {"t_s": a["time"] - self.t_a, **{k: a[k] for k in OVERLAY_CHANNELS if k in a}}
         return o
+
+    def _spectrum(self, o: Outcome) -> None:
+        """Welch spectrum of F - F_c over the steady window (docs/analysis.md: force error spectrum)."""
+        o.figures["force_error_psd_peak_Hz"] = None
+        if self.error.overflowed or self.error.rows < 64:
+            return
+        a = self.error.arrays()
+        t, e = a["time"], a["force_error"]
+        if not np.isfinite(e).all():
+            o.notes.append("force error spectrum: non-finite samples")
+            return
+        fs = (t.size - 1) / (t[-1] - t[0]) if t[-1] > t[0] else self.rate_Hz
+        nper = min(t.size, max(64, int(round(SPECTRUM_SEGMENT_S * fs))))
+        f, p = signal.welch(e - e.mean(), fs=fs, window="hann", nperseg=nper, noverlap=nper // 2)
+        o.series["spectrum"] = {"frequency_Hz": f, "psd_N2_Hz": p}
+        if f.size > 1:
+            o.figures["force_error_psd_peak_Hz"] = _f(float(f[1:][np.argmax(p[1:])]))
 
 
 def _phase_diff_deg(a: float | None, b: float | None) -> float | None:
@@ -462,13 +505,9 @@ class SweepAnalysis(Analysis):
         if seg is None:
             raise AnalysisError("sweep parameters unknown (no procedure in the log): no frequency response")
         if seg.mode == "swept":
-            f0, f1 = sorted((seg.start_frequency_Hz, seg.stop_frequency_Hz))
-            freqs = (
-                np.geomspace(f0, f1, self.SWEPT_POINTS)
-                if seg.spacing == "log"
-                else np.linspace(f0, f1, self.SWEPT_POINTS)
-            )
-            return swept_sine_response(t, u, y, freqs)
+            # band centres whose bands lie inside the chirp's: no point past the sweep's ends
+            freqs = chirp_points(seg.start_frequency_Hz, seg.stop_frequency_Hz, self.SWEPT_POINTS, seg.spacing)
+            return chirp_response(t, u, y, freqs)
         origin = self.span.t_start_s - self.dt  # the segment's first row carries its time dt
         bounds = origin + seg.step_bounds_s()
         parts = []
@@ -480,12 +519,11 @@ class SweepAnalysis(Analysis):
         if not parts:
             raise AnalysisError("no complete step in the log")
         order = np.argsort([p.frequency_Hz[0] for p in parts])
-        from rig.analysis import FrequencyResponse
-
         return FrequencyResponse(
             np.array([parts[i].frequency_Hz[0] for i in order]),
             np.array([parts[i].gain[0] for i in order]),
             np.array([parts[i].phase_deg[0] for i in order]),
+            np.array([parts[i].coherence[0] for i in order]),  # type: ignore[index]
         )
 
     def outcome(self) -> Outcome:
@@ -497,6 +535,7 @@ class SweepAnalysis(Analysis):
                 "steps": None,
                 "min_frequency_Hz": None,
                 "max_frequency_Hz": None,
+                "min_coherence": None,
             }
         )
         if self.buf.overflowed:
@@ -511,9 +550,20 @@ class SweepAnalysis(Analysis):
         except AnalysisError as exc:
             o.notes.append(f"frequency response: {exc}")
             return o
-        o.series["bode"] = {"frequency_Hz": fr.frequency_Hz, "gain": fr.gain, "phase_deg": fr.phase_deg}
+        seg = self.span.segment
+        estimator = "chirp, band-averaged spectra" if seg is not None and seg.mode == "swept" else "stepped sine fits"
+        coherence = fr.coherence if fr.coherence is not None else np.full(fr.frequency_Hz.shape, np.nan)
+        o.series["bode"] = {
+            "frequency_Hz": fr.frequency_Hz,
+            "gain": fr.gain,
+            "phase_deg": fr.phase_deg,
+            "coherence": coherence,
+            "estimator": estimator,
+        }
+        o.info["frequency_response_estimator"] = estimator
         o.figures.update(
             {
+                "min_coherence": _f(float(np.nanmin(coherence)) if np.isfinite(coherence).any() else None),
                 "steps": float(fr.frequency_Hz.size),
                 "min_frequency_Hz": float(fr.frequency_Hz[0]),
                 "max_frequency_Hz": float(fr.frequency_Hz[-1]),
@@ -531,6 +581,7 @@ class SweepAnalysis(Analysis):
                 o.figures["phase_10Hz_deg"] = _f(float(phase_at(fr.frequency_Hz, fr.phase_deg, self.PHASE_AT_HZ)))
         o.series["bode"]["bandwidth_3dB_Hz"] = o.figures["bandwidth_3dB_Hz"]
         return o
+
 
 
 class CriterionCheck(Analysis):

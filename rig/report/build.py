@@ -21,6 +21,7 @@ from rig.report.pairing import find_pairs
 from rig.report.paper import comparison
 
 FIGURE_DIR = "figures"
+PAPER_CAMPAIGN = "paper"  # procedures/paper/campaign.toml: its logs get the paper comparison
 
 
 class ReportError(RigError, OSError):
@@ -62,8 +63,13 @@ def build_report(
     *,
     title: str = "Test report",
     progress: Callable[[str], None] | None = None,
+    paper: bool | None = None,
+    pdf: bool = False,
+    time_zone: str | None = None,
 ) -> ReportOutcome:
-    """Report every log named or found under ``inputs`` into ``out_dir``."""
+    """Report every log named or found under ``inputs`` into ``out_dir``. The paper comparison goes in
+    when ``paper`` is True, or (None) when any log is of the paper's campaign; ``pdf`` adds report.pdf;
+    ``time_zone`` shows every local time in that zone instead of each log's recorded one."""
     say = progress or (lambda _m: None)
     out = Path(out_dir)
     files, failures = expand_inputs(inputs)
@@ -90,13 +96,22 @@ def build_report(
             failures.append(InputFailure(str(path), describe_failure(path, exc)))
             statuses[str(path)] = "failed"
     pairs, unpaired = find_pairs(tests)
-    paper_rows = comparison(tests, pairs)
-    data = summary.summary(tests, failures, sorted(statuses.items()), pairs, unpaired, paper_rows, _generator())
+    with_paper = any(t.info.get("campaign") == PAPER_CAMPAIGN for t in tests) if paper is None else paper
+    paper_rows = comparison(tests, pairs) if with_paper else []
+    data = summary.summary(
+        tests, failures, sorted(statuses.items()), pairs, unpaired, paper_rows, _generator(), time_zone
+    )
+    data["report"]["paper_comparison"] = with_paper
 
     say("drawing figures")
     test_figs = {t.slug: figs.figures_for_test(t) for t in tests}
-    pair_figs = [ff for i, p in enumerate(pairs, 1) if (ff := figs.pair_figure(p, i)) is not None]
-    flow = figs.flow_figure(tests)
+    pair_figs = [
+        ff
+        for i, p in enumerate(pairs, 1)
+        for ff in (figs.pair_figure(p, i), figs.overlay_figure(p, i))
+        if ff is not None
+    ]
+    flow = figs.flow_figure(tests, paper=with_paper)
     page = html.page(data, test_figs, pair_figs, flow, title=title)
 
     written: list[Path] = []
@@ -114,6 +129,13 @@ def build_report(
         ):
             p = out / name
             p.write_text(text, encoding="utf-8", newline="\n")
+            written.append(p)
+        if pdf:
+            from rig.report.pdf import write_pdf
+
+            say("writing the PDF")
+            p = out / "report.pdf"
+            write_pdf(p, data, test_figs, pair_figs, flow, title=title)
             written.append(p)
     except OSError as exc:
         raise ReportError(f"{out}: cannot write the report: {exc}") from exc

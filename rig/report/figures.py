@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from rig.report.metrics import SpanResult, TestResult  # noqa: E402
-from rig.report.pairing import Pair  # noqa: E402
+from rig.report.pairing import Pair, compensation_on  # noqa: E402
 
 DPI = 100
 WIDTH_IN = 12.0
@@ -155,21 +155,28 @@ def _num(x: float | None, scale: float, unit: str) -> str:
 
 
 def bode_figure(test: TestResult, sr: SpanResult) -> FigureFile | None:
-    """Figure 9: gain and phase of the force against its command, with the -3 dB bandwidth."""
+    """Frequency response of F to F_c: gain, phase and coherence, with the -3 dB rule drawn and stated."""
     b = sr.series.get("bode")
     if b is None:
         return None
     f, g, ph = b["frequency_Hz"], b["gain"], b["phase_deg"]
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(WIDTH_IN * 0.75, 6.5), sharex=True)
-    a1.semilogx(f, 20 * np.log10(g), "o-", color=COLORS["command"], ms=4)
+    coh = b.get("coherence")
+    fig, (a1, a2, a3) = plt.subplots(
+        3, 1, figsize=(WIDTH_IN * 0.75, 8.0), sharex=True, gridspec_kw={"height_ratios": [3, 2, 1.3]}
+    )
+    a1.semilogx(f, 20 * np.log10(g), "o-", color=COLORS["command"], ms=4, label="gain")
     ref = 20 * math.log10(g[0])
-    a1.axhline(ref - 3.0, color="0.5", ls="--", lw=0.8, label="-3 dB")
+    rule = (
+        f"-3 dB rule: bandwidth = lowest frequency where the gain falls 3 dB below its value at the lowest "
+        f"measured frequency ({ref:+.2f} dB at {f[0]:.3g} Hz), so the line is at {ref - 3.0:+.2f} dB"
+    )
+    a1.axhline(ref - 3.0, color="0.5", ls="--", lw=0.8, label=f"{ref - 3.0:+.2f} dB (3 dB below {ref:+.2f} dB)")
     bw = b.get("bandwidth_3dB_Hz")
     if bw is not None:
-        for ax in (a1, a2):
+        for ax in (a1, a2, a3):
             ax.axvline(bw, color=COLORS["response"], lw=0.9, ls=":")
         a1.annotate(
-            f"-3 dB at {bw:.3g} Hz",
+            f"-3 dB bandwidth {bw:.3g} Hz",
             (bw, ref - 3.0),
             textcoords="offset points",
             xytext=(6, 6),
@@ -179,17 +186,43 @@ def bode_figure(test: TestResult, sr: SpanResult) -> FigureFile | None:
     _style(a1, None, "gain |F / F_c| (dB)")
     a1.legend(loc="lower left", fontsize=8)
     a2.semilogx(f, np.unwrap(ph, period=360.0), "o-", color=COLORS["third"], ms=4)
-    _style(a2, "frequency (Hz)", "phase of F relative to F_c (deg)")
+    _style(a2, None, "phase of F about F_c (deg)")
+    if coh is not None and np.isfinite(coh).any():
+        a3.semilogx(f, coh, "o-", color=COLORS["on"], ms=3)
+    else:
+        a3.text(0.5, 0.5, "not estimated", transform=a3.transAxes, ha="center", va="center", color="0.5")
+    a3.set_ylim(-0.05, 1.05)
+    _style(a3, "frequency (Hz)", "coherence (-)")
     p10 = sr.figures.get("phase_10Hz_deg")
     a1.set_title(
-        f"{test.name}: {sr.span.name} (Figure 9 style): bandwidth {_num(bw, 1.0, 'Hz')}, "
-        f"phase at 10 Hz {_num(p10, 1.0, 'deg')}",
+        f"{test.name}: {sr.span.name}: frequency response ({b.get('estimator', '')})\n"
+        f"-3 dB bandwidth {_num(bw, 1.0, 'Hz')}, phase at 10 Hz {_num(p10, 1.0, 'deg')}",
         fontsize=10,
     )
-    fig.tight_layout()
+    fig.text(0.01, 0.005, rule, fontsize=7.5, color="0.3", wrap=True)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     return FigureFile(
-        f"{test.slug}-bode-{sr.span.index}.png", f"{test.name}: {sr.span.name}: frequency response", render(fig)
+        f"{test.slug}-frf-{sr.span.index}.png", f"{test.name}: {sr.span.name}: frequency response", render(fig)
     )
+
+
+def spectrum_figure(test: TestResult) -> FigureFile | None:
+    """Force error spectrum: Welch amplitude spectral density of F - F_c over each sine segment's steady cycles."""
+    rows = [(sr, sr.series["spectrum"]) for sr in test.spans if "spectrum" in sr.series]
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(WIDTH_IN * 0.75, 4.2))
+    cmap = plt.get_cmap("tab10")
+    for i, (sr, sp) in enumerate(rows):
+        f, p = sp["frequency_Hz"][1:], sp["psd_N2_Hz"][1:]
+        on = compensation_on(sr)
+        comp = "?" if on is None else ("on" if on else "off")
+        ax.loglog(f, np.sqrt(np.maximum(p, 1e-30)), lw=0.9, color=cmap(i % 10), label=f"{sr.span.name} (comp. {comp})")
+    _style(ax, "frequency (Hz)", "force error spectrum of F - F_c (N/√Hz)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"{test.name}: force error spectra (Welch, steady cycles of each sine segment)", fontsize=10)
+    fig.tight_layout()
+    return FigureFile(f"{test.slug}-spectra.png", f"{test.name}: force error spectra", render(fig))
 
 
 def pair_figure(pair: Pair, number: int) -> FigureFile | None:
@@ -201,7 +234,7 @@ def pair_figure(pair: Pair, number: int) -> FigureFile | None:
     fig, axes = plt.subplots(1, 3, figsize=(WIDTH_IN, 3.8))
     panels = [
         ("dp", 1e-6, "pressure differential dp (MPa)"),
-        ("force_error", 1e-3, "residual force F - F_c (kN)"),
+        ("force_error", 1e-3, "force error F - F_c, cycle-averaged (kN)"),
         ("position", 1e3, "position (mm)"),
     ]
     for ax, (name, scale, ylabel) in zip(axes, panels, strict=True):
@@ -212,13 +245,34 @@ def pair_figure(pair: Pair, number: int) -> FigureFile | None:
         _style(ax, "phase in the disturbance cycle (cycles)", ylabel)
     axes[0].legend(fontsize=8)
     red = pair.figures.get("reduction_factor")
-    fig.suptitle(f"{pair.case.label}: cycle-averaged, reduction factor of dp {_num(red, 1.0, '')}", fontsize=11)
+    fig.suptitle(
+        f"{pair.case.label}: cycle-averaged waveforms, dp reduction factor {_num(red, 1.0, '')}", fontsize=11
+    )
     fig.tight_layout()
     return FigureFile(f"pair-{number}.png", f"Pair {number}: {pair.case.label}", render(fig))
 
 
-def flow_figure(tests: Sequence[TestResult]) -> FigureFile | None:
-    """Mean |flow| of every disturbance segment (the paper sizes the supply from it: 6.7 l/min)."""
+def overlay_figure(pair: Pair, number: int) -> FigureFile | None:
+    """Off/on overlay in time: the first raw steady cycles of F - F_c and dp, compensation off and on."""
+    wo, wn = pair.off[1].series.get("overlay"), pair.on[1].series.get("overlay")
+    if not wo or not wn:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(WIDTH_IN, 3.6))
+    panels = [("force_error", 1e-3, "force error F - F_c (kN)"), ("dp", 1e-6, "pressure differential dp (MPa)")]
+    for ax, (name, scale, ylabel) in zip(axes, panels, strict=True):
+        for w, lab, color in ((wo, "compensation off", COLORS["off"]), (wn, "compensation on", COLORS["on"])):
+            if name in w:
+                tt, yy = _decimate(w["t_s"], w[name])
+                ax.plot(tt, yy * scale, color=color, lw=0.9, label=lab)
+        _style(ax, "time from the start of the steady cycles (s)", ylabel)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{pair.case.label}: off/on overlay, raw samples of the first steady cycles", fontsize=11)
+    fig.tight_layout()
+    return FigureFile(f"pair-{number}-time.png", f"Pair {number}: {pair.case.label}: off/on overlay in time", render(fig))
+
+
+def flow_figure(tests: Sequence[TestResult], paper: bool = False) -> FigureFile | None:
+    """Mean |flow| of every disturbance segment; with ``paper``, the paper's 6.7 l/min (section 4) beside it."""
     rows = [
         (f"{t.slug}: {sr.span.name}", sr.figures["mean_abs_flow_l_min"])
         for t in tests
@@ -232,9 +286,10 @@ def flow_figure(tests: Sequence[TestResult]) -> FigureFile | None:
     ax.barh(y, [v for _, v in rows], color=COLORS["command"])
     ax.set_yticks(y, [lab for lab, _ in rows], fontsize=8)
     ax.invert_yaxis()
-    ax.axvline(6.7, color=COLORS["response"], ls="--", lw=0.9, label="paper: 6.7 l/min at ±20 mm, 0.5 Hz")
+    if paper:
+        ax.axvline(6.7, color=COLORS["response"], ls="--", lw=0.9, label="paper: 6.7 l/min at ±20 mm, 0.5 Hz")
+        ax.legend(fontsize=8, loc="lower right")
     _style(ax, "mean |actuator flow| over the steady cycles (l/min)", "segment")
-    ax.legend(fontsize=8, loc="lower right")
     ax.set_title("Flow consumption of the disturbance segments", fontsize=10)
     fig.tight_layout()
     return FigureFile("flow.png", "Flow consumption", render(fig))
@@ -251,4 +306,7 @@ def figures_for_test(test: TestResult) -> list[FigureFile]:
             if ff is not None:
                 out.append(ff)
                 extra += 1
+    spectra = spectrum_figure(test)
+    if spectra is not None:
+        out.append(spectra)
     return out

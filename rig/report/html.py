@@ -8,6 +8,7 @@ import html
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
+from rig.report import labels
 from rig.report.figures import FigureFile
 
 CSS = """
@@ -32,6 +33,22 @@ figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: .85em; color: #555; }
 details { margin: .4em 0; }
 code { font-size: .92em; }
+.banner { font-size: 1.3em; padding: .6em 1em; margin: 1em 0; border: 2px solid; }
+.banner.pass { border-color: #1b5e20; }
+.banner.fail { border-color: #b71c1c; }
+.banner.none { background: #eceff1; color: #37474f; border-color: #607d8b; font-weight: bold; }
+.banner ul { font-size: .75em; font-weight: normal; margin: .3em 0 0 0; }
+@media print {
+  body { max-width: none; margin: 0; padding: 0; font-size: 10pt; }
+  nav { display: none; }
+  h1, h2, h3, h4 { break-after: avoid; page-break-after: avoid; break-inside: avoid; }
+  figure, .banner, tr, .oscillation { break-inside: avoid; page-break-inside: avoid; }
+  figure img { max-height: 24cm; }
+  section.test { break-before: page; page-break-before: always; }
+  details > summary { list-style: none; font-weight: bold; }
+  details::details-content { content-visibility: visible; display: contents; }
+  a { color: inherit; text-decoration: none; }
+}
 """
 
 
@@ -186,12 +203,130 @@ def oscillation_block(flagged: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(out)
 
 
+BANNER_TEXT = {"pass": "PASS", "fail": "FAIL", "ran, no criteria": "NO CRITERIA"}
+
+
+def verdict_banner(v: Mapping[str, Any]) -> str:
+    """The report's verdict on top: pass, fail (and what failed) or no criteria, with the counts."""
+    cls = {"pass": "pass", "fail": "fail"}.get(v["result"], "none")
+    counts = (
+        f"{v['passed']} of {v['passed'] + v['failed']} test(s) with criteria or a failed run passed; "
+        f"{v['no_criteria']} ran with no criteria"
+        + (f"; {v['inputs_failed']} input(s) could not be reported" if v["inputs_failed"] else "")
+    )
+    out = [f'<div id="verdict" class="banner {cls}">{esc(BANNER_TEXT.get(v["result"], v["result"]))}: {esc(counts)}']
+    if v["what_failed"]:
+        out.append("<ul>" + "".join(f"<li>{esc(w)}</li>" for w in v["what_failed"]) + "</ul>")
+    out.append("</div>")
+    return "".join(out)
+
+
+def _distinct(values: Iterable[Any]) -> str:
+    seen = list(dict.fromkeys(str(v) for v in values if v not in (None, "")))
+    return "; ".join(seen) if seen else "–"
+
+
+META_LABELS = {
+    "customer": "customer",
+    "specimen": "specimen",
+    "specimen_serial_number": "specimen serial number",
+    "project": "project",
+    "description": "description",
+}
+TRANSDUCER_COLUMNS = [
+    ("name", "transducer"),
+    ("channel", "channel"),
+    ("model", "model"),
+    ("serial_number", "serial number"),
+    ("full_scale", "full scale (channel unit)"),
+    ("uncertainty_pct", "uncertainty (% FS)"),
+    ("calibration_date", "calibrated"),
+    ("calibration_due", "calibration due"),
+    ("certificate", "certificate"),
+]
+
+
+def metadata_block(tests: Sequence[Mapping[str, Any]]) -> str:
+    """Rig, site, customer, specimen, operator, procedure, time zone and transducers of the logs."""
+    md = [t["metadata"] for t in tests]
+    rows: list[list[Any]] = [
+        ["rig", _distinct(m["rig"] for m in md)],
+        ["laboratory", _distinct(m["laboratory"] for m in md)],
+    ]
+    rows += [[label, _distinct(m["meta"].get(key) for m in md)] for key, label in META_LABELS.items()]
+    rows += [
+        ["operator", _distinct(m["operator"] for m in md)],
+        ["campaign", _distinct(m["campaign"] for m in md)],
+        ["procedure", _distinct(m["procedure"] for m in md)],
+        ["first start", min((m["start_time_local"] for m in md if m["start_time_local"]), default="–")],
+        ["time zone", _distinct(f"{m['time_zone']} ({m['time_zone_source']})" for m in md)],
+    ]
+    out = ['<section id="metadata"><h2>Test metadata</h2>', table(["item", "value"], rows)]
+    transducers: dict[str, Mapping[str, Any]] = {}
+    for m in md:
+        for x in m["transducers"]:
+            transducers.setdefault(str(x.get("name")), x)
+    if transducers:
+        out.append("<h3>Transducers and calibration</h3>")
+        out.append(
+            table(
+                [h for _, h in TRANSDUCER_COLUMNS],
+                [[x.get(k) if x.get(k) not in ("", 0.0) else "–" for k, _ in TRANSDUCER_COLUMNS] for x in transducers.values()],
+            )
+        )
+    else:
+        out.append('<p class="muted">No transducers listed in the rig configuration ([[site.transducer]]).</p>')
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def tests_table(tests: Sequence[Mapping[str, Any]]) -> str:
+    """One row per test: when, how long, how it ended, its result."""
+    rows, cls = [], []
+    for t in tests:
+        run = t["run"]
+        r = t["result"]
+        rows.append(
+            [
+                ("html", f'<a href="#test-{esc(t["slug"])}">{esc(run.get("test_name") or t["slug"])}</a>'),
+                run.get("procedure_name"),
+                t["metadata"]["start_time_local"],
+                run.get("duration_s"),
+                run.get("status"),
+                r,
+                "; ".join(t["failed"]),
+            ]
+        )
+        cls.append(["", "", "", "", "", {"pass": "pass", "fail": "fail"}.get(r, ""), ""])
+    return table(["test", "procedure", "started", "duration (s)", "run ended", "result", "what failed"], rows, cls)
+
+
+def segment_summary(t: Mapping[str, Any]) -> str:
+    """Per segment, its key figures under their display names and units (docs/analysis.md)."""
+    rows: list[list[Any]] = []
+    for s in t["segments"]:
+        first = True
+        for name, value in labels.summary_rows(s):
+            rows.append([f"{s['index']}: {s['name']}" if first else "", name, value])
+            first = False
+    return table(["segment", "figure", "value"], rows) if rows else '<p class="muted">No segment figures.</p>'
+
+
 def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     run = t["run"]
-    out = [f'<section id="test-{esc(t["slug"])}">', f"<h2>Test: {esc(run.get('test_name') or t['slug'])}</h2>"]
+    out = [
+        f'<section id="test-{esc(t["slug"])}" class="test">',
+        f"<h2>Test: {esc(run.get('test_name') or t['slug'])}</h2>",
+    ]
+    r = t["result"]
+    out.append(
+        f'<p>Result: <span class="{ {"pass": "pass", "fail": "fail"}.get(r, "muted") }">{esc(r)}</span>'
+        + (": " + esc("; ".join(t["failed"])) if t["failed"] else "")
+        + "</p>"
+    )
     status_cls = "pass" if run.get("status") == "completed" else "fail"
     out.append(
-        f"<p>File <code>{esc(t['file'])}</code> (sha256 <code>{esc(t['sha256'][:16])}…</code>), ended "
+        f"<p>Log <code>{esc(t['file'])}</code> (sha256 <code>{esc(t['sha256'][:16])}…</code>), run ended "
         f'<span class="{status_cls}">{esc(run.get("status"))}</span>'
         f"{': ' + esc(run.get('reason')) if run.get('reason') else ''}.</p>"
     )
@@ -216,33 +351,34 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
                 "window": s["info"].get("oscillation_window", ""),
             }
             out.append(f'<p class="oscillation">{esc(oscillation_text(o, with_test=False))}</p>')
-    what = {
-        k: run.get(k)
-        for k in (
-            "procedure_name",
-            "campaign",
-            "operator",
-            "backend",
-            "seed",
-            "software_version",
-            "git_commit",
-            "git_dirty",
-            "start_time_utc",
-            "end_time_utc",
-            "rate_Hz",
-            "rows",
-            "duration_s",
-            "procedure_sha256",
-            "config_sha256",
-            "passive_stiffness_N_m",
-            "actuator_area_m2",
-            "dropped_rows",
-        )
-    }
-    what["parameters"] = run.get("parameters") or {}
-    what["segments from"] = t["segment_source"]
+    md = t["metadata"]
+    dirty = run.get("git_dirty")
+    commit = run.get("git_commit") or "unknown"
+    if dirty is True:
+        commit += " (with uncommitted changes)"
+    what = [
+        ["procedure", run.get("procedure_name")],
+        ["campaign", run.get("campaign") or "–"],
+        ["operator", run.get("operator") or "–"],
+        ["backend", run.get("backend")],
+        ["simulator seed", run.get("seed") if run.get("seed") is not None else "–"],
+        ["started", md["start_time_local"]],
+        ["ended", md["end_time_local"]],
+        ["duration (s)", run.get("duration_s")],
+        ["control rate (Hz)", run.get("rate_Hz")],
+        ["rows recorded", run.get("rows")],
+        ["rows dropped", run.get("dropped_rows")],
+        ["passive lateral stiffness k (kN/m)", (run.get("passive_stiffness_N_m") or 0.0) * 1e-3],
+        ["actuator area A (cm²)", (run.get("actuator_area_m2") or 0.0) * 1e4],
+        ["software", f"rig {run.get('software_version')}, commit {commit}"],
+        ["segments from", t["segment_source"]],
+    ]
+    if run.get("parameters"):
+        what.append(["parameters", _compact(run.get("parameters") or {})])
     out.append("<h3>What was run</h3>")
-    out.append(definition_table(what))
+    out.append(table(["item", "value"], what))
+    out.append("<h3>Summary</h3>")
+    out.append(segment_summary(t))
     out.append("<h3>Segments</h3>")
     rows, cls = [], []
     for s in t["segments"]:
@@ -267,8 +403,8 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     )
     for s in t["segments"]:
         figs = sorted(s["figures"].items())
-        out.append(f"<details><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
-        out.append(table(["figure", "value"], [[k, v] for k, v in figs]))
+        out.append(f"<details open><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
+        out.append(table(["key (summary.json)", "figure", "value (SI, as the key names)"], [[k, labels.label(k), v] for k, v in figs]))
         if s["parameters"]:
             out.append(table(["parameter", "value"], sorted(s["parameters"].items())))
         out.append("</details>")
@@ -279,7 +415,7 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
                 [
                     "criterion",
                     "segment",
-                    "measured |F - Fc| (N)",
+                    "peak |F - F_c| after settling (N)",
                     "measured rms (N)",
                     "raw ± (N)",
                     "rms above band (N)",
@@ -313,7 +449,7 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
                 [["", "fail", "", ""] for _ in t["trips"]],
             )
         )
-    out.append(f"<details><summary>All {t['events_total']} events</summary>")
+    out.append(f"<details open><summary>All {t['events_total']} events</summary>")
     out.append(
         table(
             ["time (s)", "kind", "state", "message"],
@@ -348,22 +484,31 @@ def page(
         f"<h1>{esc(title)}</h1>",
     ]
     acc = data["acceptance"]
+    out.append(verdict_banner(data["verdict"]))
     out.append(
         f"<p>{len(tests)} log(s) reported, {len(failures)} input(s) failed; acceptance: {acc['passed']} of "
         f"{acc['criteria']} criteria passed. Made by {esc(data['report']['generator'])} from the logs alone: "
-        "regenerating it from the same logs gives the same report.</p>"
+        "regenerating it from the same logs gives the same report. Figures are defined in docs/analysis.md "
+        "under the names shown here.</p>"
     )
+    out.append(metadata_block(tests))
+    out.append('<section id="tests"><h2>Tests</h2>')
+    out.append(tests_table(tests))
+    out.append("</section>")
     flagged = data["oscillation"]["flagged"]
     if flagged:
         out.append(oscillation_block(flagged))
+    with_paper = bool(data["report"].get("paper_comparison"))
     out.append(
         "<nav><ul>"
         + "".join(
             f'<li><a href="#{a}">{esc(b)}</a></li>'
             for a, b in (
+                ("metadata", "Test metadata"),
+                ("tests", "Tests"),
                 *((("oscillation", "Oscillation"),) if flagged else ()),
                 ("inputs", "Inputs"),
-                ("campaign", "Campaign beside the paper"),
+                *((("campaign", "Campaign beside the paper"),) if with_paper else ()),
                 ("pairs", "Speed compensation pairs"),
                 ("acceptance", "Acceptance"),
                 ("flow", "Flow consumption"),
@@ -386,30 +531,32 @@ def page(
         )
     )
     out.append("</section>")
-    out.append('<section id="campaign"><h2>Campaign beside the paper (section 6)</h2>')
-    out.append(
-        table(
-            ["figure", "paper", "source", "measured", "measured / paper", "test", "segment"],
-            [
+    if with_paper:
+        out.append('<section id="campaign"><h2>Campaign beside the paper (section 6)</h2>')
+        out.append(
+            table(
+                ["figure", "paper", "source", "measured", "measured / paper", "test", "segment"],
                 [
-                    r["key"],
-                    r["paper"],
-                    r["paper_source"],
-                    r["measured"],
-                    r["ratio"],
-                    r["test"],
-                    r["segment"] if r["segment"] is not None else r["note"],
-                ]
-                for r in data["paper"]
-            ],
+                    [
+                        r["key"],
+                        r["paper"],
+                        r["paper_source"],
+                        r["measured"],
+                        r["ratio"],
+                        r["test"],
+                        r["segment"] if r["segment"] is not None else r["note"],
+                    ]
+                    for r in data["paper"]
+                ],
+            )
         )
-    )
-    out.append("</section>")
+        out.append("</section>")
     out.append('<section id="pairs"><h2>Speed compensation: pairs</h2>')
     if data["pairs"]:
         out.append(
-            "<p>Reduction factor = dp amplitude without / with compensation; artificial stiffness = residual "
-            "force amplitude / displacement amplitude, beside the passive lateral stiffness k.</p>"
+            "<p>dp reduction factor = dp amplitude without / with compensation; artificial stiffness k_art = "
+            "residual force amplitude ±(F - F_c) / displacement amplitude ±x, beside the passive lateral "
+            "stiffness k (docs/analysis.md).</p>"
         )
         out.append(
             table(
@@ -417,9 +564,9 @@ def page(
                     "case",
                     "without (test: segment)",
                     "with (test: segment)",
-                    "reduction factor",
-                    "residual off (N)",
-                    "residual on (N)",
+                    "dp reduction factor",
+                    "residual force amplitude off (N)",
+                    "residual force amplitude on (N)",
                     "k_art off (N/m)",
                     "k_art on (N/m)",
                     "k (N/m)",
@@ -468,7 +615,14 @@ def page(
         for v in t["acceptance"]
     ]
     if rows:
-        head = ["test", "criterion", "measured |F - Fc| (N)", "measured rms (N)", "raw ± (N)", "rms above band (N)"]
+        head = [
+            "test",
+            "criterion",
+            "peak |F - F_c| after settling (N)",
+            "rms F - F_c (N)",
+            "raw half peak-to-peak (N)",
+            "rms above band floor (N)",
+        ]
         out.append(table([*head, "result", "message"], rows))
     else:
         out.append('<p class="muted">No procedure in these logs states acceptance limits.</p>')

@@ -89,6 +89,7 @@ class TestResult:
     traces: dict[str, Trace]
     notes: list[str] = field(default_factory=list)
     segment_source: str = ""
+    config_parsed: dict[str, Any] = field(default_factory=dict)  # the log's configuration (site, meta, rig)
 
     @property
     def name(self) -> str:
@@ -122,6 +123,7 @@ def run_description(log: Any) -> dict[str, Any]:
         "config_sha256",
         "created_by",
         "format_version",
+        "host_time_zone",
         "dropped_rows",
         "dropped_blocks",
         "rejected_blocks",
@@ -273,7 +275,7 @@ def analyse_log(
             taper = float(p.get("taper_cycles", 1.0) or 0.0)
             win = an.steady_window(sp, f, cycles, taper, log_end)
             if win is not None:
-                analyses.append((k, "sine", an.SineAnalysis(sp, f, win, area, truth_flow)))
+                analyses.append((k, "sine", an.SineAnalysis(sp, f, win, area, truth_flow, rate)))
                 analyses.append((k, "oscillation", an.OscillationAnalysis(sp, win[0], win[1], f, f)))
         elif sp.kind == "ramp":
             after = an.RAMP_AFTER_DEFAULT_S
@@ -351,7 +353,19 @@ def analyse_log(
     ]
     traces = {n: env.trace(n) for n in PLOT_CHANNELS if env.has(n)}
     return TestResult(
-        path, slug, sha256, desc, results, acceptance, ev_rows[:MAX_EVENTS], len(ev_rows), trips, traces, notes, source
+        path,
+        slug,
+        sha256,
+        desc,
+        results,
+        acceptance,
+        ev_rows[:MAX_EVENTS],
+        len(ev_rows),
+        trips,
+        traces,
+        notes,
+        source,
+        dict(info.config_parsed),
     )
 
 

@@ -16,13 +16,15 @@ from typing import Any
 
 import numpy as np
 
+from rig.report import local_time
 from rig.report.analyses import oscillating
 from rig.report.collect import InputFailure
 from rig.report.metrics import SpanResult, TestResult
 from rig.report.pairing import Pair, compensation_on
 
 REPORT_FORMAT = "rig-report"
-REPORT_FORMAT_VERSION = 1
+REPORT_FORMAT_VERSION = 2  # 2: verdict, metadata, per-test result, frequency-response points, local times
+PASS, FAIL, NO_CRITERIA = "pass", "fail", "ran, no criteria"
 
 
 def plain(value: Any) -> Any:
@@ -61,6 +63,67 @@ def segment_dict(sr: SpanResult) -> dict[str, Any]:
         "oscillating": oscillating(sr.figures),
         "info": dict(sr.info),
         "notes": list(sr.notes),
+        "frequency_response": frequency_response_dict(sr),
+    }
+
+
+def frequency_response_dict(sr: SpanResult) -> dict[str, Any] | None:
+    """The FRF points of a sweep segment (frequency, gain, gain in dB, phase, coherence), or None."""
+    b = sr.series.get("bode")
+    if b is None:
+        return None
+    coh = b.get("coherence")
+    points = [
+        {
+            "frequency_Hz": float(f),
+            "gain": float(g),
+            "gain_dB": 20.0 * math.log10(g) if g > 0 else None,
+            "phase_deg": float(p),
+            "coherence": None if coh is None or not math.isfinite(coh[i]) else float(coh[i]),
+        }
+        for i, (f, g, p) in enumerate(zip(b["frequency_Hz"], b["gain"], b["phase_deg"], strict=True))
+    ]
+    return {"estimator": b.get("estimator", ""), "points": points}
+
+
+def test_outcome(t: TestResult) -> tuple[str, list[str]]:
+    """(pass | fail | ran, no criteria, what failed): a test fails on a failed criterion or a run
+    that did not complete; it passes only with criteria, all passed."""
+    why: list[str] = []
+    status = t.info.get("status")
+    if status != "completed":
+        reason = t.info.get("reason")
+        why.append(f"run {status}" + (f": {reason}" if reason else ""))
+    for v in t.acceptance:
+        if not v["passed"]:
+            where = f" ({v['segment']})" if v.get("segment") else ""
+            why.append(f"{v['criterion']}{where}: {v['message']}")
+    if why:
+        return FAIL, why
+    return (PASS if t.acceptance else NO_CRITERIA), []
+
+
+def log_metadata(t: TestResult, zone_override: str | None) -> dict[str, Any]:
+    """The metadata block's values for one log: rig, site, test metadata, transducers, local times."""
+    parsed = t.config_parsed
+    site = parsed.get("site") if isinstance(parsed.get("site"), dict) else {}
+    meta = parsed.get("meta") if isinstance(parsed.get("meta"), dict) else {}
+    rig = parsed.get("rig") if isinstance(parsed.get("rig"), dict) else {}
+    zone, zone_source = (zone_override, "rig report --time-zone") if zone_override else local_time.log_zone(
+        t.info, parsed
+    )
+    return {
+        "rig": rig.get("name", ""),
+        "laboratory": site.get("laboratory", ""),
+        "meta": {k: v for k, v in sorted(meta.items()) if isinstance(v, str)},
+        "operator": t.info.get("operator") or "",
+        "procedure": t.info.get("procedure_name") or "",
+        "campaign": t.info.get("campaign") or "",
+        "transducers": [dict(x) for x in site.get("transducer", []) if isinstance(x, dict)],
+        "time_zone": zone,
+        "time_zone_source": zone_source,
+        "start_time_local": local_time.local(t.info.get("start_time_utc"), zone),
+        "end_time_local": local_time.local(t.info.get("end_time_utc"), zone),
     }
 
 
@@ -81,9 +144,13 @@ def flagged_segment(t: TestResult, sr: SpanResult) -> dict[str, Any]:
     }
 
 
-def test_dict(t: TestResult) -> dict[str, Any]:
+def test_dict(t: TestResult, zone_override: str | None = None) -> dict[str, Any]:
     passed = [v["passed"] for v in t.acceptance]
+    result, failed = test_outcome(t)
     return {
+        "result": result,
+        "failed": failed,
+        "metadata": log_metadata(t, zone_override),
         "slug": t.slug,
         "file": t.path.name,
         "sha256": t.sha256,
@@ -108,9 +175,11 @@ def summary(
     unpaired: Sequence[tuple[TestResult, SpanResult]],
     paper_rows: Sequence[Mapping[str, Any]],
     generator: str,
+    zone_override: str | None = None,
 ) -> dict[str, Any]:
     """The whole report as one JSON-ready dict."""
     verdicts = [v for t in tests for v in t.acceptance]
+    outcomes = [test_outcome(t) for t in tests]
     n_pass = sum(1 for v in verdicts if v["passed"])
     flagged = [flagged_segment(t, s) for t in tests for s in t.spans if oscillating(s.figures)]
     return plain(
@@ -118,7 +187,8 @@ def summary(
             "report": {"format": REPORT_FORMAT, "format_version": REPORT_FORMAT_VERSION, "generator": generator},
             "inputs": [{"path": p, "status": s} for p, s in inputs],
             "failures": [{"path": f.path, "message": f.message} for f in failures],
-            "tests": [test_dict(t) for t in tests],
+            "verdict": report_verdict(tests, outcomes, failures),
+            "tests": [test_dict(t, zone_override) for t in tests],
             "pairs": [p.as_dict() for p in pairs],
             "unpaired": [{"test": t.slug, "segment": s.span.name, "segment_index": s.span.index} for t, s in unpaired],
             "paper": list(paper_rows),
@@ -131,6 +201,34 @@ def summary(
             },
         }
     )
+
+
+def report_verdict(
+    tests: Sequence[TestResult], outcomes: Sequence[tuple[str, list[str]]], failures: Sequence[InputFailure]
+) -> dict[str, Any]:
+    """The banner: fail when any test failed or any input could not be reported, pass when every test
+    with criteria passed (and at least one has criteria), else no criteria. Only tests with criteria
+    count as passed; the others ran, with no criteria."""
+    counts = {r: sum(1 for o, _ in outcomes if o == r) for r in (PASS, FAIL, NO_CRITERIA)}
+    failed = [f"{t.name}: {why}" for t, (o, whys) in zip(tests, outcomes, strict=True) if o == FAIL for why in whys]
+    failed += [f.message for f in failures]
+    if failed:
+        result = FAIL
+    elif counts[PASS]:
+        result = PASS
+    else:
+        result = NO_CRITERIA if tests else FAIL
+        if not tests:
+            failed.append("no log was reported")
+    return {
+        "result": result,
+        "tests": len(tests),
+        "passed": counts[PASS],
+        "failed": counts[FAIL],
+        "no_criteria": counts[NO_CRITERIA],
+        "inputs_failed": len(failures),
+        "what_failed": failed,
+    }
 
 
 def to_json(data: Mapping[str, Any]) -> str:
@@ -231,8 +329,24 @@ def acceptance_csv(data: Mapping[str, Any]) -> str:
     return _csv(head, rows)
 
 
+FRF_COLUMNS = ("test", "segment_index", "segment", "estimator", "frequency_Hz", "gain", "gain_dB", "phase_deg", "coherence")
+
+
+def frf_csv(data: Mapping[str, Any]) -> str:
+    """Every frequency-response point of every sweep segment (docs/analysis.md: frequency response)."""
+    rows = [
+        [t["slug"], s["index"], s["name"], fr["estimator"], *[p[k] for k in FRF_COLUMNS[4:]]]
+        for t in data["tests"]
+        for s in t["segments"]
+        if (fr := s.get("frequency_response"))
+        for p in fr["points"]
+    ]
+    return _csv(FRF_COLUMNS, rows)
+
+
 CSV_FILES = {
     "summary.csv": segments_csv,
+    "frf.csv": frf_csv,
     "pairs.csv": pairs_csv,
     "paper.csv": paper_csv,
     "acceptance.csv": acceptance_csv,
