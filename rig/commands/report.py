@@ -1,7 +1,8 @@
 """``rig report LOG_OR_DIR... --out DIR``: an offline report from test logs.
 
-Writes DIR/report.html (self-contained: figures embedded, opens offline), DIR/figures/*.png,
-DIR/summary.json and CSV tables (summary.csv, pairs.csv, paper.csv, acceptance.csv). A log cut
+Writes DIR/report.html (self-contained: figures embedded, opens offline, prints), DIR/figures/*.png,
+DIR/summary.json and CSV tables (summary.csv, frf.csv, pairs.csv, paper.csv, acceptance.csv), and
+with --pdf DIR/report.pdf. A log cut
 short is reported as incomplete; a file that is not a rig log, or is damaged, is named on
 stderr and the others are still reported. Exit 0 when every input was reported, 1 when any
 failed (docs/reports.md), 6 when a log was lost during its run (status failed) or fails its
@@ -37,9 +38,43 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="log files, or directories searched recursively for *.h5 / *.hdf5",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write the report into (created)")
-    p.add_argument("--title", default="Test report", help="title of the HTML report")
+    p.add_argument("--title", default="Test report", help="title of the report")
+    p.add_argument(
+        "--pdf", action="store_true", help="also write report.pdf (paged A4, figures never split across pages)"
+    )
+    paper = p.add_mutually_exclusive_group()
+    paper.add_argument(
+        "--paper",
+        dest="paper",
+        action="store_const",
+        const=True,
+        default=None,
+        help="add the comparison with the paper's section 6 (default: only for logs of the paper's campaign)",
+    )
+    paper.add_argument(
+        "--no-paper", dest="paper", action="store_const", const=False, help="leave the paper comparison out"
+    )
+    p.add_argument(
+        "--time-zone",
+        metavar="ZONE",
+        type=time_zone,
+        help="show local times in this IANA zone (default: each log's site zone, else the zone of the "
+        "machine that ran it)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=run)
+
+
+def time_zone(text: str) -> str:
+    """An IANA zone name for ``--time-zone``."""
+    from rig.config.site import check_time_zone
+    from rig.errors import ConfigError
+
+    try:
+        check_time_zone(text, "--time-zone")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    return text
 
 
 def unsound_logs(inputs: list[str]) -> list[str]:
@@ -76,7 +111,15 @@ def run(args: argparse.Namespace) -> int:
         if tty:
             print(f"\r\033[K{msg}", end="", file=sys.stderr, flush=True)
 
-    outcome = build_report(args.inputs, args.out, title=args.title, progress=progress)
+    outcome = build_report(
+        args.inputs,
+        args.out,
+        title=args.title,
+        progress=progress,
+        paper=args.paper,
+        pdf=args.pdf,
+        time_zone=args.time_zone,
+    )
     if tty:
         print("\r\033[K", end="", file=sys.stderr, flush=True)
     for f in outcome.failures:
@@ -86,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         note = f", {incomplete} incomplete" if incomplete else ""
         failed = f", {len(outcome.failures)} input(s) failed" if outcome.failures else ""
         print(f"{outcome.out_dir / 'report.html'}: {len(outcome.tests)} log(s) reported{note}{failed}")
+        if args.pdf:
+            print(f"{outcome.out_dir / 'report.pdf'}")
     if unsound:
         return EXIT_LOG
     return EXIT_OK if outcome.ok else EXIT_FAILED

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import RigConfig, load_config
+from rig.config.site import META_KEYS
 from rig.errors import ProcedureError
 from rig.inputs import loads_toml, read_text_file
 from rig.procedure import schema

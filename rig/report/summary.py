@@ -86,7 +86,7 @@ def frequency_response_dict(sr: SpanResult) -> dict[str, Any] | None:
     return {"estimator": b.get("estimator", ""), "points": points}
 
 
-def test_outcome(t: TestResult) -> tuple[str, list[str]]:
+def run_outcome(t: TestResult) -> tuple[str, list[str]]:
     """(pass | fail | ran, no criteria, what failed): a test fails on a failed criterion or a run
     that did not complete; it passes only with criteria, all passed."""
     why: list[str] = []
@@ -146,7 +146,7 @@ def flagged_segment(t: TestResult, sr: SpanResult) -> dict[str, Any]:
 
 def test_dict(t: TestResult, zone_override: str | None = None) -> dict[str, Any]:
     passed = [v["passed"] for v in t.acceptance]
-    result, failed = test_outcome(t)
+    result, failed = run_outcome(t)
     return {
         "result": result,
         "failed": failed,
@@ -179,7 +179,7 @@ def summary(
 ) -> dict[str, Any]:
     """The whole report as one JSON-ready dict."""
     verdicts = [v for t in tests for v in t.acceptance]
-    outcomes = [test_outcome(t) for t in tests]
+    outcomes = [run_outcome(t) for t in tests]
     n_pass = sum(1 for v in verdicts if v["passed"])
     flagged = [flagged_segment(t, s) for t in tests for s in t.spans if oscillating(s.figures)]
     return plain(
