@@ -363,3 +363,26 @@ def test_oscillation_amplitude_reads_a_distorted_wave_and_ignores_noise():
     assert oscillation_amplitude(t, noisy, 2.0) == pytest.approx(exact, rel=0.04)
     raw_half_p2p = 0.5 * (noisy.max() - noisy.min())
     assert raw_half_p2p > 1.3 * exact
+
+
+def test_chirp_response_reads_a_plant_to_the_top_of_the_sweep_without_end_artefact():
+    """A 10-s log chirp 1-60 Hz through the second-order plant, with noise: the band-averaged estimate
+    at chirp_points matches the plant to the sweep's top end; coherence in [0, 1], near 1."""
+    from rig.analysis import chirp_points, chirp_response
+
+    fs, T = 1000.0, 10.0
+    t = np.arange(1, int(T * fs) + 1) / fs
+    k = math.log(60.0)
+    u = 5000.0 * np.sin(2 * np.pi * T / k * np.expm1(k * t / T))
+    _, y, _ = signal.lsim(PLANT, u, t)
+    y = y + np.random.default_rng(3).normal(0.0, 50.0, y.size)
+    f = chirp_points(1.0, 60.0, 25)
+    assert f[0] > 1.0 and f[-1] < 60.0
+    fr = chirp_response(t, u, y, f)
+    h = _plant_H(f)
+    np.testing.assert_allclose(fr.gain_dB, 20 * np.log10(np.abs(h)), atol=0.5)
+    np.testing.assert_allclose(fr.phase_deg, np.degrees(np.angle(h)), atol=3.0)
+    assert fr.coherence is not None and (fr.coherence >= 0).all() and (fr.coherence <= 1).all()
+    assert fr.coherence.min() > 0.95
+    with pytest.raises(AnalysisError, match="narrower than one estimation band"):
+        chirp_points(10.0, 11.0, 5)

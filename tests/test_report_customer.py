@@ -241,3 +241,46 @@ def test_frf_csv_columns_and_coherence(tmp_path: Path) -> None:
     points = sweep["frequency_response"]["points"]
     assert [p["frequency_Hz"] for p in points] == [float(r["frequency_Hz"]) for r in rows]
     assert sweep["figures"]["min_coherence"] == min(p["coherence"] for p in points)
+
+
+SWEPT = """
+[procedure]
+name = "swept"
+[[segment]]
+kind = "hold"
+name = "before"
+duration_s = 0.3
+[[segment]]
+kind = "sweep"
+name = "swept 1-60 Hz"
+start_frequency_Hz = 1.0
+stop_frequency_Hz = 60.0
+amplitude_N = 5000.0
+mean_N = 0.0
+mode = "swept"
+duration_s = 4.0
+[[segment]]
+kind = "hold"
+name = "after"
+duration_s = 0.3
+"""
+
+
+def test_a_swept_sine_on_the_simulator_has_no_end_artefact(tmp_path: Path) -> None:
+    """The swept sine to 60 Hz on the simulated rig: every point inside the sweep's band, no gain above
+    the loop's own (the Welch estimate read +26 dB at 60 Hz), coherence near 1 where the chirp drives it."""
+    (tmp_path / "swept.toml").write_text(SWEPT)
+    assert main(["run", str(tmp_path / "swept.toml"), "--out", str(tmp_path / "runs"), "--quiet"]) == EXIT_OK
+    out = tmp_path / "report"
+    assert main(["report", str(tmp_path / "runs"), "--out", str(out), "--quiet"]) == EXIT_OK
+    (t,) = json.loads((out / "summary.json").read_text())["tests"]
+    (sweep,) = [s for s in t["segments"] if s["frequency_response"]]
+    points = sweep["frequency_response"]["points"]
+    assert sweep["frequency_response"]["estimator"].startswith("chirp")
+    f = [p["frequency_Hz"] for p in points]
+    assert 1.0 < f[0] and f[-1] < 60.0
+    gain_dB = [p["gain_dB"] for p in points]
+    assert max(gain_dB) < 3.0  # the loop has no resonance that high; the artefact was +26 dB
+    assert gain_dB[-1] < gain_dB[-2] < gain_dB[-3]  # past the loop's bandwidth it keeps falling: no rise at the end
+    assert all(0.0 <= p["coherence"] <= 1.0 for p in points)
+    assert min(p["coherence"] for p in points) > 0.9

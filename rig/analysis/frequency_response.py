@@ -164,6 +164,7 @@ def swept_sine_response(
 
 
 CHIRP_BANDS_PER_DECADE = 10.0  # bands of the chirp estimate: 10 per decade (each about +/-12 % wide)
+MIN_BAND_LINES = 8  # spectral lines summed in the narrowest band at least (zero padding for short records)
 
 
 def chirp_points(f_start_Hz: float, f_stop_Hz: float, points: int, spacing: str = "log") -> np.ndarray:
@@ -190,7 +191,8 @@ def chirp_response(
     """H of one chirp: the whole record's spectra U, Y (one FFT, no window: the chirp is a transient
     that starts and ends in the record) summed over a band of 1 / ``bands_per_decade`` decade about
     each asked frequency: H = sum(conj(U) Y) / sum(|U|^2), coherence = |sum(conj(U) Y)|^2 /
-    (sum(|U|^2) sum(|Y|^2)) (in [0, 1] by Cauchy-Schwarz). Ask only frequencies whose bands lie
+    (sum(|U|^2) sum(|Y|^2)) (in [0, 1] by Cauchy-Schwarz; biased towards 1 where the record holds
+    fewer than a few independent lines per band, record length x band width < 8). Ask only frequencies whose bands lie
     inside the chirp's band (:func:`chirp_points`): past the sweep's ends U holds only leakage and
     H there is noise over noise (the +26 dB end artefact of a Welch estimate with long segments)."""
     t, uv, yv = check_series(t_s, u, y, names=("u", "y"))
@@ -206,10 +208,14 @@ def chirp_response(
             f"sample interval varies from {steps.min():.6g} to {steps.max():.6g} s: "
             "the chirp estimate needs evenly spaced samples (gaps in the log?)"
         )
-    uu = np.fft.rfft(uv - uv.mean())
-    yy = np.fft.rfft(yv - yv.mean())
-    f_grid = np.fft.rfftfreq(t.size, dt_s)
     half = 10.0 ** (0.5 / bands_per_decade)
+    # zero-padded so that the narrowest band holds >= MIN_BAND_LINES lines (a short record's bands
+    # then sum interpolated lines: H stays the ratio of the sums, the coherence leans towards 1)
+    width_Hz = float(f_req.min()) * (half - 1.0 / half)
+    nfft = max(t.size, int(2 ** math.ceil(math.log2(MIN_BAND_LINES / (width_Hz * dt_s)))))
+    uu = np.fft.rfft(uv - uv.mean(), n=nfft)
+    yy = np.fft.rfft(yv - yv.mean(), n=nfft)
+    f_grid = np.fft.rfftfreq(nfft, dt_s)
     if f_req.max() * half > f_grid[-1]:
         raise AnalysisError(f"frequencies_Hz reach {f_req.max():.6g} Hz: above Nyquist ({f_grid[-1]:.6g} Hz)")
     gain, phase, coherence = [], [], []
