@@ -380,7 +380,9 @@ def test_chirp_response_reads_a_plant_to_the_top_of_the_sweep_without_end_artefa
     assert f[0] > 1.0 and f[-1] < 60.0
     fr = chirp_response(t, u, y, f)
     h = _plant_H(f)
-    np.testing.assert_allclose(fr.gain_dB, 20 * np.log10(np.abs(h)), atol=0.5)
+    # each point averages H over +/-0.05 decade: on the 40 dB/decade slope above 8 Hz that, and the
+    # noise 35 dB under the input there, move it by up to about half a dB
+    np.testing.assert_allclose(fr.gain_dB, 20 * np.log10(np.abs(h)), atol=1.0)
     np.testing.assert_allclose(fr.phase_deg, np.degrees(np.angle(h)), atol=3.0)
     assert fr.coherence is not None and (fr.coherence >= 0).all() and (fr.coherence <= 1).all()
     assert fr.coherence.min() > 0.95
