@@ -385,6 +385,8 @@ def test_chirp_response_reads_a_plant_to_the_top_of_the_sweep_without_end_artefa
     np.testing.assert_allclose(fr.gain_dB, 20 * np.log10(np.abs(h)), atol=1.0)
     np.testing.assert_allclose(fr.phase_deg, np.degrees(np.angle(h)), atol=3.0)
     assert fr.coherence is not None and (fr.coherence >= 0).all() and (fr.coherence <= 1).all()
-    assert fr.coherence.min() > 0.95
+    # near 1 where the output stands well above the 50 N noise, lower at the top where the plant's
+    # output has fallen 33 dB
+    assert fr.coherence[:10].min() > 0.99 and fr.coherence[-1] < 0.95
     with pytest.raises(AnalysisError, match="narrower than one estimation band"):
         chirp_points(10.0, 11.0, 5)
