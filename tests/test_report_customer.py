@@ -13,14 +13,13 @@ from types import SimpleNamespace
 import pytest
 from pypdf import PdfReader
 from pypdf.generic import ContentStream
+from test_report_synth import make_signals, write_log
 
 from rig.cli import EXIT_INVALID, EXIT_OK, main
 from rig.logs import open_log
 from rig.report.build import build_report
 from rig.report.collect import InputFailure
 from rig.report.summary import FAIL, NO_CRITERIA, PASS, report_verdict, run_outcome
-
-from test_report_synth import make_signals, write_log
 
 PROCEDURE = """
 [procedure]

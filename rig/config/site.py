@@ -26,9 +26,7 @@ def check_time_zone(name: str, where: str) -> None:
     try:
         zoneinfo.ZoneInfo(name)
     except (zoneinfo.ZoneInfoNotFoundError, ValueError) as exc:
-        raise ConfigError(
-            f"{where} = {name!r}: unknown time zone (an IANA name such as Europe/Rome or UTC)"
-        ) from exc
+        raise ConfigError(f"{where} = {name!r}: unknown time zone (an IANA name such as Europe/Rome or UTC)") from exc
 
 
 def _check_date(value: str, where: str) -> None:
@@ -48,7 +46,9 @@ class Transducer:
     channel: str = q("", "Log channel it measures (force, p1, p2, position, velocity, ...)", default="")
     model: str = q("", "Manufacturer and model", default="")
     serial_number: str = q("", "Serial number", default="")
-    full_scale: float = q("channel unit", "Full-scale range, in the unit of its channel (0: not stated)", 0.0, 1e12, default=0.0)
+    full_scale: float = q(
+        "channel unit", "Full-scale range, in the unit of its channel (0: not stated)", 0.0, 1e12, default=0.0
+    )
     uncertainty_pct: float = q(
         "% of full scale", "Calibration uncertainty, percent of full scale (0: not stated)", 0.0, 100.0, default=0.0
     )
@@ -72,7 +72,10 @@ class SiteSettings:
         "", "IANA time zone reports show local times in ('' : the machine's local zone when the run starts)", default=""
     )
     transducer: tuple[Transducer, ...] = q(
-        "", f"Transducers and their calibration ([[site.transducer]] tables, at most {MAX_ITEMS})", default=(), key="name"
+        "",
+        f"Transducers and their calibration ([[site.transducer]] tables, at most {MAX_ITEMS})",
+        default=(),
+        key="name",
     )
 
     def __post_init__(self) -> None:

@@ -583,7 +583,6 @@ class SweepAnalysis(Analysis):
         return o
 
 
-
 class CriterionCheck(Analysis):
     """One acceptance criterion on one segment, after ``settle_s``, judged block by block as
     rig.procedure.acceptance judges it (its SegmentErrors and verdict)."""

@@ -245,9 +245,7 @@ def pair_figure(pair: Pair, number: int) -> FigureFile | None:
         _style(ax, "phase in the disturbance cycle (cycles)", ylabel)
     axes[0].legend(fontsize=8)
     red = pair.figures.get("reduction_factor")
-    fig.suptitle(
-        f"{pair.case.label}: cycle-averaged waveforms, dp reduction factor {_num(red, 1.0, '')}", fontsize=11
-    )
+    fig.suptitle(f"{pair.case.label}: cycle-averaged waveforms, dp reduction factor {_num(red, 1.0, '')}", fontsize=11)
     fig.tight_layout()
     return FigureFile(f"pair-{number}.png", f"Pair {number}: {pair.case.label}", render(fig))
 
@@ -268,7 +266,9 @@ def overlay_figure(pair: Pair, number: int) -> FigureFile | None:
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{pair.case.label}: off/on overlay, raw samples of the first steady cycles", fontsize=11)
     fig.tight_layout()
-    return FigureFile(f"pair-{number}-time.png", f"Pair {number}: {pair.case.label}: off/on overlay in time", render(fig))
+    return FigureFile(
+        f"pair-{number}-time.png", f"Pair {number}: {pair.case.label}: off/on overlay in time", render(fig)
+    )
 
 
 def flow_figure(tests: Sequence[TestResult], paper: bool = False) -> FigureFile | None:

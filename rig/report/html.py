@@ -271,7 +271,10 @@ def metadata_block(tests: Sequence[Mapping[str, Any]]) -> str:
         out.append(
             table(
                 [h for _, h in TRANSDUCER_COLUMNS],
-                [[x.get(k) if x.get(k) not in ("", 0.0) else "–" for k, _ in TRANSDUCER_COLUMNS] for x in transducers.values()],
+                [
+                    [x.get(k) if x.get(k) not in ("", 0.0) else "–" for k, _ in TRANSDUCER_COLUMNS]
+                    for x in transducers.values()
+                ],
             )
         )
     else:
@@ -404,7 +407,12 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     for s in t["segments"]:
         figs = sorted(s["figures"].items())
         out.append(f"<details open><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
-        out.append(table(["key (summary.json)", "figure", "value (SI, as the key names)"], [[k, labels.label(k), v] for k, v in figs]))
+        out.append(
+            table(
+                ["key (summary.json)", "figure", "value (SI, as the key names)"],
+                [[k, labels.label(k), v] for k, v in figs],
+            )
+        )
         if s["parameters"]:
             out.append(table(["parameter", "value"], sorted(s["parameters"].items())))
         out.append("</details>")

@@ -179,7 +179,10 @@ def _metadata(pdf: ReportPDF, tests: Sequence[Mapping[str, Any]]) -> None:
         pdf.heading("Transducers and calibration", 11)
         pdf.grid(
             [h for _, h in TRANSDUCER_COLUMNS],
-            [[x.get(k) if x.get(k) not in ("", 0.0) else "–" for k, _ in TRANSDUCER_COLUMNS] for x in transducers.values()],
+            [
+                [x.get(k) if x.get(k) not in ("", 0.0) else "–" for k, _ in TRANSDUCER_COLUMNS]
+                for x in transducers.values()
+            ],
         )
     else:
         pdf.para("No transducers listed in the rig configuration ([[site.transducer]]).")
@@ -226,7 +229,13 @@ def write_pdf(
     if data["pairs"]:
         pdf.heading("Speed compensation pairs")
         pdf.grid(
-            ["case", "dp reduction factor", "residual force amplitude off (N)", "residual force amplitude on (N)", "k_art on / k"],
+            [
+                "case",
+                "dp reduction factor",
+                "residual force amplitude off (N)",
+                "residual force amplitude on (N)",
+                "k_art on / k",
+            ],
             [
                 [
                     p["case"],

@@ -106,11 +106,14 @@ def run_outcome(t: TestResult) -> tuple[str, list[str]]:
 def log_metadata(t: TestResult, zone_override: str | None) -> dict[str, Any]:
     """The metadata block's values for one log: rig, site, test metadata, transducers, local times."""
     parsed = t.config_parsed
-    site = parsed.get("site") if isinstance(parsed.get("site"), dict) else {}
-    meta = parsed.get("meta") if isinstance(parsed.get("meta"), dict) else {}
-    rig = parsed.get("rig") if isinstance(parsed.get("rig"), dict) else {}
-    zone, zone_source = (zone_override, "rig report --time-zone") if zone_override else local_time.log_zone(
-        t.info, parsed
+
+    def table(name: str) -> dict[str, Any]:
+        value = parsed.get(name)
+        return value if isinstance(value, dict) else {}  # a log older than the table has none
+
+    site, meta, rig = table("site"), table("meta"), table("rig")
+    zone, zone_source = (
+        (zone_override, "rig report --time-zone") if zone_override else local_time.log_zone(t.info, parsed)
     )
     return {
         "rig": rig.get("name", ""),
@@ -329,7 +332,17 @@ def acceptance_csv(data: Mapping[str, Any]) -> str:
     return _csv(head, rows)
 
 
-FRF_COLUMNS = ("test", "segment_index", "segment", "estimator", "frequency_Hz", "gain", "gain_dB", "phase_deg", "coherence")
+FRF_COLUMNS = (
+    "test",
+    "segment_index",
+    "segment",
+    "estimator",
+    "frequency_Hz",
+    "gain",
+    "gain_dB",
+    "phase_deg",
+    "coherence",
+)
 
 
 def frf_csv(data: Mapping[str, Any]) -> str:
