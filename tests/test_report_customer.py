@@ -283,3 +283,15 @@ def test_a_swept_sine_on_the_simulator_has_no_end_artefact(tmp_path: Path) -> No
     assert gain_dB[-1] < gain_dB[-2] < gain_dB[-3]  # past the loop's bandwidth it keeps falling: no rise at the end
     assert all(0.0 <= p["coherence"] <= 1.0 for p in points)
     assert min(p["coherence"] for p in points) > 0.9
+
+
+def test_local_times_name_their_zone_and_old_logs_fall_back_to_utc() -> None:
+    from rig.report.local_time import local, log_zone
+
+    assert log_zone({}, {}) == ("UTC", "no zone recorded (older log): UTC")
+    assert log_zone({"host_time_zone": "Asia/Tokyo"}, {"site": {"time_zone": ""}})[0] == "Asia/Tokyo"
+    assert log_zone({"host_time_zone": "Asia/Tokyo"}, {"site": {"time_zone": "Europe/Rome"}})[0] == "Europe/Rome"
+    assert local("2026-01-15T12:00:00.000000+00:00", "Europe/Rome") == "2026-01-15 13:00:00 CET (Europe/Rome)"
+    assert local("2026-07-15T12:00:00+00:00", "Europe/Rome") == "2026-07-15 14:00:00 CEST (Europe/Rome)"
+    assert local("2026-07-15T12:00:00+00:00", "UTC+05:30") == "2026-07-15 17:30:00 UTC+05:30"
+    assert local(None, "UTC") is None

@@ -206,14 +206,16 @@ def oscillation_block(flagged: Sequence[Mapping[str, Any]]) -> str:
 BANNER_TEXT = {"pass": "PASS", "fail": "FAIL", "ran, no criteria": "NO CRITERIA"}
 
 
+def verdict_counts(v: Mapping[str, Any]) -> str:
+    """``2 passed, 1 failed, 3 ran with no criteria`` (only tests with criteria pass)."""
+    text = f"{v['passed']} passed, {v['failed']} failed, {v['no_criteria']} ran with no criteria"
+    return text + (f"; {v['inputs_failed']} input(s) could not be reported" if v["inputs_failed"] else "")
+
+
 def verdict_banner(v: Mapping[str, Any]) -> str:
     """The report's verdict on top: pass, fail (and what failed) or no criteria, with the counts."""
     cls = {"pass": "pass", "fail": "fail"}.get(v["result"], "none")
-    counts = (
-        f"{v['passed']} of {v['passed'] + v['failed']} test(s) with criteria or a failed run passed; "
-        f"{v['no_criteria']} ran with no criteria"
-        + (f"; {v['inputs_failed']} input(s) could not be reported" if v["inputs_failed"] else "")
-    )
+    counts = verdict_counts(v)
     out = [f'<div id="verdict" class="banner {cls}">{esc(BANNER_TEXT.get(v["result"], v["result"]))}: {esc(counts)}']
     if v["what_failed"]:
         out.append("<ul>" + "".join(f"<li>{esc(w)}</li>" for w in v["what_failed"]) + "</ul>")
@@ -409,8 +411,7 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
         out.append(f"<details open><summary>Segment {s['index']} ({esc(s['name'])}): every figure</summary>")
         out.append(
             table(
-                ["key (summary.json)", "figure", "value (SI, as the key names)"],
-                [[k, labels.label(k), v] for k, v in figs],
+                ["key (summary.json)", "figure", "value"], [[k, labels.label(k), labels.shown(k, v)] for k, v in figs]
             )
         )
         if s["parameters"]:

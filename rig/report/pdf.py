@@ -21,7 +21,7 @@ from fpdf.fonts import FontFace
 
 from rig.report import labels
 from rig.report.figures import FigureFile
-from rig.report.html import BANNER_TEXT, META_LABELS, TRANSDUCER_COLUMNS, fmt
+from rig.report.html import BANNER_TEXT, META_LABELS, TRANSDUCER_COLUMNS, fmt, verdict_counts
 
 FONT_DIR = Path(matplotlib.get_data_path()) / "fonts" / "ttf"
 FONT = "DejaVu"
@@ -142,10 +142,7 @@ def _banner(pdf: ReportPDF, v: Mapping[str, Any]) -> None:
     pdf.set_fill_color(*BANNER_FILL.get(result, (236, 239, 241)))
     pdf.set_text_color(*BANNER_TEXT_RGB.get(result, (55, 71, 79)))
     pdf.set_font(FONT, "B", 14)
-    text = (
-        f"{BANNER_TEXT.get(result, result)}: {v['passed']} of {v['passed'] + v['failed']} test(s) with criteria "
-        f"or a failed run passed; {v['no_criteria']} ran with no criteria"
-    )
+    text = f"{BANNER_TEXT.get(result, result)}: {verdict_counts(v)}"
     pdf.multi_cell(0, 8, text, border=1, fill=True, new_x="LMARGIN", new_y="NEXT")
     pdf.set_font(FONT, "", 9)
     for w in v["what_failed"]:
