@@ -118,8 +118,8 @@ def _compact(v: Any) -> str:
 KEY_FIGURES: dict[str, list[tuple[str, str, float, str]]] = {
     # kind -> (figure, label, scale, unit)
     "sine_disturbance": [
-        ("dp_amplitude_Pa", "dp ±", 1e-6, "MPa"),
-        ("residual_force_N", "residual ±", 1.0, "N"),
+        ("dp_amplitude_Pa", "dp amplitude ±", 1e-6, "MPa"),
+        ("residual_force_N", "residual force amplitude ±", 1.0, "N"),
         ("displacement_amplitude_m", "displacement ±", 1e3, "mm"),
         ("artificial_stiffness_N_m", "artificial stiffness", 1.0, "N/m"),
         ("stiffness_ratio", "/ passive k", 1.0, ""),
@@ -129,7 +129,7 @@ KEY_FIGURES: dict[str, list[tuple[str, str, float, str]]] = {
         ("force_command_amplitude_N", "F_c ±", 1.0, "N"),
         ("gain", "gain", 1.0, ""),
         ("phase_deg", "phase", 1.0, "deg"),
-        ("force_error_amplitude_N", "error ±", 1.0, "N"),
+        ("force_error_amplitude_N", "residual force amplitude ±", 1.0, "N"),
     ],
     "ramp": [
         ("ramp_max_error_N", "max error", 1.0, "N"),
@@ -141,8 +141,8 @@ KEY_FIGURES: dict[str, list[tuple[str, str, float, str]]] = {
 }
 DEFAULT_FIGURES = [
     ("mean_force_command_N", "mean F_c", 1.0, "N"),
-    ("rms_force_error_N", "rms error", 1.0, "N"),
-    ("max_abs_force_error_N", "max |error|", 1.0, "N"),
+    ("rms_force_error_N", "rms F - F_c", 1.0, "N"),
+    ("max_abs_force_error_N", "peak |F - F_c|", 1.0, "N"),
 ]
 
 
@@ -153,7 +153,7 @@ def key_figures(seg: Mapping[str, Any]) -> str:
         v = fig.get(key)
         parts.append(f"{label} {fmt(None if v is None else v * scale)} {unit}".rstrip())
     if "hf_rms_N" in fig:
-        parts.append(f"raw ± {fmt(fig.get('raw_half_peak_to_peak_N'))} N")
+        parts.append(f"raw half peak-to-peak {fmt(fig.get('raw_half_peak_to_peak_N'))} N")
         parts.append(f"rms above {fmt(fig.get('hf_band_low_Hz'))} Hz {fmt(fig.get('hf_rms_N'))} N")
     if seg.get("oscillating"):
         parts.append(f"OSCILLATES at {fmt(fig.get('oscillation_frequency_Hz'))} Hz")
@@ -384,6 +384,37 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     out.append(table(["item", "value"], what))
     out.append("<h3>Summary</h3>")
     out.append(segment_summary(t))
+    if t["acceptance"]:
+        out.append("<h3>Acceptance</h3>")
+        out.append(
+            table(
+                [
+                    "criterion",
+                    "segment",
+                    "peak |F - F_c| after settling (N)",
+                    "measured rms (N)",
+                    "raw ± (N)",
+                    "rms above band (N)",
+                    "result",
+                    "message",
+                ],
+                [
+                    [
+                        v["criterion"],
+                        v["segment"],
+                        v["residual_force_N"],
+                        v["rms_force_error_N"],
+                        v["raw_half_peak_to_peak_N"],
+                        v["hf_rms_N"],
+                        verdict_cell(v["passed"]),
+                        v["message"],
+                    ]
+                    for v in t["acceptance"]
+                ],
+            )
+        )
+    out.append("<h3>Figures</h3>")
+    out.extend(figure(ff) for ff in figures)
     out.append("<h3>Segments</h3>")
     rows, cls = [], []
     for s in t["segments"]:
@@ -417,37 +448,6 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
         if s["parameters"]:
             out.append(table(["parameter", "value"], sorted(s["parameters"].items())))
         out.append("</details>")
-    if t["acceptance"]:
-        out.append("<h3>Acceptance</h3>")
-        out.append(
-            table(
-                [
-                    "criterion",
-                    "segment",
-                    "peak |F - F_c| after settling (N)",
-                    "measured rms (N)",
-                    "raw ± (N)",
-                    "rms above band (N)",
-                    "result",
-                    "message",
-                ],
-                [
-                    [
-                        v["criterion"],
-                        v["segment"],
-                        v["residual_force_N"],
-                        v["rms_force_error_N"],
-                        v["raw_half_peak_to_peak_N"],
-                        v["hf_rms_N"],
-                        verdict_cell(v["passed"]),
-                        v["message"],
-                    ]
-                    for v in t["acceptance"]
-                ],
-            )
-        )
-    out.append("<h3>Figures</h3>")
-    out.extend(figure(ff) for ff in figures)
     out.append("<h3>Events and trips</h3>")
     if t["trips"]:
         out.append('<p class="error">' + esc(f"{len(t['trips'])} trip, limit or fault event(s):") + "</p>")
