@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
@@ -469,19 +469,29 @@ def test_stop_thread_brings_an_armed_rig_to_safe(config):
 
 
 class FakeClock:
-    """A monotonic clock in ns that sleeping advances; ``jump`` adds a one-off delay."""
+    """A monotonic clock in ns that sleeping advances; ``jumps`` adds one-off delays at given waits;
+    ``stall_while(cond, ns)`` adds one at the first wait where ``cond()`` holds (a stall while running,
+    whatever number of cycles the loop idled before its run began)."""
 
     def __init__(self) -> None:
         self.now = 1_000_000_000
         self.jumps: dict[int, int] = {}
         self.waits = 0
+        self._stall: tuple[Callable[[], bool], int] | None = None
 
     def clock(self) -> int:
         return self.now
 
+    def stall_while(self, cond: Callable[[], bool], ns: int) -> None:
+        self._stall = (cond, ns)
+
     def sleep_until(self, t_ns: int) -> None:
         self.waits += 1
-        self.now = max(self.now, t_ns) + 20_000 + self.jumps.pop(self.waits, 0)
+        extra = self.jumps.pop(self.waits, 0)
+        if self._stall is not None and self._stall[0]():
+            extra += self._stall[1]
+            self._stall = None
+        self.now = max(self.now, t_ns) + 20_000 + extra
 
 
 def paced(config: RigConfig, clock: FakeClock, **kw):
@@ -512,8 +522,8 @@ def test_a_paced_loop_records_period_and_lateness(config):
 
 def test_a_long_cycle_is_a_limit_like_any_other(config):
     clock = FakeClock()
-    clock.jumps[900] = 15_000_000  # one 15 ms stall, while running
     sup, _, sub = paced(config, clock)
+    clock.stall_while(lambda: sup.state is State.RUNNING, 15_000_000)  # one 15 ms stall, while running
     result = sup.run(SHORT)
     assert result.status == "tripped" and result.reason.startswith("loop_stall")
     rows, _, events = collect(sub)
@@ -527,8 +537,8 @@ def test_a_long_cycle_is_a_limit_like_any_other(config):
 def test_timing_limits_can_only_indicate_for_a_lockstep_plant(config):
     """timing_limits='indicate': the same 15 ms stall is on record, and the run completes."""
     clock = FakeClock()
-    clock.jumps[900] = 15_000_000
     sup, _, sub = paced(config, clock, timing_limits="indicate")
+    clock.stall_while(lambda: sup.state is State.RUNNING, 15_000_000)
     assert sup.relaxed_limits == ("loop_stall",)
     assert {d.name: d.action for d in sup.limits.detectors if d.kind == "overrun"} == {
         "loop_overrun": "indicate",
