@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from rig.cli import EXIT_FAILED, EXIT_LOG, EXIT_OK
 
@@ -61,8 +62,49 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="show local times in this IANA zone (default: each log's site zone, else the zone of the "
         "machine that ran it)",
     )
+    p.add_argument(
+        "--twin",
+        metavar="OVERLAY.toml",
+        help="replay each log's commands through the digital twin (its own configuration with this file "
+        "over it, e.g. the overlay `rig twin fit` wrote) and draw the twin's force, pressures and velocity "
+        "over the measured ones, with the per-segment differences",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=run)
+
+
+def twin_traces(inputs: list[str], overlay: str) -> dict[str, Any]:
+    """Each log's measured channels and the twin's replay of its commands (rig.report.twin.TwinTrace),
+    by path; a log that cannot be replayed is left out with a message on stderr."""
+    from rig.config.loading import load_config, overlay_config, read_config_file
+    from rig.errors import RigError
+    from rig.report.collect import expand_inputs
+    from rig.report.twin import TwinTrace
+    from sim_backend.twin.replay import log_config, read_commands, replay
+
+    load_config(overlay)  # a bad file or value is refused (exit 2) before anything is replayed or written
+    layer = read_config_file(overlay)
+    files, _ = expand_inputs(inputs)
+    out: dict[str, Any] = {}
+    for path in files:
+        try:
+            cfg = overlay_config(log_config(path), [layer])
+            cmds = read_commands(path, cfg)
+            tr = replay(path, cfg)
+        except (RigError, OSError, ValueError, KeyError) as exc:
+            print(f"rig report: {path}: no twin replay: {exc}", file=sys.stderr)
+            continue
+        measured = {
+            "force_N": cmds.measured["force"],
+            "p1_Pa": cmds.measured["p1"],
+            "p2_Pa": cmds.measured["p2"],
+            "velocity_m_s": cmds.measured["velocity"],
+        }
+        twin = {"force_N": tr.force_N, "p1_Pa": tr.p1_Pa, "p2_Pa": tr.p2_Pa, "velocity_m_s": tr.velocity_m_s}
+        out[str(path)] = TwinTrace(
+            f"the log's configuration with {overlay} over it", tr.t_s, measured, twin, tr.trip_causes
+        )
+    return out
 
 
 def time_zone(text: str) -> str:
@@ -111,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
         if tty:
             print(f"\r\033[K{msg}", end="", file=sys.stderr, flush=True)
 
+    twin = twin_traces(args.inputs, args.twin) if args.twin else None
     outcome = build_report(
         args.inputs,
         args.out,
@@ -119,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         paper=args.paper,
         pdf=args.pdf,
         time_zone=args.time_zone,
+        twin=twin,
     )
     if tty:
         print("\r\033[K", end="", file=sys.stderr, flush=True)

@@ -267,6 +267,12 @@ def load_config(path: ConfigRequest = None, *, overlays: Sequence[ConfigLayer] =
     return _build(layers, [_parse_layer(layer) for layer in layers])
 
 
+def overlay_config(base: RigConfig, overlays: Sequence[ConfigLayer]) -> RigConfig:
+    """``base`` (e.g. the configuration a log stores) with ``overlays`` merged over it, in order."""
+    layers = [ConfigLayer(base.source, base.text), *overlays]
+    return _build(layers, [_parse_layer(layer) for layer in layers])
+
+
 def replaced(cfg: RigConfig, sections: Mapping[str, Any]) -> RigConfig:
     """``cfg`` with some sections changed in code, checked and recorded (see RigConfig.replace)."""
     new: dict[str, Any] = {}

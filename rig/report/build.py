@@ -8,7 +8,7 @@ files byte for byte.
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +19,7 @@ from rig.report.collect import InputFailure, describe_failure, expand_inputs, fi
 from rig.report.metrics import TestResult, analyse_log
 from rig.report.pairing import find_pairs
 from rig.report.paper import comparison
+from rig.report.twin import TwinTrace, twin_figure, twin_summary
 
 FIGURE_DIR = "figures"
 PAPER_CAMPAIGN = "paper"  # procedures/paper/campaign.toml: its logs get the paper comparison
@@ -66,10 +67,12 @@ def build_report(
     paper: bool | None = None,
     pdf: bool = False,
     time_zone: str | None = None,
+    twin: Mapping[str, TwinTrace] | None = None,
 ) -> ReportOutcome:
     """Report every log named or found under ``inputs`` into ``out_dir``. The paper comparison goes in
     when ``paper`` is True, or (None) when any log is of the paper's campaign; ``pdf`` adds report.pdf;
-    ``time_zone`` shows every local time in that zone instead of each log's recorded one."""
+    ``time_zone`` shows every local time in that zone instead of each log's recorded one; ``twin``
+    (by log path, as given) draws each test beside the digital twin's traces (rig.report.twin)."""
     say = progress or (lambda _m: None)
     out = Path(out_dir)
     files, failures = expand_inputs(inputs)
@@ -102,9 +105,18 @@ def build_report(
         tests, failures, sorted(statuses.items()), pairs, unpaired, paper_rows, _generator(), time_zone
     )
     data["report"]["paper_comparison"] = with_paper
+    twins = {str(Path(k)): v for k, v in (twin or {}).items()}
+    for t, td in zip(tests, data["tests"], strict=True):
+        trace = twins.get(str(t.path))
+        if trace is not None:
+            td["twin"] = twin_summary(trace, [sr.span for sr in t.spans])
 
     say("drawing figures")
     test_figs = {t.slug: figs.figures_for_test(t) for t in tests}
+    for t in tests:
+        trace = twins.get(str(t.path))
+        if trace is not None:
+            test_figs[t.slug].append(twin_figure(t.slug, t.name, trace))
     pair_figs = [
         ff
         for i, p in enumerate(pairs, 1)

@@ -317,6 +317,26 @@ def segment_summary(t: Mapping[str, Any]) -> str:
     return table(["segment", "figure", "value"], rows) if rows else '<p class="muted">No segment figures.</p>'
 
 
+def twin_table(tw: Mapping[str, Any]) -> str:
+    """Measured minus twin per segment (rig.report.twin), in the units the figures show."""
+    from rig.report.twin import CHANNELS
+
+    header = ["#", "segment"] + [f"{label}: rms / max |measured - twin| ({unit})" for _k, label, unit, _s in CHANNELS]
+    rows = []
+    for s in tw["segments"]:
+        cells = [s["segment"], s["name"]]
+        for key, _label, _unit, scale in CHANNELS:
+            rms, mx = s.get(f"{key}_rms"), s.get(f"{key}_max")
+            cells.append("-" if rms is None else f"{fmt(rms * scale, 3)} / {fmt(mx * scale, 3)}")
+        rows.append(cells)
+    trips = tw.get("trip_causes") or []
+    note = f'<p class="warn">The twin went non-finite: {esc("; ".join(trips))}.</p>' if trips else ""
+    return (
+        f"<h3>Measured beside the twin</h3><p>The twin replayed this log's commands with "
+        f"<code>{esc(tw['overlay'])}</code>.</p>" + note + table(header, rows)
+    )
+
+
 def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
     run = t["run"]
     out = [
@@ -413,6 +433,8 @@ def test_section(t: Mapping[str, Any], figures: Sequence[FigureFile]) -> str:
                 ],
             )
         )
+    if t.get("twin"):
+        out.append(twin_table(t["twin"]))
     out.append("<h3>Figures</h3>")
     out.extend(figure(ff) for ff in figures)
     out.append("<h3>Segments</h3>")
