@@ -204,7 +204,12 @@ def _info_lines(log: Any, ov: Any, condition: str) -> list[str]:
         f"operator   {get('operator')}   backend {get('backend')}   seed {seed}",
         f"started    {get('start_time_utc')}",
         f"ended      {get('end_time_utc')}",
-        f"duration   {duration}   {log.rows} rows at {rate} Hz",
+        f"duration   {duration}   {log.rows} rows at {rate} Hz"
+        + (
+            f"   (t = 0 at the loop's {md['time_offset_s']:.3f} s: this test's own time base)"
+            if isinstance(md.get("time_offset_s"), (int, float)) and not isinstance(md.get("time_offset_s"), bool)
+            else ""
+        ),
         f"software   rig {get('software_version')}   commit {get('git_commit')}{dirty}",
         f"host       {get('host_hostname')} ({get('host_platform')})",
     ]
