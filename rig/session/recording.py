@@ -100,6 +100,7 @@ class StreamReader(threading.Thread):
         """Read what is queued (through the run's end), then stop (the supervisor flushed its partial
         block before this)."""
         self._stop_flag.set()
+        self.sub.put(Event(self.last_time, "wake", "", "", {}))  # no wait for the reader's poll timeout
         if threading.current_thread() is not self:
             self.join()
 
