@@ -19,7 +19,6 @@ import contextlib
 import json
 import os
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -33,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.errors import LogError, RigError, TransitionError
 from rig.stream import Event
+from rig.supervisor.child import end_child, start_child, stderr_lines
 from rig.supervisor.command_channel import CommandReply
 from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.shared import pid_alive
@@ -89,17 +89,7 @@ class RecorderClient:
                 "lockstep": self._lockstep,
                 "front_grace_s": self._front_grace_s,
             }
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "rig.recorder.main"],
-                start_new_session=True,  # Ctrl-C and hang-ups are the front end's to handle
-                stdin=subprocess.PIPE,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-            assert self._proc.stdin is not None
-            self._proc.stdin.write(json.dumps(spec).encode("utf-8"))
-            self._proc.stdin.close()
+            self._proc = start_child("rig.recorder.main", spec)
             deadline = time.monotonic() + START_TIMEOUT_S
             hb = self._cs.heartbeats
             while hb.pid("recorder") != self._proc.pid:
@@ -146,14 +136,7 @@ class RecorderClient:
         finally:
             self._stop.set()
             if self._proc is not None:
-                if self._proc.poll() is None:
-                    self._proc.kill()
-                try:
-                    self._proc.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    pass
-                if self._proc.stderr is not None:
-                    self._proc.stderr.close()
+                end_child(self._proc)
             if self._thread is not None:
                 self._thread.join(5.0)
             if self._poller is not None and self._poller is not threading.current_thread():
@@ -176,13 +159,7 @@ class RecorderClient:
         if self._proc is not None:
             code = self._proc.poll()
             if code is not None:
-                tail = b""
-                if self._proc.stderr is not None:
-                    try:
-                        tail = self._proc.stderr.read() or b""
-                    except (OSError, ValueError):
-                        tail = b""
-                lines = tail.decode("utf-8", "replace").strip().splitlines()[-2:]
+                lines = stderr_lines(self._proc)[-2:]
                 return f"the recorder process ended (exit {code})" + (f": {' '.join(lines)}" if lines else "")
         elif self._thread is not None and not self._thread.is_alive():
             return f"the recorder thread ended ({self.thread_error!r})"

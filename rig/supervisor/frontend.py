@@ -20,11 +20,8 @@ silent. Nothing here needs a ``__main__`` guard: the child is a fresh interprete
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import subprocess
-import sys
 import threading
 import time
 import weakref
@@ -42,6 +39,7 @@ from rig.errors import BackendError, ProcedureError, RigError, TransitionError
 from rig.procedure.protocol import Segment, SegmentResult, Setpoint
 from rig.stream import Event, SampleBlock, Stream
 from rig.supervisor.channel_set import ChannelSet, ChannelSetSpec
+from rig.supervisor.child import end_child, start_child, stderr_lines
 from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.hold_taper import TaperLimits
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
@@ -489,17 +487,7 @@ class Supervisor:
             "pacing": self.pacing,
             "timing_limits": self.timing_limits,
         }
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "rig.supervisor.loop_main"],
-            start_new_session=True,  # a terminal's Ctrl-C or hang-up is the front end's to handle
-            stdin=subprocess.PIPE,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        assert self._proc.stdin is not None
-        self._proc.stdin.write(json.dumps(spec).encode("utf-8"))
-        self._proc.stdin.close()
+        self._proc = start_child("rig.supervisor.loop_main", spec)
 
     def _loop_thread_main(self, loop: Any) -> None:
         try:
@@ -546,14 +534,7 @@ class Supervisor:
         if self._pump_thread is not None and self._pump_thread is not threading.current_thread():
             self._pump_thread.join(5.0)
         if self._proc is not None:
-            if self._proc.poll() is None and kill:
-                self._proc.kill()
-            try:
-                self._proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                pass
-            if self._proc.stderr is not None:
-                self._proc.stderr.close()
+            end_child(self._proc, kill=kill)
         if self._loop_thread is not None:
             self._loop_thread.join(5.0)
         cs = self._cs
@@ -630,13 +611,7 @@ class Supervisor:
     def _stderr_tail(self) -> list[str]:
         """The ended loop process's lines on stderr (read once, kept)."""
         if self._loop_stderr is None:
-            err = b""
-            if self._proc is not None and self._proc.stderr is not None:
-                try:
-                    err = self._proc.stderr.read() or b""
-                except (OSError, ValueError):
-                    err = b""
-            self._loop_stderr = err.decode("utf-8", "replace").strip().splitlines()
+            self._loop_stderr = stderr_lines(self._proc) if self._proc is not None else []
         return self._loop_stderr
 
     def loop_last_words(self, timeout_s: float = 2.0) -> str:
