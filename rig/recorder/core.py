@@ -59,6 +59,7 @@ from rig.supervisor.frames import (
     FR_TIME,
 )
 from rig.supervisor.lifecycle import State
+from rig.supervisor.loop_order import LoopOrderReader, OrderedRead
 
 READER = "recorder"
 NOTICE_ID = 0  # the id of an unsolicited reply: the log was lost
@@ -116,6 +117,7 @@ class Recorder:
         # from the oldest held: the first log begins with the loop's first row, before this process ran
         self.samples = cs.samples.reader(READER, blocking=lockstep, start="oldest")
         self.events = cs.events.reader(READER, start="oldest")
+        self.order = LoopOrderReader(self.samples, self.events)
         self.frames = cs.frames.reader(READER, start="next") if cs.frames is not None else None
         self.log: _OpenLog | None = None
         self.ended = False
@@ -154,16 +156,16 @@ class Recorder:
 
     # -- rings -> log --------------------------------------------------------------------------------
     def _read(self) -> bool:
-        events, _lost_events = self.events.read()
-        rows, lost = self.samples.read()
-        if lost and self.log is not None:
-            self._lost(f"log lost (the recorder fell behind: {lost} rows were overwritten before it read them)")
-        first = self.samples.read_count - rows.shape[0]
+        got = self.order.read()
+        if got.rows_lost and self.log is not None:
+            self._lost(
+                f"log lost (the recorder fell behind: {got.rows_lost} rows were overwritten before it read them)"
+            )
         if self.log is None:  # kept a while: the next log may begin before its open arrived
-            self._keep(events, self.events.read_count - len(events), rows, first)
+            self._keep(got)
         else:
-            self._dispatch(events, rows, first)
-        return bool(events) or rows.shape[0] > 0 or self._read_frames()
+            self._dispatch(got)
+        return got.moved or self._read_frames()
 
     def _read_frames(self) -> bool:
         """The bus's frames to the open log's capture (dropped when there is none)."""
@@ -178,27 +180,23 @@ class Recorder:
             log.capture.on_message_received(message_of(row))
         return bool(rows.shape[0] > 0)
 
-    def _dispatch(self, events: list[Event], rows: np.ndarray, first: int) -> None:
+    def _dispatch(self, got: OrderedRead) -> None:
         """Rows and events into the open log in the loop's order (an event after the rows before it)."""
-        i = 0
-        for ev in events:
-            k = ev.row - first if ev.row >= 0 else 0
-            if k > i:
-                j = min(k, rows.shape[0])
-                self._rows(rows[i:j])
-                i = j
-            self._event(ev)
-        if i < rows.shape[0]:
-            self._rows(rows[i:])
+        for item in got:
+            if isinstance(item, Event):
+                self._event(item)
+            else:
+                self._rows(item)
 
-    def _keep(self, events: list[Event], first_event: int, rows: np.ndarray, first_row: int) -> None:
+    def _keep(self, got: OrderedRead) -> None:
+        rows = got.rows
         if rows.shape[0]:
-            self._kept_rows.append((first_row, rows))
+            self._kept_rows.append((got.first, rows))
             self._kept_n += rows.shape[0]
             while self._kept_n - self._kept_rows[0][1].shape[0] >= self.samples.ring.capacity:
                 self._kept_n -= self._kept_rows.popleft()[1].shape[0]
-        for i, ev in enumerate(events):
-            self._kept_events.append((first_event + i, ev))
+        for i, ev in enumerate(got.events):
+            self._kept_events.append((got.first_event + i, ev))
 
     def _replay_kept(self, from_row: int, from_event: int) -> None:
         """What a new log owns of what was read before its open: rows from ``from_row`` on, events
@@ -207,9 +205,10 @@ class Recorder:
         blocks = [(f, r) for f, r in self._kept_rows if f + r.shape[0] > from_row]
         if blocks:
             start = max(from_row, blocks[0][0])
-            self._dispatch(events, np.vstack([r for _, r in blocks])[start - blocks[0][0] :], start)
+            rows = np.vstack([r for _, r in blocks])[start - blocks[0][0] :]
         else:
-            self._dispatch(events, np.empty((0, self.samples.ring.width)), 0)
+            start, rows = 0, np.empty((0, self.samples.ring.width))
+        self._dispatch(OrderedRead(events, rows, start, from_event, 0, 0))
         self._kept_rows.clear()
         self._kept_events.clear()
         self._kept_n = 0
@@ -319,7 +318,7 @@ class Recorder:
         req, since = self._pending_close
         p = req.payload
         through_rows, through_events = int(p.get("through_rows", 0)), int(p.get("through_events", 0))
-        caught_up = self.samples.read_count >= through_rows and self.events.read_count >= through_events
+        caught_up = self.order.rows_read >= through_rows and self.order.events_released >= through_events
         waited = time.monotonic() - since
         if not caught_up and waited < CLOSE_TIMEOUT_S and not self._loop_gone():
             return

@@ -44,6 +44,7 @@ from rig.supervisor.heartbeats import silence_allowed_s
 from rig.supervisor.hold_taper import TaperLimits
 from rig.supervisor.lifecycle import OPERATOR_TRIGGERS, SAFE_STATES, State
 from rig.supervisor.limits import DetectorSpec, Firing
+from rig.supervisor.loop_order import LoopOrderReader
 from rig.supervisor.outputs import SP_WIDTH
 from rig.supervisor.pacing import Pacer, PacerStats
 from rig.supervisor.rings import SetpointWriter
@@ -362,7 +363,7 @@ class Supervisor:
             return (0, 0)
         with self._pump_lock:
             held = sum(p.shape[0] for p in self._pending)
-            return (self._s_reader.read_count - held, self._e_reader.read_count)
+            return (self._s_reader.read_count - held, self._order.events_released)
 
     def read_counts(self) -> tuple[int, int]:
         """(rows, events) this front end has read from the loop's rings: what a peer must reach to
@@ -439,6 +440,7 @@ class Supervisor:
             cs.heartbeats.join("front")
             self._s_reader = cs.samples.reader(SAMPLE_READER, blocking=self.pacing == "lockstep", start="oldest")
             self._e_reader = cs.events.reader(SAMPLE_READER, start="oldest")
+            self._order = LoopOrderReader(self._s_reader, self._e_reader)
             self._pending: list[np.ndarray] = []  # rows read and not yet published (short of a block)
             self._start_loop(cs)
             self._pump_thread = threading.Thread(
@@ -842,24 +844,16 @@ class Supervisor:
         """Events and rows from the rings to the stream, in the loop's order; True if anything came.
         Rows go out in blocks of block_rows; a shorter block only before an event or when ``partial``
         (a flush: whoever asked wants everything there is)."""
-        events, _lost_e = self._e_reader.read()
-        both, _lost_r = self._s_reader.read()
-        first = self._s_reader.read_count - both.shape[0]
-        moved = bool(events) or both.shape[0] > 0
-        i = 0
-        for ev in events:
-            k = ev.row - first if ev.row >= 0 else 0
-            if k > i:
-                j = min(k, both.shape[0])
-                self._pending.append(both[i:j])
-                i = j
-            self._publish_pending(everything=True)
-            self.stream.publish(ev)
-            self._on_event(ev)  # after publishing: a run's end wakes whoever waits only once it is out
-        if i < both.shape[0]:
-            self._pending.append(both[i:])
+        got = self._order.read()
+        for item in got:
+            if isinstance(item, Event):
+                self._publish_pending(everything=True)
+                self.stream.publish(item)
+                self._on_event(item)  # after publishing: a run's end wakes whoever waits only once it is out
+            else:
+                self._pending.append(item)
         self._publish_pending(everything=partial)
-        return moved
+        return got.moved
 
     def _publish_pending(self, everything: bool) -> None:
         """The rows held back, as blocks of block_rows (the rest too when ``everything``)."""
