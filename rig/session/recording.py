@@ -95,12 +95,13 @@ class StreamReader(threading.Thread):
         self.last_time = 0.0
         self.run_end: Event | None = None
         self.error: BaseException | None = None
+        self._wake = Event(0.0, "wake", "", "", {})  # put by finish(): the reader reads up to it and stops
 
     def finish(self) -> None:
         """Read what is queued (through the run's end), then stop (the supervisor flushed its partial
         block before this)."""
         self._stop_flag.set()
-        self.sub.put(Event(self.last_time, "wake", "", "", {}))  # no wait for the reader's poll timeout
+        self.sub.put(self._wake)  # behind everything queued: once it is read, all before it is
         if threading.current_thread() is not self:
             self.join()
 
@@ -110,6 +111,8 @@ class StreamReader(threading.Thread):
                 stopping = self._stop_flag.is_set()
                 items = self.sub.get_all(timeout=0.05)
                 for item in items:
+                    if item is self._wake:
+                        return  # what follows it came after the test (a loop on its own thread goes on)
                     self._handle(item)
                 if stopping and (not items or self.run_end is not None):  # a loop on its own thread
                     return  # goes on publishing after the run's end: what follows is no part of it
