@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -164,7 +164,11 @@ def _part_of(name: str) -> str:
 
 
 def metadata_digests(
-    f: h5py.File, status: np.ndarray | None = None, unreadable: dict[str, str] | None = None
+    f: h5py.File,
+    status: np.ndarray | None = None,
+    unreadable: dict[str, str] | None = None,
+    known: Mapping[str, str] | None = None,
+    only: Collection[str] | None = None,
 ) -> dict[str, str]:
     """SHA-256 (hex) of each part of the log (:data:`PARTS`): everything but the sample chunks
     (guarded by their Fletcher-32) and the checksums themselves.
@@ -176,6 +180,10 @@ def metadata_digests(
 
     What HDF5 cannot read raises, unless ``unreadable`` is given: then the part is left out of the
     result and ``unreadable[part]`` says why (the reader goes on to check the other parts).
+
+    ``only``: hash just these parts. ``known``: digests of parts already hashed from this file by
+    this function and not written since; they are taken as given, not read again (the writer hashes the provenance once,
+    as soon as it is written, so closing a log does not read it back).
     """
     hashes: dict[str, Any] = {}
     names: list[str] = []
@@ -185,9 +193,10 @@ def metadata_digests(
         if unreadable is None:
             raise
         unreadable["file"] = f"its objects cannot be listed ({_short(exc)})"
+    known = known or {}
     for name in ["", *sorted(names)]:
         part = _part_of(name)
-        if unreadable is not None and part in unreadable:
+        if (unreadable is not None and part in unreadable) or part in known or (only is not None and part not in only):
             continue
         h = hashes.setdefault(part, hashlib.sha256())
         try:
@@ -198,7 +207,9 @@ def metadata_digests(
             what = "" if f"/{name}" == _where(part) else f"/{name} "
             unreadable[part] = f"{what}cannot be read ({_short(exc)})"
             hashes.pop(part, None)
-    return {part: h.hexdigest() for part, h in sorted(hashes.items())}
+    out = {part: h.hexdigest() for part, h in hashes.items()}
+    out.update({part: d for part, d in known.items() if part in PARTS})
+    return dict(sorted(out.items()))
 
 
 def _feed_object(h: Any, f: h5py.File, name: str, status: np.ndarray | None) -> None:

@@ -131,6 +131,8 @@ class LogWriter:
         self._file = create_log_file(
             self.path, info, self.channels, self.truth_channels, self.settings, overwrite, time_offset_s=self._offset
         )
+        # the provenance is written once, above: hashed now, so closing the log does not read it back
+        self._known_digests = metadata_digests(self._file, only=(fmt.PROVENANCE,))
         handle = self._file.id.get_vfd_handle()  # taken now: after a failed flush HDF5 may crash on asking
         self._fd: int | None = handle if isinstance(handle, int) and handle >= 0 else None
         s = self.settings
@@ -371,7 +373,7 @@ class LogWriter:
             writer_error=repr(self._error) if self._error else "",
         )
         if digest:
-            parts = metadata_digests(self._file, rec)
+            parts = metadata_digests(self._file, rec, known=self._known_digests)
             rec[fmt.DIGEST_FIELD] = combined_digest(parts).encode("ascii")
             rec[fmt.PARTS_FIELD] = parts_text(parts).encode("ascii")
         self._status_ds[0] = rec[0]
