@@ -172,7 +172,8 @@ def run_supervised(cfg: RigConfig, seconds: float) -> tuple[float, float, float,
 
         assert result.log is not None
         with open_log(result.log) as log:  # the run and its recorded tail (the depressurisation)
-            t_last = float(log.channels["time"].values[-1])
+            # the log's own time starts at 0; the events' time is the loop's clock: back to the loop's
+            t_last = float(log.channels["time"].values[-1]) + (log.time_offset_s or 0.0)
         return t_last - t0, w1 - w0, closed - w1, result.status.value
 
 
