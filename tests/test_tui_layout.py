@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from textual import events
 from textual.binding import Binding
 from textual.containers import VerticalScroll
 from textual.widgets import Input
@@ -42,6 +43,20 @@ def live_app(config, file: Path | str | None = CAMPAIGN, log_dir: Path | None = 
     clock = SteppedClock(config.control.rate_Hz)
     bridge = LiveBridge(config, SimBackend(config), backend_name="sim", clock=clock, log_dir=log_dir)
     return RigApp(bridge, file=str(file) if file else None), clock
+
+
+async def press_in_one_go(pilot, keys: list[str]) -> None:
+    """The keys as the terminal delivers them (key events through the app's driver, as Pilot.press
+    sends them), then one wait for the screen. Pilot.press waits for the process to go idle after
+    each key, which a live supervisor's threads make up to a second a key."""
+    app = pilot.app
+    for key in keys:
+        event = events.Key(key, None)
+        event.set_sender(app)
+        app._driver.send_message(event)
+    await pilot.pause()
+    await pilot.wait_for_scheduled_animations()  # a scroll moves in steps
+    await pilot.pause()
 
 
 def footer(app: RigApp) -> str:
@@ -111,8 +126,7 @@ async def test_the_whole_plan_is_reachable_with_the_arrow_keys_at_80x24(cfg, tmp
         box = app.screen.query_one("#plan-box", VerticalScroll)
         await pilot.pause()
         assert box.max_scroll_x > 0 and box.max_scroll_y > 0, "the table is larger than the pane"
-        await pilot.press(*(["right", "down"] * 40))  # one call: the screen is waited for once, not per key
-        await pilot.pause()
+        await press_in_one_go(pilot, ["right", "down"] * 40)
         assert (box.scroll_x, box.scroll_y) == (box.max_scroll_x, box.max_scroll_y)
         lines = app.plan_text.splitlines()
         region = box.scrollable_content_region
@@ -127,8 +141,7 @@ async def test_every_limit_detector_is_reachable_with_the_arrow_keys_at_80x24(cf
         table = app.screen.query_one("#limits", LimitsTable)
         await pilot.pause()
         assert table.row_count == len(cfg.limits.detector) and table.max_scroll_y > 0  # 32: more than fit
-        await pilot.press(*(["down"] * table.row_count))  # one call: the screen is waited for once, not per key
-        await pilot.pause()
+        await press_in_one_go(pilot, ["down"] * table.row_count)
         assert table.scroll_y == table.max_scroll_y
 
 

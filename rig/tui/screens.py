@@ -191,8 +191,12 @@ class SetupScreen(RigScreen):
         return not (self.rig_app.watching and action in ("focus_file", "browse"))
 
     def action_scroll_plan(self, dx: int, dy: int) -> None:
-        """The plan table is wider and may be longer than the screen: the arrows move over it."""
-        self.query_one("#plan-box", VerticalScroll).scroll_relative(dx, dy, animate=False)
+        """The plan table is wider and may be longer than the screen: the arrows move over it. At once,
+        not after the next refresh: keys that come faster than the screen (a held arrow) each move it,
+        and one axis's key never undoes the other's."""
+        self.query_one("#plan-box", VerticalScroll).scroll_relative(
+            dx or None, dy or None, animate=False, immediate=True
+        )
 
     def action_focus_file(self) -> None:
         self.query_one("#file", Input).focus()
