@@ -26,7 +26,7 @@ from rig.report.spans import (
     config_for_log,
     load_procedure_info,
     spans_from_boundaries,
-    spans_from_events,
+    spans_from_segments,
 )
 from rig.report.survey import Survey, survey
 
@@ -199,9 +199,9 @@ def _fill_from_signals(span: Span, s: Survey) -> Span:
     )
 
 
-def plan_spans(log: Any, events: list, proc: Any, log_start_s: float, log_end_s: float) -> tuple[list[Span], str]:
+def plan_spans(log: Any, proc: Any, log_end_s: float) -> tuple[list[Span], str]:
     """The log's segments and where their description came from (see rig.report.spans)."""
-    spans = spans_from_events(events, proc, log_end_s)
+    spans = spans_from_segments(log.segments(), proc)
     source = "segment events"
     s: Survey | None = None
     if not spans:
@@ -261,7 +261,7 @@ def analyse_log(
     dt = 1.0 / rate
     t_first = _first_time(log)
     log_end = t_first + float(log.duration_s) + dt if log.rows else t_first
-    spans, source = plan_spans(log, events, proc, t_first, log_end)
+    spans, source = plan_spans(log, proc, log_end)
     truth_names = [c.name for c in log.truth_info]
     truth_flow = "actuator_flow" in truth_names
 

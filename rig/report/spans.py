@@ -2,9 +2,8 @@
 
 Sources, in order of trust:
 
-1. ``segment`` events (the supervisor writes one when a segment starts: index, name, kind,
-   duration_s, speed_compensation). A segment runs from its event to the next one; the last
-   ends where the run leaves running/holding (or at the end of the log, if it was cut short).
+1. ``segment`` and ``segment_end`` events, as the log reader reads them
+   (:meth:`rig.logs.reader.Log.segments`, the one place that says where a segment lies).
 2. The procedure stored in the log (TOML text, with the run's parameters substituted), which
    gives each segment's parameters; without segment events its segments are timed by counting
    cycles in the ``running`` state (the supervisor advances a procedure one cycle per running
@@ -18,11 +17,10 @@ import math
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rig.stream import Event
-
-RUNNING_STATES = ("running", "holding")
+if TYPE_CHECKING:
+    from rig.logs.reader import Segment as LogSegment
 
 
 @dataclass(frozen=True)
@@ -137,70 +135,39 @@ def rebuild_segment(kind: str, parameters: Mapping[str, Any]) -> Any:
         return None
 
 
-def _segment_events(events: Sequence[Event]) -> list[Event]:
-    return [e for e in events if e.kind == "segment" and math.isfinite(e.time_s)]
-
-
-def run_stop_time(events: Sequence[Event], after_s: float) -> float | None:
-    """When the run left running/holding after ``after_s`` (state event or run_end), if it did."""
-    for e in events:
-        if not math.isfinite(e.time_s) or e.time_s < after_s:
-            continue
-        if e.kind == "state":
-            src, dst = str(e.data.get("from", "")), str(e.data.get("to", e.state))
-            if src in RUNNING_STATES and dst not in RUNNING_STATES:
-                return e.time_s
-        elif e.kind == "run_end":
-            return e.time_s
-    return None
-
-
-def spans_from_events(events: Sequence[Event], procedure: ProcedureInfo | None, log_end_s: float) -> list[Span]:
-    """Spans from segment events, with parameters from the procedure where index, name and kind agree."""
-    seg_events = _segment_events(events)
+def spans_from_segments(segments: Sequence[LogSegment], procedure: ProcedureInfo | None) -> list[Span]:
+    """Spans of the segments the log reader found (:meth:`rig.logs.reader.Log.segments`: the
+    ``segment`` and ``segment_end`` events), with the parameters the event carried or, where it
+    carried none, the stored procedure's segment of the same index, name and kind."""
     spans: list[Span] = []
     proc_segments = procedure.segments if procedure is not None else ()
-    for k, e in enumerate(seg_events):
-        d = e.data
-        index = int(d.get("index", k)) if isinstance(d.get("index", k), (int, float)) else k
-        name = str(d.get("name", f"segment {index}"))
-        kind = str(d.get("segment_kind", d.get("kind", "unknown")))
-        if k + 1 < len(seg_events):
-            t_end = seg_events[k + 1].time_s
-        else:
-            stop = run_stop_time(events, e.time_s)
-            t_end = stop if stop is not None else log_end_s
+    for s in segments:
         seg = None
         params: dict[str, Any] = {}
-        if isinstance(d.get("parameters"), dict):
-            params = dict(d["parameters"])
-            seg = rebuild_segment(kind, params)
-        elif 0 <= index < len(proc_segments):
-            cand = proc_segments[index]
-            if cand.kind == kind and cand.name == name:
+        if s.parameters:
+            params = dict(s.parameters)
+            seg = rebuild_segment(s.kind, params)
+        elif 0 <= s.index < len(proc_segments):
+            cand = proc_segments[s.index]
+            if cand.kind == s.kind and cand.name == s.name:
                 seg = cand
                 params = segment_table(cand)
-        planned = d.get("duration_s")
-        planned_f = (
-            float(planned)
-            if isinstance(planned, (int, float))
-            else (float(seg.duration_s) if seg is not None else None)
-        )
-        comp = d.get("speed_compensation")
-        f_max = d.get("max_frequency_Hz")
+        planned = s.planned_duration_s
+        if planned is None and seg is not None:
+            planned = float(seg.duration_s)
         spans.append(
             Span(
-                index,
-                name,
-                kind,
-                float(e.time_s),
-                float(max(t_end, e.time_s)),
+                s.index,
+                s.name,
+                s.kind,
+                s.t_start_s,
+                s.t_end_s,
                 params,
-                comp if isinstance(comp, bool) else None,
-                planned_f,
+                s.speed_compensation,
+                planned,
                 "events",
                 seg,
-                float(f_max) if isinstance(f_max, (int, float)) and not isinstance(f_max, bool) else None,
+                s.max_frequency_Hz,
             )
         )
     return spans
