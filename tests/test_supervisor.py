@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -487,6 +488,10 @@ class FakeClock:
 
     def sleep_until(self, t_ns: int) -> None:
         self.waits += 1
+        if self.waits % 10 == 0:
+            # a paced loop sleeps nearly all of its period; one that never did would keep the GIL
+            # from the front end's threads in this process (its heartbeat would go silent)
+            time.sleep(5e-5)
         extra = self.jumps.pop(self.waits, 0)
         if self._stall is not None and self._stall[0]():
             extra += self._stall[1]

@@ -87,49 +87,31 @@ def new_base_name() -> str:
     return f"{PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
 
 
-_STAT_FDS: dict[int, int] = {}  # pid -> an open /proc/<pid>/stat (read again with pread: no open per look)
-_STAT_FDS_MAX = 32
-_STAT_LOCK = threading.Lock()
-
-
 def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` exists and is not a zombie (a killed child not yet reaped).
 
-    Called by the loop every few cycles, so the process's /proc stat file is opened once and read
-    again in place (~2 us, where opening it each time cost ~15 us). A process that was reaped
-    while its file was open reads as gone, even when its pid has been given to another process."""
+    The loop asks every few cycles, so the /proc stat file is read with plain os calls (~2.6 us;
+    through pathlib it was ~15 us). Not kept open between looks: a descriptor held for ever could
+    be closed under it by another part of the process and its number given to another file."""
     if pid <= 0:
         return False
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
-        _forget_stat(pid)
         return False
     except PermissionError:
         return True  # exists, owned by someone else
-    with _STAT_LOCK:
-        fd = _STAT_FDS.get(pid)
-        if fd is None:
-            try:
-                fd = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
-            except OSError:
-                return True  # no procfs: os.kill is all we know
-            if len(_STAT_FDS) >= _STAT_FDS_MAX:
-                os.close(_STAT_FDS.pop(next(iter(_STAT_FDS))))
-            _STAT_FDS[pid] = fd
-        try:
-            stat = os.pread(fd, 1024, 0)
-        except OSError:  # the process this file was opened for is gone (its pid may live again)
-            os.close(_STAT_FDS.pop(pid))
-            return False
+    try:
+        fd = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
+    except OSError:
+        return True  # no procfs (or reaped just now: the next look says so): os.kill is all we know
+    try:
+        stat = os.read(fd, 1024)
+    except OSError:
+        return False  # the process went as its file was read
+    finally:
+        os.close(fd)
     return stat[stat.rfind(b")") + 2 :][:1] not in (b"Z", b"X")
-
-
-def _forget_stat(pid: int) -> None:
-    with _STAT_LOCK:
-        fd = _STAT_FDS.pop(pid, None)
-        if fd is not None:
-            os.close(fd)
 
 
 def encode_name(name: str, source: str) -> bytes:
