@@ -17,6 +17,7 @@ from rig.config import RigConfig
 from rig.errors import RigError
 from rig.logs import open_log
 from rig.procedure import Envelope, check, load
+from rig.procedure.segments import Hold, Ramp
 from rig.recorder.client import recorder_for
 from rig.session.engine import RunEngine
 from rig.session.jobs import jobs_for
@@ -162,3 +163,23 @@ def test_a_killed_front_end_leaves_the_rig_safe_and_the_log_closed_as_aborted(tm
     assert ch["solenoid"].values[-1] == 0.0  # the loop de-energised the shutoff valve
     assert ch["force_command"].values[-1] == 0.0
     assert int(ch["state"].values[-1]) == State.READY.code
+
+
+def test_a_run_the_loop_ended_keeps_its_own_result_whoever_sees_the_loop_go_first(cfg):
+    """The loop stops the run safely and ends (as the front end's shutdown asks) while the front end's
+    pump is stalled: the thread waiting for the run sees the process gone before the run's end was
+    delivered. The run keeps the loop's own result, not "the loop process ended"."""
+    sup = Supervisor(cfg, "sim", pacing="paced", timing_limits="indicate")
+    sup.open()
+    try:
+        pending = sup.start_run([Ramp(force_N=5000.0, duration_s=0.2), Hold(duration_s=3600.0)], name="long")
+        _until("the run is in its hold", lambda: sup.state is State.RUNNING)
+        sup._pump_iteration = lambda: False  # type: ignore[method-assign]  # the pump thread stalls from here on
+        sup._send("shutdown", {"source": "supervisor shutting down"})
+        assert sup._proc is not None
+        _until("the loop's process ended", lambda: sup._proc.poll() is not None)
+        result = pending.wait()
+        assert result.status == "stopped", (result.status, result.reason)
+        assert "loop process ended" not in result.reason and "shutting down" in result.reason
+    finally:
+        sup.close()

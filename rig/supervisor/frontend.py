@@ -126,10 +126,17 @@ class PendingRun:
 
     def wait(self, poll_s: float = 0.05) -> RunResult:
         """The run's result once it ended (TransitionError if it was refused; ProcedureError, with the
-        rig stopped safely, if the procedure failed; RigError if the loop itself ended)."""
+        rig stopped safely, if the procedure failed). If the loop went away during the run, the run
+        ends with status "error" and the reason it went (RigError if it went before it accepted the
+        run); a run the loop ended before it went keeps its own result, whichever thread saw the
+        loop go first."""
         run = self._run
         while not run.done.wait(poll_s):
-            self._sup._check_alive()
+            try:
+                self._sup._check_alive()
+            except RigError:
+                if not run.done.is_set():  # the loop ended the run before it went: its own result
+                    raise
         if run.error is not None:
             raise run.error
         assert run.result is not None
@@ -586,6 +593,8 @@ class Supervisor:
         the backend could not be opened, or the spec was refused)."""
         why = self._loop_dead or self._loop_gone()
         if why:
+            if not self._loop_dead:
+                self._deliver_last_words()
             self._lost_loop(why)
             if self._proc is not None and self._proc.returncode == LOOP_CANNOT_START:
                 raise BackendError(f"backend {self.backend_info.name!r}: {why}")
@@ -835,10 +844,23 @@ class Supervisor:
         if not self._loop_dead:
             why = self._loop_gone()
             if why:
-                with self._pump_lock:
-                    self._pump_once()  # what it published before it ended (a run's end among it)
+                self._deliver_last_words()
                 self._lost_loop(why)
         return moved
+
+    def _deliver_last_words(self) -> None:
+        """What the loop published before it ended (a run's end, the replies to its last commands)
+        goes out before the loop is called lost, whichever thread notices first: a run the loop
+        ended (a safe stop the front end asked for) keeps its own result and reason."""
+        if self._cs is None or self._closed:
+            return
+        with self._pump_lock:
+            try:
+                if self._client is not None:
+                    self._client.poll(0.0)
+                self._pump_once()
+            except (RigError, OSError, ValueError):  # the rings are going with the loop: nothing more to read
+                pass
 
     def _pump_once(self, partial: bool = True) -> bool:
         """Events and rows from the rings to the stream, in the loop's order; True if anything came.
