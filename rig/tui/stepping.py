@@ -10,6 +10,7 @@ the UI is), and snapshots to freeze the feed. :meth:`release` lets it run free (
 from __future__ import annotations
 
 import threading
+import time
 
 from rig.supervisor.pacing import Pacer
 from rig.supervisor.settings import SupervisorSettings
@@ -27,6 +28,7 @@ class SteppedClock:
         self._granted = 0
         self._done = 0
         self._free = False
+        self._free_waits = 0
         self._waiting = False
         self._cv = threading.Condition()
 
@@ -34,6 +36,12 @@ class SteppedClock:
         return self._now
 
     def sleep_until_ns(self, deadline_ns: int) -> None:
+        if self._free:
+            self._free_waits += 1
+            if self._free_waits % 10 == 0:
+                # running free (shutting down), the loop still sleeps now and then, as a paced loop
+                # does: one that never did would keep the GIL from the front end's threads
+                time.sleep(5e-5)
         with self._cv:
             while self._done >= self._granted and not self._free:
                 self._waiting = True
