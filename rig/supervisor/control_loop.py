@@ -158,7 +158,10 @@ PACINGS = ("paced", "lockstep", "free")
 TIMING_LIMITS = ("act", "indicate")  # what overrun-kind limits do: their configured action, or only indicate
 STATUS_EVERY = 16  # cycles between two status rows and heartbeats
 WATCH_EVERY = 64  # cycles between two looks at the front end's and the recorder's heartbeats
-IDLE_POLL_S = 2e-4  # an idle lockstep loop looks for commands this often
+IDLE_POLL_S = 2e-4  # an idle lockstep loop looks for commands this often, for IDLE_FAST_S after the last
+IDLE_FAST_S = 0.1  # ... command or cycle (a script stepping the loop command by command stays quick)
+IDLE_SLOW_POLL_S = 2e-3  # then this often: an idle loop costs next to no CPU (commands wait <= 2 ms)
+IDLE_WATCH_S = 0.01  # an idle loop looks at its peers' heartbeats this often (each look reads /proc)
 WAIT_POLL_S = 5e-5  # a lockstep loop waiting for setpoints or the recorder looks this often
 BEAT_NS = 2_000_000  # at most one heartbeat (and status row) per 2 ms
 _T = TRIGGER_CODE
@@ -299,6 +302,8 @@ class ControlLoop:
         self._end_after_shutdown = True
         self._autorun_reason = "armed with a procedure waiting"
         self._last_beat_ns = 0
+        self._busy_at = time.monotonic()  # last command or cycle (the idle poll is quick for a while after)
+        self._watched_at = 0.0  # last look at the peers' heartbeats while idle
         self._recorder_grace_s = silence_allowed_s(self.settings.recorder_grace_s, self.pacing)
         self._front_grace_s = silence_allowed_s(self.settings.front_end_grace_s, self.pacing)
         self._stale_ns = int(self._recorder_grace_s * 1e9)
@@ -332,6 +337,8 @@ class ControlLoop:
                         self.failure = exc
                         if self._tail_until is not None:  # no tail without cycles
                             self._tail_done()
+                    if not self.active:  # the last cycle for now: the idle poll starts quick
+                        self._busy_at = time.monotonic()
                 else:
                     self._idle()
         finally:
@@ -398,11 +405,15 @@ class ControlLoop:
         if self._shutdown_why and self._shutting_down is None:
             self._command("shutdown", {"source": self._shutdown_why}, -1)
             return
+        now = time.monotonic()
         if self._server.pending:
             self._drain()
+            self._busy_at = now
             return
-        self._watch()
-        time.sleep(IDLE_POLL_S)
+        if now - self._watched_at >= IDLE_WATCH_S:
+            self._watched_at = now
+            self._watch()
+        time.sleep(IDLE_POLL_S if now - self._busy_at < IDLE_FAST_S else IDLE_SLOW_POLL_S)
 
     # -- the cycle -------------------------------------------------------------------------------
     def _guarded_cycle(self) -> None:

@@ -83,7 +83,9 @@ FRONT_END_REQUESTS: tuple[str, ...] = (
     "close",
     "free",
 )
-PUMP_S = 1e-3  # the pump's period when idle
+PUMP_S = 1e-3  # the pump's period when nothing came, for PUMP_FAST_S after something did
+PUMP_FAST_S = 0.1
+PUMP_IDLE_S = 0.02  # then this (a command sent wakes it at once): an idle front end costs next to no CPU
 OPEN_TIMEOUT_S = 60.0  # the loop process's start: imports and compiled code loading
 CLOSE_TIMEOUT_S = 30.0  # the loop's safe stop and exit
 SAMPLE_READER = "front"
@@ -337,6 +339,7 @@ class Supervisor:
         self._pump_thread: threading.Thread | None = None
         self._pump_lock = threading.RLock()
         self._stop_pump = threading.Event()
+        self._pump_wake = threading.Event()  # set by a command sent: the pump looks at once
         self._runs: list[_Run] = []  # runs started here and not yet ended
         self._run: _Run | None = None  # the run in progress (the loop's latest)
         self._loop_dead = ""  # why the loop is gone, once it is
@@ -680,6 +683,7 @@ class Supervisor:
             f.set_exception(RigError(f"the control loop is gone: {self._loop_dead}"))
             return f
         sent: Future[str] = self._client.send(command, payload)
+        self._pump_wake.set()  # its answer, and what it starts, are read at once
         return sent
 
     def _wait_future(self, fut: Future[str], timeout_s: float | None = None) -> str:
@@ -1004,18 +1008,24 @@ def close_all() -> None:
 def _pump_main(ref: weakref.ReferenceType[Supervisor]) -> None:
     """The pump's thread: holds its supervisor only weakly, so a supervisor nobody holds goes away (its
     loop then sees the front end silent and ends safe on its own)."""
+    moved_at = time.monotonic()
     while True:
         sup = ref()
         if sup is None or sup._stop_pump.is_set():
             return
+        wake = sup._pump_wake
+        wake.clear()
         try:
             moved = sup._pump_iteration()
         except BaseException as exc:  # noqa: BLE001 - the pump must go on; on record for the caller
             sup.thread_error = exc
             moved = False
         del sup
-        if not moved:
-            time.sleep(PUMP_S)
+        now = time.monotonic()
+        if moved:
+            moved_at = now
+        else:
+            wake.wait(PUMP_S if now - moved_at < PUMP_FAST_S else PUMP_IDLE_S)
 
 
 def supervisor_for(config: RigConfig, backend: str | Backend, **kw: Any) -> Supervisor:
