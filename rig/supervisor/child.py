@@ -44,7 +44,7 @@ def end_child(proc: subprocess.Popen[bytes], *, kill: bool = True, timeout_s: fl
         proc.kill()
     try:
         proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired:  # not ended (kill=False, or stuck in the kernel): Popen reaps it later
         pass
     if proc.stderr is not None:
         proc.stderr.close()

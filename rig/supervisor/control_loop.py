@@ -327,8 +327,10 @@ class ControlLoop:
         try:
             session = self._enter_realtime()
             self.open()
+            cycling = False
             while not self._quit:
                 if self.active and self.failure is None:
+                    cycling = True
                     try:
                         self._guarded_cycle()
                     except LoopEnded:
@@ -337,9 +339,10 @@ class ControlLoop:
                         self.failure = exc
                         if self._tail_until is not None:  # no tail without cycles
                             self._tail_done()
-                    if not self.active:  # the last cycle for now: the idle poll starts quick
-                        self._busy_at = time.monotonic()
                 else:
+                    if cycling:  # the first idle turn after cycles: the idle poll starts quick
+                        cycling = False
+                        self._busy_at = time.monotonic()
                     self._idle()
         finally:
             if session is not None:
